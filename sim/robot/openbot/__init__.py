@@ -1,0 +1,1 @@
+"""The OpenBot MJCF model: openbot.xml (the robot), scene.xml (the robot on a floor)."""

@@ -1,0 +1,167 @@
+"""Ray-cast observations: the floor boundary, depth rays, and the robot's telemetry.
+
+Floor boundary, exactly and without rendering. The camera is level (the base cannot pitch or
+roll) and every solid is a vertical prism standing on the floor, so each image column's rays lie
+in one vertical plane and share one horizontal direction. The ray of column u and row v (slopes
+s = (u + .5 - cx) / fx, t = (v + .5 - cy) / fy, t > 0 below the horizon) meets the floor at
+forward depth h / t, h the camera height. If the column's horizontal ray at camera height first
+meets a solid at forward depth z, every prism at least as tall as the camera blocks the floor
+beyond z, so the uppermost floor row is the smallest v with h / t < z:
+
+    v = floor(cy - 0.5 + fy * h / z) + 1        (z = inf: the first row below the horizon)
+
+One ray per column. Obstacles lower than the camera are the exception (rays pass over them and
+may see floor behind): a second horizontal ray per column, at floor level and testing only those
+obstacles, finds the columns where one stands in front; there the rows in between are cast one
+pixel ray each and the first that hits the floor wins. All rays start at the camera centre (or
+right below it), so each pass is a single batched `mj_multiRay`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from sim.camera import CameraIntrinsics
+from sim.world import LOW_GROUPS, WORLD_GROUPS, World
+
+#: No hit within the scene (mj_multiRay returns -1).
+NO_HIT = -1.0
+_FAR = 1e6
+
+
+def boundary_rows(depth: np.ndarray, height_m: float, cam: CameraIntrinsics) -> np.ndarray:
+    """Uppermost floor row per column from the forward depth (m) of its first tall solid."""
+    z = np.where(depth > 0, depth, np.inf)
+    rows = np.floor(cam.cy - 0.5 + cam.fy * height_m / z) + 1
+    return np.clip(rows, 0, cam.height)
+
+
+@dataclass
+class RayCaster:
+    """Casts the per-step ray observations for one camera; buffers are reused across steps.
+
+    `columns` are the image columns whose floor boundary goes into the observation; the depth
+    rays fan out evenly in angle across the image's horizontal field of view.
+    """
+
+    cam: CameraIntrinsics
+    columns: np.ndarray
+    n_depth: int = 11
+    depth_range: float = 5.0
+
+    def __post_init__(self) -> None:
+        cam = self.cam
+        self.columns = np.asarray(self.columns, dtype=np.intp)
+        if self.columns.size == 0 or self.columns.min() < 0 or self.columns.max() >= cam.width:
+            raise ValueError(f"boundary columns must lie in [0, {cam.width}); got {self.columns}")
+        edge = (np.array([0.0, cam.width]) - cam.cx) / cam.fx
+        angles = np.linspace(math.atan(edge[0]), math.atan(edge[1]), self.n_depth)
+        self._slopes = np.concatenate([cam.column_slopes()[self.columns], np.tan(angles)])
+        # Rays are (s, 0, -1) in the camera frame, not normalised: mj_multiRay then returns the
+        # forward depth itself; the Euclidean length is depth * sqrt(1 + s^2).
+        self._depth_norm = np.sqrt(1 + np.tan(angles) ** 2) / self.depth_range
+        n = self._slopes.size
+        self._vec = np.empty((n, 3))
+        self._geom = np.empty(n, dtype=np.int32)
+        self._dist = np.empty(n)
+        self.boundary = np.empty(self.columns.size, dtype=np.float32)  # rows, float
+        self.depth = np.empty(self.n_depth, dtype=np.float32)  # in [0, 1]
+
+    def cast(self, world: World) -> None:
+        """Fill `boundary` (rows of `columns`) and `depth` (normalised distances)."""
+        d = world.data
+        rot = d.cam_xmat[world.camera].reshape(3, 3)
+        np.multiply.outer(self._slopes, rot[:, 0], out=self._vec)
+        self._vec -= rot[:, 2]
+        pnt = d.cam_xpos[world.camera]
+        n = self._slopes.size
+        mujoco.mj_multiRay(
+            world.model, d, pnt, self._vec.reshape(-1), WORLD_GROUPS, 1, -1,
+            self._geom, self._dist, None, n, _FAR,
+        )  # fmt: skip
+        k = self.columns.size
+        depth = self._dist[:k]
+        if world.has_low_obstacles:
+            self.boundary[:] = _with_low_obstacles(world, self.cam, self.columns, depth, self._vec[:k])
+        else:
+            self.boundary[:] = boundary_rows(depth, float(pnt[2]), self.cam)
+        far = self._dist[k:]
+        np.minimum(np.where(far > 0, far * self._depth_norm, 1.0), 1.0, out=self.depth)
+
+
+def _with_low_obstacles(
+    world: World, cam: CameraIntrinsics, columns: np.ndarray, depth: np.ndarray, vec: np.ndarray
+) -> np.ndarray:
+    d = world.data
+    pnt = d.cam_xpos[world.camera]
+    h = float(pnt[2])
+    rows = boundary_rows(depth, h, cam)
+    n = columns.size
+    geom = np.empty(n, dtype=np.int32)
+    low = np.empty(n)
+    foot = np.array([pnt[0], pnt[1], 0.002])
+    mujoco.mj_multiRay(
+        world.model, d, foot, vec.reshape(-1).copy(), LOW_GROUPS, 1, -1, geom, low, None, n, _FAR
+    )
+    z_tall = np.where(depth > 0, depth, np.inf)
+    hit = (low > 0) & (low < z_tall)
+    if not hit.any():
+        return rows
+    # Rows from the tall solid's boundary down to the low obstacle's front face may see floor
+    # past the low obstacle: cast each of them.
+    rows_low = boundary_rows(np.where(hit, low, -1.0), h, cam)
+    rot = d.cam_xmat[world.camera].reshape(3, 3)
+    slopes = cam.column_slopes()[columns]
+    which, cand = [], []
+    for c in np.nonzero(hit)[0]:
+        r = np.arange(int(rows[c]), int(rows_low[c]))
+        which.append(np.full(r.size, c))
+        cand.append(r)
+    if not cand or sum(r.size for r in cand) == 0:
+        return np.where(hit, rows_low, rows)
+    which_a, rows_a = np.concatenate(which), np.concatenate(cand)
+    t = (rows_a + 0.5 - cam.cy) / cam.fy
+    dirs = np.outer(slopes[which_a], rot[:, 0]) - np.outer(t, rot[:, 1]) - rot[:, 2]
+    m = rows_a.size
+    g = np.empty(m, dtype=np.int32)
+    dist = np.empty(m)
+    mujoco.mj_multiRay(world.model, d, pnt, dirs.reshape(-1), WORLD_GROUPS, 1, -1, g, dist, None, m, _FAR)
+    out = np.where(hit, rows_low, rows).astype(np.float64)
+    floor_hits = g == world.floor_geom
+    # Candidates are in increasing row order per column: the first floor hit per column wins.
+    for c in np.unique(which_a[floor_hits]):
+        out[c] = rows_a[floor_hits & (which_a == c)].min()
+    return out
+
+
+def floor_boundary(world: World) -> np.ndarray:
+    """The uppermost floor pixel row of every image column (int; height = no floor visible)."""
+    caster = RayCaster(world.intrinsics, np.arange(world.intrinsics.width), n_depth=1)
+    caster.cast(world)
+    return caster.boundary.astype(np.int32)
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """What the robot itself measures, plus its ground truth pose (sim only).
+
+    Units: m, rad, s; wheel ticks with `ticks_per_rev` per wheel revolution.
+    """
+
+    time: float
+    pose: tuple[float, float, float]  # ground truth x, y, yaw in the world
+    pose_estimate: tuple[float, float, float]  # what the phone's tracking reports
+    tracking: bool  # False during a tracking-loss period
+    odometry: tuple[float, float, float]  # dead reckoning from the encoders, from the start
+    wheel_ticks: tuple[int, int]
+    wheel_speed: tuple[float, float]  # rad/s
+    sonar: float  # m; the cutoff (3 m) when there is no echo
+    bump_front: bool
+    bump_back: bool
+    gyro: tuple[float, float, float]
+    accelerometer: tuple[float, float, float]
+    collision: bool
