@@ -41,6 +41,8 @@ IMAGE_OBSERVATIONS = ("rgb", "depth", "segmentation")
 WHEEL_RADIUS = 0.033  # m, as openbot.xml
 WHEEL_TRACK = 0.145  # m between the wheel centres
 GOAL_REWARD, COLLISION_REWARD = 5.0, -1.0
+#: Bound of distances and coordinates in the observation spaces (m); worlds span < 30 m.
+MAX_RANGE = 100.0
 
 
 @dataclass(frozen=True)
@@ -115,18 +117,19 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         obs: dict[str, spaces.Space] = {}
         if "goal" in self._want:
             obs["goal"] = spaces.Box(
-                np.array([0.0, -math.pi], np.float32), np.array([np.inf, math.pi], np.float32)
+                np.array([0.0, -math.pi], np.float32), np.array([MAX_RANGE, math.pi], np.float32)
             )
         if "boundary" in self._want:
             obs["boundary"] = spaces.Box(0.0, 1.0, (cfg.boundary_columns,), np.float32)
         if "rays" in self._want:
             obs["rays"] = spaces.Box(0.0, 1.0, (cfg.depth_rays,), np.float32)
         if "telemetry" in self._want:
-            obs["telemetry"] = spaces.Box(-np.inf, np.inf, (4,), np.float32)
+            lim = np.array([MAX_RANGE, MAX_RANGE, math.pi, 1.0], np.float32)
+            obs["telemetry"] = spaces.Box(-lim * np.array([1, 1, 1, 0], np.float32), lim, (4,), np.float32)
         if "rgb" in self._want:
             obs["rgb"] = spaces.Box(0, 255, (cam.height, cam.width, 3), np.uint8)
         if "depth" in self._want:
-            obs["depth"] = spaces.Box(0.0, np.inf, (cam.height, cam.width), np.float32)
+            obs["depth"] = spaces.Box(0.0, MAX_RANGE, (cam.height, cam.width), np.float32)
         if "segmentation" in self._want:
             obs["segmentation"] = spaces.Box(0, 1, (cam.height, cam.width), np.uint8)
         self.observation_space = spaces.Dict(obs)
@@ -277,7 +280,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             if "depth" in want or "segmentation" in want:
                 depth, floor = self._camera().depth_floor(self.world)
                 if "depth" in want:
-                    out["depth"] = depth
+                    out["depth"] = np.minimum(depth, MAX_RANGE)
                 if "segmentation" in want:
                     out["segmentation"] = floor
         return out

@@ -1,0 +1,110 @@
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from sim.camera import CameraIntrinsics
+from sim.envspec import Shape, generate, occupancy
+from sim.render import CameraRenderer, mask_boundary
+from sim.sensors import RayCaster, floor_boundary
+from sim.world import build
+
+
+@pytest.fixture(scope="module")
+def renderers():
+    made: dict[tuple[int, int], CameraRenderer] = {}
+
+    def get(cam: CameraIntrinsics) -> CameraRenderer:
+        key = (cam.width, cam.height)
+        if key not in made:
+            made[key] = CameraRenderer(*key)
+        return made[key]
+
+    yield get
+    for r in made.values():
+        r.close()
+
+
+def _place(world, x, y, yaw):
+    world.data.qpos[0:4] = (x, y, 0.0, yaw)
+    mujoco.mj_forward(world.model, world.data)
+
+
+def _compare(world, renderer):
+    rays = floor_boundary(world)
+    _, floor = renderer.depth_floor(world)
+    return rays, mask_boundary(floor)
+
+
+def _check_columns(rays, rendered):
+    diff = np.abs(rays - rendered)
+    # Column by column within 2 px, except where a pixel centre falls on an object's silhouette
+    # edge: there the rasteriser and the exact ray may disagree, so the neighbouring column must
+    # agree instead.
+    near = np.min([np.abs(rays - np.roll(rendered, k)) for k in (-1, 0, 1)], axis=0)
+    assert near.max() <= 2, (
+        f"columns {np.nonzero(near > 2)[0]}: rays {rays[near > 2]} render {rendered[near > 2]}"
+    )
+    assert (diff <= 2).mean() >= 0.98, f"only {(diff <= 2).mean():.1%} of columns within 2 px"
+
+
+CAMERAS = [CameraIntrinsics(), CameraIntrinsics(160, 90, 110.0, 90.0, 72.5, 52.0)]
+
+
+@pytest.mark.parametrize("cam", CAMERAS, ids=["default", "offcentre"])
+def test_floor_boundary_from_rays_matches_rendered_segmentation(cam, renderers):
+    renderer = renderers(cam)
+    low_seen = 0
+    for seed in range(8):
+        world = build(generate(seed), cam)
+        low_seen += world.has_low_obstacles
+        grid = occupancy(world.spec)
+        ii, jj = np.nonzero(grid.free)
+        rng = np.random.default_rng(seed)
+        for k in rng.choice(ii.size, 4, replace=False):
+            _place(world, *grid.centre(ii[k], jj[k]), rng.uniform(-math.pi, math.pi))
+            _check_columns(*_compare(world, renderer))
+    assert low_seen >= 2, "the sample must include worlds with obstacles below the camera"
+
+
+def test_floor_boundary_sees_floor_behind_a_low_obstacle(make_room, renderers):
+    # A 5 cm box 0.6 m ahead, a wall 2.9 m ahead: the floor shows between them, above the box.
+    low = Shape("box", -1.9, 0.0, 0.1, 0.3, 0.05)
+    world = build(make_room((-2.6, 0.0, 0.0), (2.0, 0.0), (low,)))
+    rays, rendered = _compare(world, renderers(world.intrinsics))
+    _check_columns(rays, rendered)
+    cam = world.intrinsics
+    centre = cam.width // 2
+    box_front = math.floor(cam.cy - 0.5 + cam.fy * 0.1 / (low.x - low.half_x - world.data.cam_xpos[0][0])) + 1
+    assert rays[centre] < box_front - 10, "the floor behind the box must be the boundary"
+
+
+def test_depth_rays_and_sonar_measure_the_wall(make_room):
+    world = build(make_room((0.0, 0.0, 0.0), (2.0, 1.0)))
+    caster = RayCaster(world.intrinsics, np.arange(0, 160, 5), n_depth=11, depth_range=5.0)
+    caster.cast(world)
+    cam_x = world.data.cam_xpos[world.camera][0]
+    to_wall = 3.0 - 0.05 - cam_x
+    assert caster.depth[5] == pytest.approx(to_wall / 5.0, abs=1e-4)
+    # The outer rays are slanted: they reach the wall later, or a side wall.
+    assert np.all(caster.depth >= caster.depth[5] - 1e-6) and np.all(caster.depth <= 1.0)
+    mujoco.mj_forward(world.model, world.data)
+    sonar_x = world.data.site_xpos[world.model.site("sonar").id][0]
+    assert world.read("sonar")[0] == pytest.approx(3.0 - 0.05 - sonar_x, abs=1e-4)
+
+
+def test_camera_intrinsics_reach_the_renderer(make_room, renderers):
+    # A thin post at a known point must be drawn where the pinhole model of the intrinsics puts
+    # it: the columns at the post's depth centre on u = cx + fx * x / z and span 2 fx r / z.
+    cam = CAMERAS[1]
+    post = Shape("cylinder", 2.0, -0.4, 0.04, 0.04, 0.5)
+    world = build(make_room((0.0, 0.0, 0.0), (2.0, 1.0), (post,)), cam)
+    depth, _ = renderers(cam).depth_floor(world)
+    z = post.x - world.data.cam_xpos[world.camera][0]
+    on_post = np.abs(depth[: int(cam.cy) - 2] - (z - post.half_x)) < 0.05
+    cols = np.nonzero(on_post.any(axis=0))[0]
+    u = cam.cx + cam.fx * (-post.y) / z
+    assert cols.size >= 2
+    assert abs(cols.mean() + 0.5 - u) < 0.75
+    assert cols.size == pytest.approx(2 * cam.fx * post.half_x / z, abs=1.5)
