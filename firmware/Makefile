@@ -96,7 +96,10 @@ fuzz: $(FUZZ)
 	  -artifact_prefix=$(BUILD)/ $(BUILD)/fuzz-corpus
 
 fuzz-smoke: $(FUZZ)
-	./$(FUZZ) -max_total_time=5 -max_len=512 -artifact_prefix=$(BUILD)/ fuzz/corpus 2>&1 | tail -n 3
+	rm -rf $(BUILD)/fuzz-smoke && mkdir -p $(BUILD)/fuzz-smoke && cp fuzz/corpus/* $(BUILD)/fuzz-smoke/
+	@./$(FUZZ) -max_total_time=5 -max_len=512 -print_final_stats=1 -artifact_prefix=$(BUILD)/ \
+	  $(BUILD)/fuzz-smoke > $(BUILD)/fuzz-smoke.log 2>&1 || { cat $(BUILD)/fuzz-smoke.log; exit 1; }
+	@grep -E "stat::number_of_executed_units|Done" $(BUILD)/fuzz-smoke.log | sed 's/^/fuzz-smoke: /'
 else
 fuzz fuzz-smoke:
 	@echo "fuzz: clang (with libFuzzer) not found; apt-get install clang" ; \
