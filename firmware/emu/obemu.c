@@ -10,12 +10,15 @@
  *   - battery: the divided battery voltage on ADC6.
  *
  * Usage: obemu [--sonar CM|none] [--battery VOLTS] [--max-rpm RPM]
- *              [--no-realtime] firmware.elf
+ *              [--halted] [--no-realtime] firmware.elf
+ * --halted keeps the MCU powered off until the "run" command, so a host can
+ * open the pty first and see the power-on "r".
  * On start it prints "pty <path>" on stdout; open that path at 115200 8N1.
  * Then it reads commands on stdin, one per line, and answers each with one
  * line on stdout ("ok ...", "state ...", or "err ..."):
  *   sonar <cm>|none      bump <code>|none      battery <volts>
  *   rpm auto | rpm <l> <r>   (wheel speed override, signed rpm)
+ *   run                  (power on, after --halted)
  *   reset                (like the DTR reset of a Nano: firmware reboots)
  *   state                (see print_state for the fields)
  *   quit                 (EOF on stdin quits too)
@@ -93,6 +96,7 @@ static avr_irq_t *echo_irq;
 static uint32_t tick_count;
 static bool io_due;
 static bool realtime = true;
+static bool halted;
 static double max_lag_ms;
 
 /* ------------------------------------------------------------ helpers */
@@ -344,6 +348,12 @@ static void command(char *line)
             rpm_set[1] = atof(a2);
         }
         printf("ok rpm %s\n", rpm_override ? "fixed" : "auto");
+    } else if (!strcmp(cmd, "run")) {
+        if (halted) {
+            halted = false;
+            after_reset(); /* pacing starts now */
+        }
+        printf("ok run\n");
     } else if (!strcmp(cmd, "reset")) {
         avr_reset(avr);
         to_avr_len = 0;
@@ -421,7 +431,8 @@ static void log_stderr(avr_t *a, const int level, const char *fmt, va_list ap)
 
 static void usage(void)
 {
-    fprintf(stderr, "usage: obemu [--sonar CM|none] [--battery V] [--max-rpm RPM] [--no-realtime] firmware.elf\n");
+    fprintf(stderr, "usage: obemu [--sonar CM|none] [--battery V] [--max-rpm RPM] [--halted] [--no-realtime] "
+                    "firmware.elf\n");
     exit(2);
 }
 
@@ -436,6 +447,8 @@ int main(int argc, char **argv)
             battery_v = atof(argv[++i]);
         } else if (!strcmp(argv[i], "--max-rpm") && i + 1 < argc) {
             max_rpm = atof(argv[++i]);
+        } else if (!strcmp(argv[i], "--halted")) {
+            halted = true;
         } else if (!strcmp(argv[i], "--no-realtime")) {
             realtime = false;
         } else if (argv[i][0] == '-' || elf) {
@@ -505,6 +518,12 @@ int main(int argc, char **argv)
     fflush(stdout);
     int rc = 0;
     while (!stop_flag) {
+        if (halted) {
+            struct timespec ts = {0, 1000000};
+            serve_stdin();
+            nanosleep(&ts, NULL);
+            continue;
+        }
         int st = avr_run(avr);
         if (st == cpu_Done || st == cpu_Crashed) {
             fprintf(stderr, "obemu: firmware %s at pc 0x%x\n", st == cpu_Done ? "stopped" : "crashed", avr->pc);

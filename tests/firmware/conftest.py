@@ -15,11 +15,23 @@ def firmware_built():
 
 
 @pytest.fixture
-def robot(firmware_built):
-    """A freshly reset robot; default simulated hardware (no sonar echo, 12 V)."""
-    emu = Emulator()
-    try:
-        emu.reboot()
-        yield emu
-    finally:
+def make_emulator(firmware_built):
+    """Start emulators with harness flags; all are torn down after the test."""
+    started: list[Emulator] = []
+
+    def start(*args: str) -> Emulator:
+        emu = Emulator(*args)
+        started.append(emu)
+        return emu
+
+    yield start
+    for emu in started:
         emu.close()
+
+
+@pytest.fixture
+def robot(make_emulator):
+    """A freshly reset robot; default simulated hardware (no sonar echo, 12 V)."""
+    emu = make_emulator()
+    emu.reboot()
+    return emu

@@ -19,13 +19,23 @@ def drive(state: dict[str, str]) -> tuple[float, float]:
     return pair(state["drive"])
 
 
-def test_ready_at_boot(robot: Emulator):
-    # The fixture already saw "r" after a reset; a second reset says it again,
-    # and the motors come up stopped.
-    robot.reboot()
-    state = robot.state()
+def test_ready_at_power_on(make_emulator):
+    # The host opens the port first, then the MCU powers up: "r" is the
+    # first thing it says, and the motors come up stopped.
+    emu = make_emulator("--halted")
+    emu.ctl("run")
+    assert emu.wait_line(lambda s: s != "") == "r"
+    state = emu.state()
     assert drive(state) == (0, 0)
     assert state["brake"] == "0,0"
+
+
+def test_ready_after_reset(robot: Emulator):
+    # The fixture already saw "r" after a reset; every reset says it again.
+    robot.send("c100,100\n")
+    robot.wait_state(lambda s: drive(s) == (100, 100))
+    robot.reboot()
+    assert drive(robot.state()) == (0, 0)
 
 
 def test_features(robot: Emulator):
@@ -69,10 +79,11 @@ def test_silence_past_heartbeat_stops_motors(robot: Emulator):
         running_at = float(st["ms"])
         time.sleep(0.005)
     assert stopped_at is not None, "motors never stopped after the heartbeat lapsed"
-    # The last heartbeat arrived somewhere in [before, after]; the firmware
-    # must stop 300 ms after it: not earlier, and not (much) later.
+    # The last heartbeat arrived no earlier than `before` (and, give or take
+    # the pty's delivery delay, by `after`); the firmware must stop 300 ms
+    # after it: never earlier, and not much later.
     assert stopped_at >= before + 300 - 3
-    assert running_at <= after + 300 + 3
+    assert running_at <= after + 300 + 25
     assert robot.wait_line("ehb") == "ehb"
     # Refused until the next heartbeat...
     robot.send("c100,100\n")
@@ -146,8 +157,8 @@ def test_wheel_rpm_follows_encoder_pulses(robot: Emulator):
     robot.wait_line("w")
     robot.wait_line("w")
     left, right = median_wheel(robot, 4)
-    assert left == pytest.approx(60.0, rel=0.1)
-    assert right == pytest.approx(-60.0, rel=0.1)
+    assert left == pytest.approx(60.0, rel=0.15)  # 10 ticks per window, +-1
+    assert right == pytest.approx(-60.0, rel=0.15)
 
     robot.ctl("rpm 0 0")
     robot.clear_lines()
@@ -227,16 +238,9 @@ def test_lights_follow_commands(robot: Emulator):
     assert state["status"].startswith("0,")
 
 
-def test_fresh_start_without_reset():
+def test_fresh_start_without_reset(make_emulator):
     # The harness is usable without the reset dance too: the firmware boots
     # at once, and a host that opens the port later can talk to it.
-    from fw_emu import missing_tools
-
-    if missing_tools():
-        pytest.skip(missing_tools() or "")
-    emu = Emulator("--sonar", "42")
-    try:
-        emu.send("s100\n")
-        assert emu.wait_line(lambda s: s == "s42") == "s42"
-    finally:
-        emu.close()
+    emu = make_emulator("--sonar", "42")
+    emu.send("s100\n")
+    assert emu.wait_line(lambda s: s == "s42") == "s42"
