@@ -1,0 +1,46 @@
+"""The `fleet` command: one subcommand group per module.
+
+Each module in COMMAND_MODULES has `register(subparsers)`, which adds its parsers and sets
+`func` on them; `func(args) -> int` is the exit status.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from fleet.errors import FleetError
+
+COMMAND_MODULES = [
+    "fleet.commands.up",
+    "fleet.commands.status",
+    "fleet.commands.users",
+    "fleet.commands.requests",
+    "fleet.commands.stats",
+    "fleet.commands.service",
+    "sim.cli",
+]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="fleet", description="OpenBot-Fleet on Zenoh")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for name in COMMAND_MODULES:
+        importlib.import_module(name).register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FleetError as e:
+        print(f"fleet: error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,51 @@
+"""Calling commands over the bus: a Zenoh get to a queryable, answered ok or error."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import zenoh
+
+from fleet import codec, keys
+from fleet.errors import FleetError
+from fleet.service import new_command_id
+
+
+def call(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, command_id: str | None = None,
+         timeout: float = 10.0, retry_s: float = 0.0) -> Any:
+    """Sends one command and returns its result; raises FleetError for an error answer or silence.
+
+    Silence is retried with the same command_id for `retry_s` (a router reload takes about a
+    second): that is safe, since a repeated command returns the first answer.
+    """
+    payload = codec.pack({"command_id": command_id or new_command_id(), "body": body or {}})
+    deadline = time.monotonic() + retry_s
+    while True:
+        started = time.monotonic()
+        for reply in session.get(key, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return codec.unpack(reply.ok.payload.to_bytes(), max_bytes=1 << 31)
+            raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
+        if time.monotonic() >= deadline:
+            raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s; "
+                             "is the service up (`fleet status`), and may this user reach that key?")
+        time.sleep(max(0.0, 0.2 - (time.monotonic() - started)))
+
+
+def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
+    """Gets raw bytes (a blob, a recording) from a queryable."""
+    for reply in session.get(key, timeout=timeout):
+        if reply.ok is not None:
+            return reply.ok.payload.to_bytes()
+        raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
+    raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s")
+
+
+def gateway(session: zenoh.Session, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:
+    return call(session, keys.command("gateway", command), body, **kw)
+
+
+def as_user(session: zenoh.Session, user: str, command: str, body: dict[str, Any] | None = None,
+            **kw: Any) -> Any:
+    return call(session, keys.user_command(user, command), body, **kw)

@@ -1,0 +1,1 @@
+"""The subcommands of `fleet`, one module per group (see fleet/cli.py)."""

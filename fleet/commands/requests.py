@@ -1,0 +1,55 @@
+"""`fleet requests create|list|cancel`: recording requests for the fleet's workers."""
+
+from __future__ import annotations
+
+import argparse
+
+from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway, table
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("requests", help="create, list or cancel recording requests")
+    s = p.add_subparsers(dest="action", required=True)
+    c = s.add_parser("create", help="ask workers for recordings")
+    c.add_argument("--task", required=True, help="what the worker should do, in words")
+    c.add_argument("--users", default="*", help="comma-separated permitted users, or * for all")
+    c.add_argument("--episodes", type=int, default=1)
+    c.add_argument("--policy", default="teleop", help="teleop, or the policy version the robots run")
+    c.add_argument("--expires-s", type=float, default=24 * 3600.0)
+    c.add_argument("--lease-s", type=float, default=120.0, help="how long a claim holds without renewal")
+    c.add_argument("--id", default="", help="the request id (default: generated)")
+    lst = s.add_parser("list")
+    lst.add_argument("--status", default="", choices=["", "open", "closed", "cancelled", "expired"])
+    cancel = s.add_parser("cancel")
+    cancel.add_argument("request_id")
+    for q in (c, lst, cancel):
+        add_data_arg(q)
+        add_json_arg(q)
+    c.set_defaults(func=_create)
+    lst.set_defaults(func=_list)
+    cancel.set_defaults(func=_cancel)
+
+
+def _create(args: argparse.Namespace) -> int:
+    body = {"request_id": args.id, "policy": args.policy, "task": args.task,
+            "users": [u.strip() for u in args.users.split(",") if u.strip()], "episodes": args.episodes,
+            "expires_s": args.expires_s, "lease_s": args.lease_s}
+    with admin_session(args) as s:
+        req = gateway(s, "request.create", body)
+    emit(args, req, f"created request {req['request_id']} for {','.join(req['users'])}")
+    return 0
+
+
+def _list(args: argparse.Namespace) -> int:
+    with admin_session(args) as s:
+        reqs = gateway(s, "request.list", {"status": args.status})
+    emit(args, reqs, table(reqs, ["request_id", "status", "policy", "episodes", "done", "claims", "free",
+                                  "users", "task"]))
+    return 0
+
+
+def _cancel(args: argparse.Namespace) -> int:
+    with admin_session(args) as s:
+        req = gateway(s, "request.cancel", {"request_id": args.request_id})
+    emit(args, req, f"request {req['request_id']} is {req['status']}")
+    return 0

@@ -1,0 +1,15 @@
+"""`fleet service NAME`: run one part of the site in the foreground (what `fleet up` launches)."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+
+SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell"}
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("service", help="run one service in the foreground")
+    p.add_argument("name", choices=sorted(SERVICES))
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--data, ...)")
+    p.set_defaults(func=lambda a: importlib.import_module(SERVICES[a.name]).main(a.rest))

@@ -1,0 +1,38 @@
+"""`fleet status`: who is online (liveliness) and the main counts."""
+
+from __future__ import annotations
+
+import argparse
+
+from fleet import keys
+from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway
+from fleet.errors import FleetError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("status", help="services and robots online, and the main counts")
+    add_data_arg(p)
+    add_json_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    with admin_session(args) as s:
+        online = sorted(str(r.ok.key_expr) for r in s.liveliness().get(keys.live("**").replace("/**/**", "/**"),
+                                                                        timeout=2) if r.ok)
+        base = keys.prefix() + "/live/"
+        services = [k[len(base) + len("service/"):] for k in online if k.startswith(base + "service/")]
+        robots = [k[len(base) + len("robot/"):] for k in online if k.startswith(base + "robot/")]
+        try:
+            counts = gateway(s, "status")
+        except FleetError as e:
+            counts = {"error": str(e)}
+    data = {"services": services, "robots": robots, "counts": counts}
+    text = "\n".join([
+        f"services online: {', '.join(services) or '(none)'}",
+        f"robots online:   {len(robots)}" + (f" ({', '.join(robots[:10])}{' ...' if len(robots) > 10 else ''})"
+                                             if robots else ""),
+        *(f"{k:<18} {v}" for k, v in counts.items()),
+    ])
+    emit(args, data, text)
+    return 0

@@ -1,0 +1,40 @@
+"""`fleet up`: start the site (router + services) on this machine and supervise it."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+
+from fleet.commands.common import add_data_arg
+from fleet.launcher import Supervisor, core_processes
+from fleet.site import DEFAULT_PORT, Site
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("up", help="start the router and the services, and watch them until Ctrl-C")
+    add_data_arg(p)
+    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="the router's TCP port on 127.0.0.1")
+    p.add_argument("--host", default="127.0.0.1", help="the address the router listens on")
+    p.add_argument("--restart", action="store_true", help="restart a service that dies (it is still reported)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    site = Site(args.data.resolve())
+    site.init(args.port, args.host)
+    sup = Supervisor(site, core_processes(site), restart=args.restart)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"fleet: data in {site.data}, logs in {site.data / 'logs'}, router on {site.config()['endpoint']}")
+    try:
+        sup.start()
+        for name, r in sup.running.items():
+            print(f"  {name:<10} pid {r.proc.pid}")
+        print("fleet: up; `fleet status` shows it, Ctrl-C stops it", flush=True)
+        rc = sup.watch(stop)
+    finally:
+        sup.stop_all()
+    print("fleet: stopped" + (f"; failed: {', '.join(sup.failed)}" if sup.failed else ""))
+    return rc

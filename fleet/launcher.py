@@ -1,0 +1,136 @@
+"""`fleet up`: the router and each service as its own process, supervised, with logs in the data folder."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from fleet.errors import FleetError
+from fleet.site import Site
+
+
+@dataclass
+class ProcessSpec:
+    name: str
+    argv: list[str]
+
+
+@dataclass
+class Running:
+    spec: ProcessSpec
+    proc: subprocess.Popen
+    started: float = field(default_factory=time.monotonic)
+    restarts: int = 0
+
+
+def python_module(name: str, module: str, site: Site, *extra: str) -> ProcessSpec:
+    return ProcessSpec(name, [sys.executable, "-m", module, "--data", str(site.data), *extra])
+
+
+def core_processes(site: Site) -> list[ProcessSpec]:
+    """The router first, then the services; later parts of the system add theirs here."""
+    return [
+        python_module("router", "fleet.router", site),
+        python_module("gateway", "services.fleet_gateway", site),
+    ]
+
+
+def port_open(host: str, port: int) -> bool:
+    with socket.socket() as s:
+        s.settimeout(0.2)
+        return s.connect_ex((host, port)) == 0
+
+
+def tail(path: Path, lines: int = 15) -> str:
+    try:
+        return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
+    except FileNotFoundError:
+        return "(no log)"
+
+
+class Supervisor:
+    def __init__(self, site: Site, specs: list[ProcessSpec], restart: bool = False,
+                 say: Callable[[str], None] = print):
+        self.site = site
+        self.specs = specs
+        self.restart = restart
+        self.say = say
+        self.running: dict[str, Running] = {}
+        self.failed: list[str] = []
+
+    def endpoint(self) -> tuple[str, int]:
+        host, port = self.site.config()["endpoint"].split("/", 1)[1].rsplit(":", 1)
+        return host, int(port)
+
+    def start(self) -> None:
+        host, port = self.endpoint()
+        if port_open(host, port):
+            raise FleetError("port_in_use", f"{host}:{port} is already taken (another `fleet up`?); "
+                             "stop it, or pick another port with --port")
+        (self.site.data / "logs").mkdir(parents=True, exist_ok=True)
+        for spec in self.specs:
+            self._spawn(spec)
+            if spec.name == "router":
+                self._wait_for_router(host, port)
+
+    def _spawn(self, spec: ProcessSpec, restarts: int = 0) -> None:
+        log = open(self.site.log_path(spec.name), "ab")  # noqa: SIM115 - the child keeps it
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        # A session of its own: Ctrl-C reaches only `fleet up`, which stops the children in order.
+        proc = subprocess.Popen(spec.argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                env=env, start_new_session=True)
+        log.close()
+        self.running[spec.name] = Running(spec, proc, restarts=restarts)
+
+    def _wait_for_router(self, host: str, port: int, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while not port_open(host, port):
+            r = self.running["router"]
+            if r.proc.poll() is not None or time.monotonic() > deadline:
+                raise FleetError("router_failed", "the router did not come up; its log says:\n"
+                                 + tail(self.site.log_path("router")))
+            time.sleep(0.1)
+
+    def check(self) -> list[str]:
+        """Reports each process that died; restarts it if asked. Returns the names that died."""
+        dead = []
+        for name, r in list(self.running.items()):
+            rc = r.proc.poll()
+            if rc is None:
+                continue
+            dead.append(name)
+            self.say(f"!! {name} died with exit code {rc} after {time.monotonic() - r.started:.0f} s; "
+                     f"last lines of {self.site.log_path(name)}:\n{tail(self.site.log_path(name))}")
+            if self.restart:
+                self.say(f"!! restarting {name} (restart {r.restarts + 1})")
+                self._spawn(r.spec, r.restarts + 1)
+            else:
+                del self.running[name]
+                self.failed.append(name)
+        return dead
+
+    def watch(self, stop: threading.Event, interval: float = 0.5) -> int:
+        while not stop.wait(interval):
+            if self.check() and not self.restart:
+                return 1
+        return 0
+
+    def stop_all(self, grace_s: float = 10.0) -> None:
+        for r in reversed(list(self.running.values())):  # services first, the router last
+            if r.proc.poll() is None:
+                r.proc.send_signal(signal.SIGTERM)
+            try:
+                r.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.say(f"!! {r.spec.name} ignored SIGTERM for {grace_s:g} s; killing it")
+                r.proc.kill()
+                r.proc.wait()
+        self.running.clear()

@@ -1,0 +1,45 @@
+"""Runs one service process: logging, signals, the bus session, the worker loop, a clean close."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+import zenoh
+
+from fleet.service import ServiceShell
+from fleet.session import open_session
+from fleet.site import Site, default_data_dir
+
+
+def setup_logging(name: str) -> None:
+    logging.basicConfig(level=logging.INFO, stream=sys.stderr,
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s")
+
+
+def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Namespace], ServiceShell],
+                 add_args: Callable[[argparse.ArgumentParser], None] | None = None,
+                 argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=f"fleet service {name}")
+    parser.add_argument("--data", type=Path, default=default_data_dir(), help="the site's data folder")
+    if add_args:
+        add_args(parser)
+    args = parser.parse_args(argv)
+    setup_logging(name)
+    site = Site(args.data.resolve())
+    session = open_session(site.bus(name), persistent=True)
+    shell = build(site, session, args)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: shell.stop.set())
+    shell.start()
+    logging.getLogger(name).info("%s up: %d events replayed, serving", name, shell.folded.seq)
+    try:
+        shell.run()
+    finally:
+        shell.close()
+        session.close()
+    return 0

@@ -1,0 +1,214 @@
+"""The imperative shell of a service: Zenoh, the journal and the clock around a pure Domain.
+
+One worker thread owns the state. Zenoh callbacks only enqueue (never call Zenoh from inside a
+Zenoh callback); the worker takes queries in batches, decides each against the state, appends all
+of the batch's events to the journal with one fsync (group commit), and only then publishes the
+events and answers the commands.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import queue
+import re
+import threading
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import zenoh
+
+from fleet import codec, keys
+from fleet.domain import Answer, Command, CommandSpec, Domain, Folded, Notice, causation, fold
+from fleet.envelope import Event
+from fleet.errors import FleetError, invalid
+from fleet.journal import Journal
+from fleet.schema import Field, validate
+
+log = logging.getLogger(__name__)
+
+COMMAND_ID_RE = re.compile(r"^[A-Za-z0-9_.:-]{1,64}$")
+COMMAND_ENVELOPE = {
+    "command_id": Field(str, check=lambda v: None if COMMAND_ID_RE.match(v) else
+                        "must be 1-64 of A-Z a-z 0-9 _ . : - (a uuid is good)"),
+    "body": Field(dict),
+}
+BATCH = 256
+JOURNAL_PAGE = 5000
+
+
+@dataclass
+class Inbound:
+    kind: str  # "service" | "user" | "journal" | extra queryable names
+    query: zenoh.Query
+
+
+def reply_ok(q: zenoh.Query, result: Any) -> None:
+    q.reply(q.key_expr, codec.pack(result))
+
+
+def reply_error(q: zenoh.Query, err: FleetError) -> None:
+    q.reply_err(codec.pack(err.to_dict()))
+
+
+class ServiceShell:
+    def __init__(self, name: str, domain: Domain[Any], session: zenoh.Session, journal: Journal,
+                 tick_s: float | None = None,
+                 notices: Callable[[Any, Event], list[Notice]] | None = None,
+                 redact: Callable[[Event], Event] | None = None,
+                 on_events: Callable[[Any, list[Event]], None] | None = None):
+        self.name = name
+        self.domain = domain
+        self.session = session
+        self.journal = journal
+        self.tick_s = tick_s
+        self.notices = notices or (lambda state, ev: [])
+        self.redact = redact or (lambda ev: ev)
+        self.on_events = on_events or (lambda state, evs: None)
+        self.inbox: queue.Queue[Inbound] = queue.Queue()
+        self.stop = threading.Event()
+        self.extra: dict[str, Callable[[zenoh.Query, Any], None]] = {}
+        started = time.perf_counter()
+        self.folded: Folded[Any] = fold(domain, journal.read())
+        log.info("%s: replayed %d events in %.2f s%s", name, self.folded.seq, time.perf_counter() - started,
+                 f" (repaired {journal.repaired})" if journal.repaired else "")
+        self._declared: list[Any] = []
+
+    @property
+    def state(self) -> Any:
+        return self.folded.state
+
+    def serve(self, key: str, kind: str, handler: Callable[[zenoh.Query, Any], None]) -> None:
+        """An extra queryable answered by the worker thread: handler(query, state)."""
+        self.extra[kind] = handler
+        self._declare(key, kind)
+
+    def _declare(self, key: str, kind: str) -> None:
+        self._declared.append(self.session.declare_queryable(key, lambda q: self.inbox.put(Inbound(kind, q))))
+
+    def start(self) -> None:
+        p = keys.prefix()
+        stream = self.domain.stream
+        if self.domain.service_commands:
+            self._declare(f"{p}/cmd/{self.name}/*", "service")
+        if self.domain.user_commands:
+            self._declare(f"{p}/user/*/cmd/*", "user")
+        self._declare(keys.journal(stream), "journal")
+        self._declared.append(self.session.liveliness().declare_token(keys.live("service", self.name)))
+
+    def run(self) -> None:
+        """The worker loop; returns when `stop` is set."""
+        next_tick = time.monotonic()
+        while not self.stop.is_set():
+            batch: list[Inbound] = []
+            try:
+                batch.append(self.inbox.get(timeout=0.1))
+                while len(batch) < BATCH:
+                    batch.append(self.inbox.get_nowait())
+            except queue.Empty:
+                pass
+            tick = self.tick_s is not None and time.monotonic() >= next_tick
+            if tick:
+                next_tick = time.monotonic() + (self.tick_s or 0)
+            if batch or tick:
+                self.process(batch, tick)
+
+    def process(self, batch: list[Inbound], tick: bool = False) -> None:
+        now = time.time_ns()
+        events: list[Event] = []
+        replies: list[Callable[[], None]] = []
+        for item in batch:
+            try:
+                replies.append(self._handle(item, now, events))
+            except FleetError as e:
+                log.info("%s: %s refused: %s", self.name, item.query.key_expr, e)
+                replies.append(lambda q=item.query, e=e: reply_error(q, e))
+            except Exception as e:  # a bug must answer, not hang the caller
+                log.exception("%s: %s failed", self.name, item.query.key_expr)
+                err = FleetError("internal", f"{type(e).__name__}: {e}; see the {self.name} log")
+                replies.append(lambda q=item.query, e=err: reply_error(q, e))
+        if tick:
+            cmd = Command("tick", f"tick-{now}", {}, None, now)
+            self._stage(cmd, self.domain.decide(self.state, cmd), events)
+        self.journal.append(events)
+        for ev in events:
+            self.session.put(keys.event(ev.stream, ev.type), codec.pack(self.redact(ev).to_dict()),
+                             congestion_control=zenoh.CongestionControl.BLOCK)
+            for n in self.notices(self.state, ev):
+                self.session.put(n.key, codec.pack(n.body), congestion_control=zenoh.CongestionControl.BLOCK)
+        if events:
+            self.on_events(self.state, events)
+        for r in replies:
+            r()
+        for item in batch:
+            item.query.drop()
+
+    def _handle(self, item: Inbound, now: int, events: list[Event]) -> Callable[[], None]:
+        q = item.query
+        if item.kind in ("service", "user"):
+            cmd, spec = self._parse(item, now)
+            done = self.folded.answers.get(causation(cmd))
+            if done is not None:
+                return lambda: reply_ok(q, done)
+            if spec.prepare:
+                cmd = spec.prepare(cmd)
+            decision = self.domain.decide(self.state, cmd)
+            if isinstance(decision, Answer):
+                return lambda: reply_ok(q, decision.result)
+            result = self._stage(cmd, decision, events)
+            return lambda: reply_ok(q, result)
+        if item.kind == "journal":
+            after = int(q.parameters.get("after") or 0)
+            page = [self.redact(ev).to_dict() for ev in itertools.islice(self.journal.read(after), JOURNAL_PAGE)]
+            return lambda: reply_ok(q, {"events": page, "last_seq": self.journal.last_seq})
+        handler = self.extra[item.kind]
+        handler(q, self.state)
+        return lambda: None
+
+    def _parse(self, item: Inbound, now: int) -> tuple[Command, CommandSpec]:
+        key = str(item.query.key_expr)
+        name = key.rsplit("/", 1)[-1]
+        user = keys.user_of(key) if item.kind == "user" else None
+        specs = self.domain.user_commands if item.kind == "user" else self.domain.service_commands
+        spec = specs.get(name)
+        if spec is None:
+            raise FleetError("unknown_command", f"{self.name} has no command {name!r}; it has {sorted(specs)}")
+        payload = item.query.payload
+        if payload is None:
+            raise invalid(f"command {name} has no payload; send msgpack {{command_id, body}}")
+        env = validate(COMMAND_ENVELOPE, codec.unpack(payload.to_bytes(), spec.max_bytes), "command")
+        body = validate(spec.schema, env["body"], f"{name} body")
+        return Command(name, env["command_id"], body, user, now), spec
+
+    def _stage(self, cmd: Command, drafts: Any, events: list[Event]) -> Any:
+        """Applies the drafts as events (durable once the batch is appended); returns the answer."""
+        if isinstance(drafts, Answer) or not drafts:
+            return drafts.result if isinstance(drafts, Answer) else None
+        cause = causation(cmd)
+        for d in drafts:
+            ev = Event(self.domain.stream, self.folded.seq + 1, d.type, cmd.now_ns, self.name, cause, d.body)
+            fold(self.domain, [ev], self.folded)
+            events.append(ev)
+        return self.folded.answers[cause]
+
+    def close(self) -> None:
+        self.stop.set()
+        for d in self._declared:
+            d.undeclare()
+        self.journal.close()
+
+
+def new_command_id() -> str:
+    return uuid.uuid4().hex
+
+
+def redact_fields(*names: str) -> Callable[[Event], Event]:
+    """Drops secret fields from events before they leave the process (the journal keeps them)."""
+    def redact(ev: Event) -> Event:
+        if not any(n in ev.body for n in names):
+            return ev
+        return replace(ev, body={k: v for k, v in ev.body.items() if k not in names})
+    return redact

@@ -1,0 +1,98 @@
+"""Zenoh session set-up: client, peer or router; user/password; TLS as an option; a config file.
+
+Every process opens its session through `open_session` after any fork, and closes it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fleet.errors import FleetError
+
+
+@dataclass
+class TlsConfig:
+    """PEM files: the CA that signs the router (and, with mutual TLS, the robot certificates)."""
+
+    root_ca: str
+    cert: str | None = None  # this process's certificate (mutual TLS, or a router's listen cert)
+    key: str | None = None
+
+
+@dataclass
+class BusConfig:
+    endpoints: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    mode: str = "client"  # client | peer | router
+    user: str | None = None
+    password: str | None = None  # the bus key (see bus_key); never a user's plain password
+    tls: TlsConfig | None = None
+
+    @classmethod
+    def load(cls, path: Path | str) -> BusConfig:
+        """Reads a JSON file {endpoints, mode, user, password, tls: {root_ca, cert, key}}."""
+        try:
+            d = json.loads(Path(path).read_text())
+        except (OSError, ValueError) as e:
+            raise FleetError("bad_config", f"cannot read bus config {path}: {e}") from e
+        tls = d.pop("tls", None)
+        try:
+            return cls(**d, tls=TlsConfig(**tls) if tls else None)
+        except TypeError as e:
+            raise FleetError("bad_config", f"bus config {path}: {e}; see docs/bus.md") from e
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(asdict(self), indent=2))
+        path.chmod(0o600)
+
+    def zenoh_config(self, persistent: bool = False) -> dict[str, Any]:
+        """persistent: a service or robot that starts without the router and reconnects on its own;
+        otherwise (a command-line tool) opening fails within a few seconds when no router answers."""
+        key = "listen" if self.mode == "router" else "connect"
+        cfg: dict[str, Any] = {
+            "mode": self.mode,
+            key: {"endpoints": list(self.endpoints)},
+            "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": self.mode != "client"}},
+        }
+        if self.mode != "router":
+            cfg["connect"]["timeout_ms"] = 0 if persistent else 3000
+            cfg["connect"]["exit_on_failure"] = not persistent
+            # Reconnect fast after the router restarts (it does when the users change).
+            cfg["connect"]["retry"] = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+        if self.user is not None and self.mode != "router":
+            cfg["transport"] = {"auth": {"usrpwd": {"user": self.user, "password": self.password or ""}}}
+        if self.tls is not None:
+            tls: dict[str, Any] = {"root_ca_certificate": self.tls.root_ca}
+            if self.tls.cert and self.tls.key:
+                prefix = "listen" if self.mode == "router" else "connect"
+                tls[f"{prefix}_certificate"] = self.tls.cert
+                tls[f"{prefix}_private_key"] = self.tls.key
+                tls["enable_mtls"] = True
+            cfg.setdefault("transport", {}).setdefault("link", {})["tls"] = tls
+        return cfg
+
+
+def bus_key(site_id: str, user: str, password: str) -> str:
+    """The secret a user presents to the router, derived from their password.
+
+    The router's user/password check needs a secret it can compare, so its dictionary holds
+    this derivation (scrypt, salted by site and user), never the password itself.
+    """
+    salt = hashlib.sha256(f"openbot-fleet/{site_id}/{user}".encode()).digest()
+    return hashlib.scrypt(password.encode(), salt=salt, n=2**14, r=8, p=1, dklen=24).hex()
+
+
+def open_session(cfg: BusConfig, persistent: bool = False) -> zenoh.Session:
+    try:
+        return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg.zenoh_config(persistent))))
+    except zenoh.ZError as e:
+        raise FleetError(
+            "bus_unreachable",
+            f"cannot open a {cfg.mode} session to {', '.join(cfg.endpoints)} as {cfg.user!r}: {e}. "
+            "Is the router up (`fleet up`), and are the user and password right?",
+        ) from e

@@ -1,0 +1,103 @@
+"""One site's data folder: its config, service credentials, router files, logs and service data.
+
+    <data>/site.json             site id, router endpoint, key prefix
+    <data>/secrets/services.json the bus keys of the services and the admin (0600)
+    <data>/router/users.json     users and their bus keys, written by the gateway (0600)
+    <data>/logs/<process>.log
+    <data>/<service>/...         each service's journal and blobs
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+from fleet.session import BusConfig
+
+SERVICES = ("router", "admin", "gateway", "registry", "learner", "labeler", "robots", "dashboard")
+DEFAULT_PORT = 7447
+
+
+def default_data_dir() -> Path:
+    return Path(os.environ.get("FLEET_DATA", "fleet-data")).resolve()
+
+
+def write_private(path: Path, text: str) -> None:
+    """Writes a secret file atomically, readable only by its owner."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(fd, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@dataclass
+class Site:
+    data: Path
+
+    @property
+    def config_path(self) -> Path:
+        return self.data / "site.json"
+
+    @property
+    def users_path(self) -> Path:
+        return self.data / "router" / "users.json"
+
+    def log_path(self, process: str) -> Path:
+        return self.data / "logs" / f"{process}.log"
+
+    def service_dir(self, service: str) -> Path:
+        return self.data / service
+
+    def init(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> None:
+        """Creates the folder on first use; later runs keep the site id and secrets, and may move the port."""
+        self.data.mkdir(parents=True, exist_ok=True)
+        cfg = self.config() if self.config_path.exists() else {"site_id": secrets.token_hex(8)}
+        cfg["endpoint"] = f"tcp/{host}:{port}"
+        cfg.setdefault("prefix", "fleet")
+        self.config_path.write_text(json.dumps(cfg, indent=2))
+        secrets_path = self.data / "secrets" / "services.json"
+        creds = json.loads(secrets_path.read_text()) if secrets_path.exists() else {}
+        missing = [s for s in SERVICES if s not in creds]
+        if missing:
+            creds.update({s: secrets.token_hex(16) for s in missing})
+            write_private(secrets_path, json.dumps(creds, indent=2))
+        if not self.users_path.exists():
+            write_private(self.users_path, "{}")
+
+    def config(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.config_path.read_text())
+        except FileNotFoundError:
+            raise FleetError(
+                "no_site", f"{self.data} is not a fleet data folder; run `fleet up --data {self.data}` first"
+            ) from None
+
+    @property
+    def site_id(self) -> str:
+        return str(self.config()["site_id"])
+
+    def service_keys(self) -> dict[str, str]:
+        return json.loads((self.data / "secrets" / "services.json").read_text())
+
+    def user_keys(self) -> dict[str, str]:
+        """Enabled users and their bus keys, as the gateway last wrote them."""
+        try:
+            return json.loads(self.users_path.read_text())
+        except (FileNotFoundError, ValueError):
+            return {}
+
+    def bus(self, service: str) -> BusConfig:
+        """The bus config of one of this site's services (or `admin`, the operator's command line)."""
+        key = self.service_keys().get(service)
+        if key is None:
+            raise FleetError("unknown_service", f"{service!r} has no credentials at {self.data}")
+        return BusConfig(endpoints=[self.config()["endpoint"]], user=service, password=key)

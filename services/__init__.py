@@ -1,0 +1,1 @@
+"""The services of the fleet, one process each."""

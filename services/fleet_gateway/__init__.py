@@ -1,0 +1,1 @@
+"""The fleet gateway: users and their robots, recording requests and claims, episode ingest, stats."""
