@@ -461,6 +461,53 @@ START_TEST(millis_wrap)
 }
 END_TEST
 
+START_TEST(bump_unknown_code_only_allows_stopping)
+{
+    boot();
+    bump(700, BUMPER_SAMPLES);
+    ck_assert_ptr_nonnull(strstr(fk.tx, "b??\r\n"));
+    send_str("c-100,-100\n");
+    ck_assert(braking(fk.left));
+    send_str("c100,100\n");
+    ck_assert(braking(fk.left));
+    send_str("c0,0\n");
+    ck_assert(braking(fk.left));
+}
+END_TEST
+
+START_TEST(bump_held_past_reset_is_a_new_bump)
+{
+    boot();
+    send_str("b50\n");
+    clear_tx();
+    bump(825, 60); /* pressed for 60 ms */
+    ck_assert_ptr_nonnull(strstr(fk.tx, "blf\r\nebr\r\nblf\r\n"));
+    ck_assert(braking(fk.left));
+}
+END_TEST
+
+START_TEST(indicators_restored_after_bump)
+{
+    boot();
+    send_str("b600\n");
+    bump(561, BUMPER_SAMPLES); /* rb */
+    bump(0, 1);
+    bool l_on = false, l_off = false;
+    for (int i = 0; i < 500; i++) {
+        run_ms(1);
+        l_on |= fk.lights.left_rear;
+        l_off |= !fk.lights.left_rear;
+        ck_assert(fk.lights.left_rear == fk.lights.right_rear);
+    }
+    ck_assert(l_on && l_off); /* both blink together during the bump */
+    run_ms(200);
+    ck_assert(!rb.safety.bumped);
+    ck_assert(!fk.lights.left_rear && !fk.lights.right_rear);
+    run_ms(INDICATOR_MS * 2);
+    ck_assert(!fk.lights.left_rear && !fk.lights.right_rear);
+}
+END_TEST
+
 Suite *robot_suite(void)
 {
     Suite *s = suite_create("robot");
@@ -472,6 +519,9 @@ Suite *robot_suite(void)
     tcase_add_test(tc, heartbeat_expiry_stops_motors);
     tcase_add_test(tc, bump_brakes_reports_and_blocks);
     tcase_add_test(tc, bump_reset_time_is_configurable);
+    tcase_add_test(tc, bump_unknown_code_only_allows_stopping);
+    tcase_add_test(tc, bump_held_past_reset_is_a_new_bump);
+    tcase_add_test(tc, indicators_restored_after_bump);
     tcase_add_test(tc, sonar_refuses_forward);
     tcase_add_test(tc, sonar_reports);
     tcase_add_test(tc, wheel_reports_follow_pulses);

@@ -8,7 +8,6 @@ channel (stdin/stdout) to change the simulated hardware while it runs.
 from __future__ import annotations
 
 import contextlib
-import os
 import queue
 import re
 import shutil
@@ -68,11 +67,15 @@ class Emulator:
         self.port: serial.Serial | None = None
         threading.Thread(target=self._pump_stdout, daemon=True).start()
         threading.Thread(target=self._pump_stderr, daemon=True).start()
-        first = self._ctl_reply()
-        if not first.startswith("pty "):
-            raise RuntimeError(f"obemu did not announce its pty: {first!r}")
-        self.pty = first.split(" ", 1)[1]
-        self.port = serial.Serial(self.pty, 115200, timeout=0.05)
+        try:
+            first = self._ctl_reply()
+            if not first.startswith("pty "):
+                raise RuntimeError(f"obemu did not announce its pty: {first!r}")
+            self.pty = first.split(" ", 1)[1]
+            self.port = serial.Serial(self.pty, 115200, timeout=0.05)
+        except BaseException:
+            self.close()
+            raise
         threading.Thread(target=self._pump_serial, daemon=True).start()
 
     # ----------------------------------------------------------- plumbing
@@ -217,6 +220,3 @@ def wheel(line: str) -> tuple[float, float]:
 
 
 __all__ = ["BUILD", "ELF", "OBEMU", "Emulator", "build", "missing_tools", "pair", "wheel"]
-
-if os.environ.get("OBEMU_DEBUG"):  # pragma: no cover
-    print("obemu at", OBEMU)

@@ -102,10 +102,12 @@ int main(void)
         uint32_t echo_us;
 
         wdt_reset();
-        while ((c = uart_getc()) >= 0)
-            robot_rx(&robot, (uint8_t)c, now);
+        /* Pulses first: those counted so far belong to the direction that
+         * was commanded before any new command in the RX buffer. */
         encoders_read(&enc_l, &enc_r);
         robot_on_pulses(&robot, enc_l, enc_r);
+        while ((c = uart_getc()) >= 0)
+            robot_rx(&robot, (uint8_t)c, now);
         if (adc_poll(now, &ch, &value)) {
             if (ch == ADC_CH_BUMPER)
                 robot_on_bumper_adc(&robot, value, now);
