@@ -244,3 +244,23 @@ def test_fresh_start_without_reset(make_emulator):
     emu = make_emulator("--sonar", "42")
     emu.send("s100\n")
     assert emu.wait_line(lambda s: s == "s42") == "s42"
+
+
+def test_serial_flood_does_not_reset_or_wedge(robot: Emulator):
+    # 8 KB of random bytes (with some newlines) at full speed: the RX ring
+    # overflows, lines get mangled, but nothing crashes, the watchdog does
+    # not fire (no second "r") and the robot answers afterwards.
+    import random
+
+    rng = random.Random(1234)
+    junk = bytes(rng.choice(b"chilsvwbnfm0123456789,-\n\r\x00\xff") for _ in range(8192))
+    robot.clear_lines()
+    robot.send(junk.replace(b"f", b"x"))  # keep features answers out of the junk
+    robot.send("\n")
+    time.sleep(1.5)  # the pty drains at 115200 baud: ~0.7 s for 8 KB
+    robot.send("h60000\nc0,0\nf\n")
+    seen: list[str] = []
+    assert robot.wait_line(lambda s: seen.append(s) or s.startswith("fRTR_TT")) == FEATURES
+    assert "r" not in seen
+    robot.send("c70,-70\n")
+    robot.wait_state(lambda s: drive(s) == (70, -70))
