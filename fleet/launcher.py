@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import socket
@@ -89,6 +90,13 @@ class Supervisor:
                                 env=env, start_new_session=True)
         log.close()
         self.running[spec.name] = Running(spec, proc, restarts=restarts)
+        self._write_pids()
+
+    def _write_pids(self) -> None:
+        """<data>/run/pids.json: which process is which, for operators and tests."""
+        run = self.site.data / "run"
+        run.mkdir(exist_ok=True)
+        (run / "pids.json").write_text(json.dumps({n: r.proc.pid for n, r in self.running.items()}))
 
     def _wait_for_router(self, host: str, port: int, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout

@@ -28,7 +28,16 @@ from gymnasium import spaces
 
 from sim import unicycle
 from sim.camera import CameraIntrinsics
-from sim.envspec import EnvSpec, Ranges, Split, generate, sample_seed, split_of
+from sim.envspec import (
+    EnvSpec,
+    Ranges,
+    Split,
+    generate,
+    new_start_goal,
+    sample_seed,
+    split_of,
+    start_goal_cells,
+)
 from sim.gaps import Gaps, GapState
 from sim.render import CameraRenderer, Frames
 from sim.sensors import RayCaster, Telemetry, floor_boundary
@@ -63,6 +72,10 @@ class SimConfig:
     intrinsics: CameraIntrinsics = field(default_factory=CameraIntrinsics)
     gaps: Gaps = field(default_factory=Gaps)
     ticks_per_rev: int = 20  # encoder slots per wheel revolution
+    # Episodes drawn in one world before a reset builds the next (a new start and goal each, in
+    # the same compiled model): a reset that builds costs ~4 ms, one that reuses ~0.1 ms. Only
+    # resets without a seed or options reuse; reset(seed=...) and options always build.
+    episodes_per_world: int = 1
 
     def __post_init__(self) -> None:
         unknown = set(self.observations) - set(OBSERVATIONS)
@@ -74,6 +87,8 @@ class SimConfig:
             raise ValueError(
                 f"boundary_columns {self.boundary_columns} must be in [1, {self.intrinsics.width}]"
             )
+        if self.episodes_per_world < 1:
+            raise ValueError(f"episodes_per_world {self.episodes_per_world} must be >= 1")
         steps = 1 / (self.control_hz * self.physics.timestep)
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(
@@ -110,7 +125,14 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.metadata = {**self.metadata, "render_fps": cfg.control_hz}
         self._columns = np.round(np.linspace(0, cam.width - 1, cfg.boundary_columns)).astype(np.intp)
         self._caster = RayCaster(cam, self._columns, cfg.depth_rays, cfg.depth_range)
-        self._want = frozenset(cfg.observations)
+        self._want = want = frozenset(cfg.observations)
+        # What _observe computes, decided once (it runs every step).
+        self._obs_goal = "goal" in want
+        self._obs_boundary = "boundary" in want
+        self._obs_rays = "rays" in want
+        self._obs_telemetry = "telemetry" in want
+        self._obs_images = bool(want.intersection(IMAGE_OBSERVATIONS))
+        self._height = np.float32(cam.height)
         self._renderer: CameraRenderer | None = None
         self._nsub = cfg.substeps
 
@@ -136,6 +158,8 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         dim = 3 if cfg.action_mode == "task" else 2
         self.action_space = spaces.Box(-1.0, 1.0, (dim,), np.float32)
         self.world: World | None = None
+        self._world_episodes = 0  # episodes run in the current world
+        self._cells: tuple[np.ndarray, np.ndarray] | None = None  # its start/goal cells
 
     # --- episode -------------------------------------------------------------------------------
 
@@ -146,26 +170,41 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         configured split drawn from the env's RNG (so reset(seed=s) is reproducible)."""
         super().reset(seed=seed)
         options = options or {}
-        if "spec" in options:
-            spec = options["spec"]
-            if not isinstance(spec, EnvSpec):
-                raise TypeError(f"options['spec'] must be a sim.envspec.EnvSpec, got {type(spec).__name__}")
+        cfg = self.config
+        if (
+            seed is None
+            and not options
+            and self.world is not None
+            and self._world_episodes < cfg.episodes_per_world
+        ):
+            if self._cells is None:
+                self._cells = start_goal_cells(self.world.spec, cfg.ranges)
+            spec = new_start_goal(self.world.spec, self.np_random, self._cells, cfg.ranges)  # type: ignore[arg-type]
+            self.world.spec = spec
+            self.world.reset()
+            self._world_episodes += 1
         else:
-            world_seed = options.get("world_seed")
-            if world_seed is None:
-                world_seed = sample_seed(self.np_random, self.config.split)
-            spec = generate(int(world_seed), self.config.ranges)
-        self.world = build(spec, self.config.intrinsics, self.config.physics)
+            if "spec" in options:
+                spec = options["spec"]
+                if not isinstance(spec, EnvSpec):
+                    raise TypeError(f"options['spec'] must be a sim.envspec.EnvSpec, got {type(spec).__name__}")
+            else:
+                world_seed = options.get("world_seed")
+                if world_seed is None:
+                    world_seed = sample_seed(self.np_random, cfg.split)
+                spec = generate(int(world_seed), cfg.ranges)
+            self.world = build(spec, cfg.intrinsics, cfg.physics)
+            # A world given as options (an evaluation episode, a hand-made room) is not reused.
+            self._world_episodes = cfg.episodes_per_world if options else 1
+            self._cells = None
         w = self.world
         self._m, self._d = w.model, w.data
-        self._qpos, self._ctrl = w.data.qpos, w.data.ctrl
+        self._qpos, self._ctrl, self._sensordata = w.data.qpos, w.data.ctrl, w.data.sensordata
         s = w.sensor
         self._bump = (s["bump_front"].start, s["bump_back"].start)
-        self._enc = (s["left_encoder"].start, s["right_encoder"].start)
+        self._wheel = (int(w.wheel_qpos[0]), int(w.wheel_qpos[1]))
         self._gap = (
-            GapState(self.config.gaps, self.np_random, self.config.physics.timestep, self._nsub)
-            if self.config.gaps.active
-            else None
+            GapState(cfg.gaps, self.np_random, cfg.physics.timestep, self._nsub) if cfg.gaps.active else None
         )
         self._steps = 0
         self._goal = spec.goal
@@ -184,28 +223,31 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             "reason": None,
         }
 
+    # The hot path: one call per control step beside ~40 us of physics, so it works on Python
+    # floats and preallocated buffers (a numpy call on a 2-vector costs ~1 us, a float op ~30 ns).
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], float, bool, bool, dict[str, Any]]:
         if self.world is None:
             raise RuntimeError("call reset() before step()")
-        cmd = self._command(action)
+        left, right = self._command(action)
         if self._gap is None:
-            self._ctrl[:] = cmd
+            ctrl = self._ctrl
+            ctrl[0], ctrl[1] = left, right
             mujoco.mj_step(self._m, self._d, self._nsub)
         else:
-            for n, u in self._gap.actuate(cmd):
+            for n, u in self._gap.actuate(np.array((left, right))):
                 self._ctrl[:] = u
                 mujoco.mj_step(self._m, self._d, n)
         self._steps += 1
         q = self._qpos
-        x, y = float(q[0]), float(q[1])
+        x, y, yaw = float(q[0]), float(q[1]), float(q[3])
         self._integrate_odometry()
         if self._gap is None:
-            self._est = (x, y, float(q[3]))
+            self._est = (x, y, yaw)
         else:
             moved = math.dist((x, y), self._trajectory[-1])
-            self._est, self._tracking = self._gap.estimate((x, y, float(q[3])), moved)
+            self._est, self._tracking = self._gap.estimate((x, y, yaw), moved)
         self._trajectory.append((x, y))
-        sd = self._d.sensordata
+        sd = self._sensordata
         self._collision = bool(sd[self._bump[0]] > 0 or sd[self._bump[1]] > 0)
         dist = math.hypot(self._goal[0] - x, self._goal[1] - y)
         progress, self._dist = self._dist - dist, dist
@@ -223,19 +265,24 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         terminated = reason is not None and reason != "timeout"
         return obs, step_reward(progress, reason), terminated, reason == "timeout", {"reason": reason}
 
-    def _command(self, action: np.ndarray) -> np.ndarray:
-        a = np.asarray(action, dtype=np.float64)
+    def _command(self, action: np.ndarray) -> tuple[float, float]:
+        """Left and right wheel commands in [-1, 1]."""
         mode = self.config.action_mode
-        if mode == "wheels":
-            return np.clip(a, -1.0, 1.0)
         if mode == "task":
-            return np.asarray(unicycle.task_to_wheels(*np.clip(a, -1.0, 1.0)))
-        _, alpha = unicycle.heading_to(self._est, self._goal)
-        return np.clip(np.asarray(unicycle.wheels(alpha)) + a, -1.0, 1.0)
+            x, y, theta = (min(max(float(v), -1.0), 1.0) for v in action)
+            return unicycle.task_to_wheels(x, y, theta)
+        a0, a1 = action
+        left, right = float(a0), float(a1)
+        if mode == "residual":
+            _, alpha = unicycle.heading_to(self._est, self._goal)
+            wl, wr = unicycle.wheels(alpha)
+            left, right = wl + left, wr + right
+        # max/min, unlike np.clip, are not NaN-preserving in both orders: NaN goes first.
+        return min(max(left, -1.0), 1.0), min(max(right, -1.0), 1.0)
 
     def _integrate_odometry(self) -> None:
         q = self._qpos
-        wl, wr = float(q[self.world.wheel_qpos[0]]), float(q[self.world.wheel_qpos[1]])
+        wl, wr = float(q[self._wheel[0]]), float(q[self._wheel[1]])
         dl = (wl - self._enc_last[0]) * WHEEL_RADIUS
         dr = (wr - self._enc_last[1]) * WHEEL_RADIUS
         self._enc_last = (wl, wr)
@@ -249,32 +296,32 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     # --- observations --------------------------------------------------------------------------
 
     def _observe(self) -> dict[str, np.ndarray]:
-        want = self._want
+        """Fresh arrays every step (a caller may keep them, e.g. in a replay buffer)."""
         out: dict[str, np.ndarray] = {}
         gap = self._gap
-        if "goal" in want:
-            dist, alpha = unicycle.heading_to(self._est, self._goal)
-            out["goal"] = np.array([dist, alpha], dtype=np.float32)
-        if "boundary" in want or "rays" in want:
-            self._caster.cast(self.world)
-            if "boundary" in want:
-                b = self._caster.boundary / np.float32(self.config.intrinsics.height)
+        if self._obs_goal:
+            out["goal"] = np.array(unicycle.heading_to(self._est, self._goal), dtype=np.float32)
+        if self._obs_boundary or self._obs_rays:
+            caster = self._caster
+            caster.cast(self.world)
+            if self._obs_boundary:
+                b = caster.boundary / self._height
                 if gap is not None:
-                    b = gap.noisy(
-                        b, self.config.gaps.boundary_noise / self.config.intrinsics.height, 0.0, 1.0
-                    )
-                out["boundary"] = b.astype(np.float32, copy=False)
-            if "rays" in want:
-                r = self._caster.depth.copy()
+                    std = self.config.gaps.boundary_noise / self.config.intrinsics.height
+                    b = gap.noisy(b, std, 0.0, 1.0).astype(np.float32, copy=False)
+                out["boundary"] = b
+            if self._obs_rays:
+                r = caster.depth.copy()
                 if gap is not None:
                     r = gap.noisy(r, self.config.gaps.depth_ray_noise, 0.0, 1.0).astype(np.float32)
                 out["rays"] = r
-        if "telemetry" in want:
+        if self._obs_telemetry:
             e = self._est
             out["telemetry"] = np.array(
                 [e[0], e[1], math.remainder(e[2], math.tau), self._collision], np.float32
             )
-        if want.intersection(IMAGE_OBSERVATIONS):
+        if self._obs_images:
+            want = self._want
             if "rgb" in want:
                 out["rgb"] = self._camera().rgb(self.world)
             if "depth" in want or "segmentation" in want:

@@ -395,6 +395,46 @@ def _obstacles(rng: np.random.Generator, r: Ranges, rooms: list[Room], doors: li
     return out
 
 
+def start_goal_cells(spec: EnvSpec, ranges: Ranges | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+    """Centres (x, y) of the free cells of the largest connected free region, where starts and
+    goals are drawn; None when no cell is free."""
+    r = ranges or Ranges()
+    grid = occupancy(spec, r.grid_resolution)
+    labels = _components(grid)
+    counts = np.bincount(labels[grid.free].ravel())
+    if counts.size == 0:
+        return None
+    ii, jj = np.nonzero(labels == int(np.argmax(counts)))
+    return grid.x0 + (jj + 0.5) * grid.res, grid.y0 + (ii + 0.5) * grid.res
+
+
+def _pick_start_goal(
+    rng: np.random.Generator, cells: tuple[np.ndarray, np.ndarray], min_start_goal: float
+) -> tuple[int, int] | None:
+    """Indices of a start and a goal cell at least `min_start_goal` apart (20 tries)."""
+    cx, cy = cells
+    for _pick in range(20):
+        k = int(rng.integers(cx.size))
+        far = np.nonzero(np.hypot(cx - cx[k], cy - cy[k]) >= min_start_goal)[0]
+        if far.size:
+            return k, int(far[rng.integers(far.size)])
+    return None
+
+
+def new_start_goal(
+    spec: EnvSpec, rng: np.random.Generator, cells: tuple[np.ndarray, np.ndarray], ranges: Ranges | None = None
+) -> EnvSpec:
+    """The same world with another start and goal, drawn as `generate` draws them (connected,
+    at least `min_start_goal` apart) from `cells` (see `start_goal_cells`)."""
+    r = ranges or Ranges()
+    pick = _pick_start_goal(rng, cells, r.min_start_goal)
+    if pick is None:
+        raise RuntimeError(f"world of seed {spec.seed}: no start and goal {r.min_start_goal} m apart")
+    (k, g), (cx, cy) = pick, cells
+    start = (float(cx[k]), float(cy[k]), float(rng.uniform(-math.pi, math.pi)))
+    return dataclasses.replace(spec, start=start, goal=(float(cx[g]), float(cy[g])))
+
+
 def generate(seed: int, ranges: Ranges | None = None) -> EnvSpec:
     """Sample a feasible world deterministically from `seed` (same seed, same world)."""
     r = ranges or Ranges()
@@ -405,29 +445,21 @@ def generate(seed: int, ranges: Ranges | None = None) -> EnvSpec:
         draft = EnvSpec(
             tuple(rooms), tuple(walls), tuple(doors), tuple(obstacles), (0.0, 0.0, 0.0), (0.0, 0.0)
         )
-        grid = occupancy(draft, r.grid_resolution)
-        labels = _components(grid)
-        counts = np.bincount(labels[grid.free].ravel())
-        if counts.size == 0:
+        cells = start_goal_cells(draft, r)
+        if cells is None:
             continue
-        big = int(np.argmax(counts))
-        ii, jj = np.nonzero(labels == big)
-        cx = grid.x0 + (jj + 0.5) * grid.res
-        cy = grid.y0 + (ii + 0.5) * grid.res
-        for _pick in range(20):
-            k = int(rng.integers(len(ii)))
-            far = np.nonzero(np.hypot(cx - cx[k], cy - cy[k]) >= r.min_start_goal)[0]
-            if far.size == 0:
-                continue
-            g = int(far[rng.integers(far.size)])
-            colors = tuple(tuple(float(v) for v in rng.uniform(0.15, 0.95, 3)) for _ in obstacles)
-            return dataclasses.replace(
-                draft,
-                start=(float(cx[k]), float(cy[k]), float(rng.uniform(-math.pi, math.pi))),
-                goal=(float(cx[g]), float(cy[g])),
-                seed=seed,
-                colors=colors,  # type: ignore[arg-type]
-            )
+        pick = _pick_start_goal(rng, cells, r.min_start_goal)
+        if pick is None:
+            continue
+        (k, g), (cx, cy) = pick, cells
+        colors = tuple(tuple(float(v) for v in rng.uniform(0.15, 0.95, 3)) for _ in obstacles)
+        return dataclasses.replace(
+            draft,
+            start=(float(cx[k]), float(cy[k]), float(rng.uniform(-math.pi, math.pi))),
+            goal=(float(cx[g]), float(cy[g])),
+            seed=seed,
+            colors=colors,  # type: ignore[arg-type]
+        )
     raise RuntimeError(f"seed {seed}: no feasible world in 50 attempts; widen the ranges {r}")
 
 
@@ -443,10 +475,12 @@ __all__ = [
     "clearance",
     "distance_to_shape",
     "generate",
+    "new_start_goal",
     "occupancy",
     "plan_path",
     "sample_seed",
     "split_of",
     "split_seeds",
+    "start_goal_cells",
     "validate",
 ]

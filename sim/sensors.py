@@ -46,6 +46,12 @@ class RayCaster:
 
     `columns` are the image columns whose floor boundary goes into the observation; the depth
     rays fan out evenly in angle across the image's horizontal field of view.
+
+    This runs at every control step, beside ~40 us of physics, so it is written for few numpy
+    calls on preallocated buffers: one matmul turns all directions into the world frame, one
+    `mj_multiRay` casts the boundary and depth rays together (a call costs ~5 us of set-up on a
+    typical world, each ray ~0.2 us), and the conversions to rows and distances are a handful of
+    in-place ufuncs with no masks (see `cast`).
     """
 
     cam: CameraIntrinsics
@@ -60,62 +66,86 @@ class RayCaster:
             raise ValueError(f"boundary columns must lie in [0, {cam.width}); got {self.columns}")
         edge = (np.array([0.0, cam.width]) - cam.cx) / cam.fx
         angles = np.linspace(math.atan(edge[0]), math.atan(edge[1]), self.n_depth)
-        self._slopes = np.concatenate([cam.column_slopes()[self.columns], np.tan(angles)])
+        slopes = np.concatenate([cam.column_slopes()[self.columns], np.tan(angles)])
+        n, k = slopes.size, self.columns.size
         # Rays are (s, 0, -1) in the camera frame, not normalised: mj_multiRay then returns the
         # forward depth itself; the Euclidean length is depth * sqrt(1 + s^2).
+        self._cam_dirs = np.stack([slopes, np.zeros(n), -np.ones(n)], axis=1)
         self._depth_norm = np.sqrt(1 + np.tan(angles) ** 2) / self.depth_range
-        n = self._slopes.size
+        # Row r (1..H) is floor when c + fy h / z >= r - 1 (c = cy - 0.5, see boundary_rows),
+        # that is when z / h <= fy / (r - 1 - c) (always when r - 1 - c <= 0); so the boundary
+        # row is H minus the number of these limits below z / h: one searchsorted per step.
+        need = np.arange(cam.height) - (cam.cy - 0.5)
+        with np.errstate(divide="ignore"):
+            self._limits = np.sort(np.where(need > 0, cam.fy / need, np.inf))
+        self._row_of = np.arange(cam.height, -1, -1, dtype=np.float32)  # H - (limits below)
         self._vec = np.empty((n, 3))
+        self._vec_flat = self._vec.reshape(-1)
         self._geom = np.empty(n, dtype=np.int32)
         self._dist = np.empty(n)
-        self.boundary = np.empty(self.columns.size, dtype=np.float32)  # rows, float
+        self._far = np.empty(n)
+        self._k = k
+        self._far_cols, self._far_depth = self._far[:k], self._far[k:]
+        self._scaled = np.empty(k)
+        self._depth_tmp = np.empty(self.n_depth)
+        # Floor-level pass for obstacles lower than the camera (only in worlds that have them).
+        self._foot = np.empty(3)
+        self._low_geom = np.empty(k, dtype=np.int32)
+        self._low = np.empty(k)
+        self.boundary = np.empty(k, dtype=np.float32)  # rows, float
         self.depth = np.empty(self.n_depth, dtype=np.float32)  # in [0, 1]
+        self._world: World | None = None
+
+    def _bind(self, world: World) -> None:
+        """Cache the views into this world's data (they stay valid as long as the world)."""
+        d = world.data
+        self._world = world
+        self._m, self._d = world.model, d
+        self._rot = d.cam_xmat[world.camera].reshape(3, 3)
+        self._pnt = d.cam_xpos[world.camera]
 
     def cast(self, world: World) -> None:
         """Fill `boundary` (rows of `columns`) and `depth` (normalised distances)."""
-        d = world.data
-        rot = d.cam_xmat[world.camera].reshape(3, 3)
-        np.multiply.outer(self._slopes, rot[:, 0], out=self._vec)
-        self._vec -= rot[:, 2]
-        pnt = d.cam_xpos[world.camera]
-        n = self._slopes.size
+        if world is not self._world:
+            self._bind(world)
+        np.matmul(self._cam_dirs, self._rot.T, out=self._vec)
+        dist, pnt = self._dist, self._pnt
         mujoco.mj_multiRay(
-            world.model, d, pnt, self._vec.reshape(-1), WORLD_GROUPS, 1, -1,
-            self._geom, self._dist, None, n, _FAR,
+            self._m, self._d, pnt, self._vec_flat, WORLD_GROUPS, 1, -1,
+            self._geom, dist, None, dist.size, _FAR,
         )  # fmt: skip
-        k = self.columns.size
-        depth = self._dist[:k]
+        # A miss is -1; mod _FAR makes it _FAR - 1, farther than anything, and keeps every hit
+        # (0 < z < _FAR) as it is: no mask, no branch.
+        np.mod(dist, _FAR, out=self._far)
+        h = float(pnt[2])
         if world.has_low_obstacles:
-            self.boundary[:] = _with_low_obstacles(world, self.cam, self.columns, depth, self._vec[:k])
+            self.boundary[:] = _with_low_obstacles(self, world, h)
         else:
-            self.boundary[:] = boundary_rows(depth, float(pnt[2]), self.cam)
-        far = self._dist[k:]
-        np.minimum(np.where(far > 0, far * self._depth_norm, 1.0), 1.0, out=self.depth)
+            np.multiply(self._far_cols, 1.0 / h, out=self._scaled)
+            self._row_of.take(np.searchsorted(self._limits, self._scaled), out=self.boundary)
+        np.multiply(self._far_depth, self._depth_norm, out=self._depth_tmp)
+        np.minimum(self._depth_tmp, 1.0, out=self.depth)
 
 
-def _with_low_obstacles(
-    world: World, cam: CameraIntrinsics, columns: np.ndarray, depth: np.ndarray, vec: np.ndarray
-) -> np.ndarray:
-    d = world.data
-    pnt = d.cam_xpos[world.camera]
-    h = float(pnt[2])
-    rows = boundary_rows(depth, h, cam)
-    n = columns.size
-    geom = np.empty(n, dtype=np.int32)
-    low = np.empty(n)
-    foot = np.array([pnt[0], pnt[1], 0.002])
+def _with_low_obstacles(caster: RayCaster, world: World, h: float) -> np.ndarray:
+    k, cam = caster._k, caster.cam
+    tall = caster._far_cols  # misses are _FAR - 1
+    rows = boundary_rows(caster._dist[:k], h, cam)
+    foot, low, pnt = caster._foot, caster._low, caster._pnt
+    foot[0], foot[1], foot[2] = pnt[0], pnt[1], 0.002
     mujoco.mj_multiRay(
-        world.model, d, foot, vec.reshape(-1).copy(), LOW_GROUPS, 1, -1, geom, low, None, n, _FAR
-    )
-    z_tall = np.where(depth > 0, depth, np.inf)
-    hit = (low > 0) & (low < z_tall)
-    if not hit.any():
+        caster._m, caster._d, foot, caster._vec_flat[: 3 * k], LOW_GROUPS, 1, -1,
+        caster._low_geom, low, None, k, _FAR,
+    )  # fmt: skip
+    hit = (low > 0) & (low < tall)
+    if not np.count_nonzero(hit):
         return rows
     # Rows from the tall solid's boundary down to the low obstacle's front face may see floor
     # past the low obstacle: cast each of them.
     rows_low = boundary_rows(np.where(hit, low, -1.0), h, cam)
-    rot = d.cam_xmat[world.camera].reshape(3, 3)
-    slopes = cam.column_slopes()[columns]
+    d = world.data
+    rot = caster._rot
+    slopes = caster._cam_dirs[:k, 0]
     which, cand = [], []
     for c in np.nonzero(hit)[0]:
         r = np.arange(int(rows[c]), int(rows_low[c]))

@@ -341,10 +341,12 @@ def _upload(s: GatewayState, c: Command) -> Decision:
     """Decides on a recording the shell has stored and inspected (body from `prepare_upload`)."""
     b = c.body
     known = s.episodes.get(b["sha"])
-    if known is not None:
+    if known is not None and known.user == c.user:
         return Answer({**episode_answer(known, s), "duplicate": True})
     _active_user(s, c)
     claim = _own_claim(s, c)
+    if known is not None:
+        raise _refuse("duplicate", "another worker uploaded this very recording; record your own episode")
     meta = b["meta"]
     reason = b["rejection"] or ""
     if not reason and meta["user"] != c.user:

@@ -1,0 +1,146 @@
+"""Helpers for tests and benchmarks: a whole site in a temporary folder, synthetic recordings."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fleet import client, keys
+from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg
+from fleet.session import BusConfig, bus_key, open_session
+from fleet.site import Site
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def synthetic_recording(user: str, claim_id: str, request_id: str, *, robot: str = "r1", steps: int = 10,
+                        frame_bytes: int = 1000, start_goal_m: float = 3.0, stop_reason: str = "goal_reached",
+                        picked_up: bool = False, seed: int = 0, mode: str = "teleop",
+                        policy_version: str = "") -> bytes:
+    """A recording of a straight drive toward a goal `start_goal_m` ahead (random image bytes)."""
+    rng = random.Random(seed)
+    w = RecordingWriter()
+    t0 = 1_700_000_000_000_000_000 + seed * 1_000_000_000
+    dt = 100_000_000  # 10 Hz
+    w.add("/goal", t0, pose_msg(t0, start_goal_m, 0.0, 0.0))
+    for i in range(steps):
+        t = t0 + i * dt
+        x = start_goal_m * i / max(1, steps)
+        w.add("/camera/image", t, jpeg_msg(t, rng.randbytes(frame_bytes)))
+        w.add("/pose", t, pose_msg(t, x, 0.0, 0.0))
+        w.add("/controls", t, {"timestamp": {"sec": t // 10**9, "nsec": t % 10**9}, "left": 0.5, "right": 0.5})
+    meta = EpisodeMeta(request_id=request_id, claim_id=claim_id, user=user, robot=robot, mode=mode,
+                       policy_version=policy_version, task="drive to the goal", stop_reason=stop_reason,
+                       start_goal_m=start_goal_m, picked_up=picked_up, steps=steps, started_ns=t0,
+                       ended_ns=t0 + steps * dt)
+    return w.finish(meta)
+
+
+class LocalSite:
+    """`fleet up` in a subprocess on a free loopback port, as a user would start it."""
+
+    def __init__(self, data: Path, port: int | None = None, restart: bool = False):
+        self.data = Path(data)
+        self.port = port or free_port()
+        self.restart = restart
+        self.proc: subprocess.Popen | None = None
+        self.sessions: list[zenoh.Session] = []
+
+    def __enter__(self) -> LocalSite:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.stop()
+
+    @property
+    def site(self) -> Site:
+        return Site(self.data)
+
+    def start(self, timeout: float = 30.0) -> None:
+        argv = [sys.executable, "-m", "fleet.cli", "up", "--data", str(self.data), "--port", str(self.port)]
+        if self.restart:
+            argv.append("--restart")
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"fleet up exited: {self.proc.stdout.read() if self.proc.stdout else ''}")
+            if (self.data / "site.json").exists() and self.online("gateway"):
+                return
+            time.sleep(0.2)
+        raise TimeoutError("the site did not come up")
+
+    def online(self, service: str) -> bool:
+        try:
+            s = self.admin()
+        except Exception:
+            return False
+        return any(r.ok for r in s.liveliness().get(keys.live("service", service), timeout=1))
+
+    def stop(self) -> None:
+        for s in self.sessions:
+            s.close()
+        self.sessions.clear()
+        if self.proc and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(30)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+    def pids(self) -> dict[str, int]:
+        return json.loads((self.data / "run" / "pids.json").read_text())
+
+    def kill(self, service: str) -> int:
+        pid = self.pids()[service]
+        os.kill(pid, signal.SIGKILL)
+        return pid
+
+    def _open(self, cfg: BusConfig) -> zenoh.Session:
+        s = open_session(cfg)
+        self.sessions.append(s)
+        return s
+
+    def admin(self) -> zenoh.Session:
+        if not hasattr(self, "_admin"):
+            self._admin = self._open(self.site.bus("admin"))
+        return self._admin
+
+    def endpoint(self) -> str:
+        return f"tcp/127.0.0.1:{self.port}"
+
+    def user_config(self, user: str, password: str) -> BusConfig:
+        return BusConfig(endpoints=[self.endpoint()], user=user, password=bus_key(self.site.site_id, user, password))
+
+    def add_user(self, user: str, password: str) -> zenoh.Session:
+        """Adds the user, waits for the router to let them in, and returns their session."""
+        client.gateway(self.admin(), "user.add", {"name": user, "password": password}, retry_s=10)
+        deadline = time.monotonic() + 15
+        while True:
+            try:
+                s = self._open(self.user_config(user, password))
+                client.as_user(s, user, "stats", timeout=2, retry_s=5)
+                return s
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.3)
+
+    def gateway(self, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:
+        return client.gateway(self.admin(), command, body, **{"retry_s": 10, **kw})

@@ -1,0 +1,164 @@
+"""The gateway's pure core: decide and apply without a bus, a disk or a clock."""
+
+import copy
+from dataclasses import asdict
+
+import pytest
+
+from fleet.domain import Answer, Command, Folded, causation, fold
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.recording import inspect
+from fleet.testing import synthetic_recording
+from services.fleet_gateway.domain import Gateway, GatewayState
+
+S = 1_000_000_000
+G = Gateway()
+
+
+class Harness:
+    """Runs commands through decide and the fold the way the shell does, and keeps the events."""
+
+    def __init__(self):
+        self.f: Folded[GatewayState] = Folded(G.initial())
+        self.events: list[Event] = []
+        self.n = 0
+
+    def run(self, name, body, user=None, now=0, command_id=None):
+        self.n += 1
+        cmd = Command(name, command_id or f"c{self.n}", body, user, now)
+        if cmd.name == "upload":
+            rec = body["recording"]
+            insp = inspect(rec)
+            cmd = Command("upload", cmd.command_id, {"claim_id": body["claim_id"], "sha": f"{hash(rec) & 0xffff:064x}",
+                                                     "size": len(rec), "meta": asdict(insp.meta),
+                                                     "rejection": insp.rejection}, user, now)
+        if causation(cmd) in self.f.answers:
+            return self.f.answers[causation(cmd)]
+        before = copy.deepcopy(self.f.state)
+        decision = G.decide(self.f.state, cmd)
+        assert self.f.state == before, "decide changed the state"
+        if isinstance(decision, Answer):
+            return decision.result
+        if not decision:
+            return None
+        for d in decision:
+            e = Event("gateway", self.f.seq + 1, d.type, now, "gateway", causation(cmd), d.body)
+            fold(G, [e], self.f)
+            self.events.append(e)
+        return self.f.answers[causation(cmd)]
+
+    def user(self, name):
+        return self.run("user.add", {"name": name, "salt": "00", "password_hash": "h", "bus_key": "k"})
+
+
+@pytest.fixture
+def h():
+    h = Harness()
+    h.user("alice")
+    h.user("bob")
+    return h
+
+
+def req(h, episodes=1, users=("alice",), **kw):
+    body = {"request_id": "", "policy": "teleop", "task": "t", "users": list(users), "episodes": episodes,
+            "expires_s": 3600.0, "lease_s": 10.0, **kw}
+    return h.run("request.create", body)["request_id"]
+
+
+def test_whole_path_and_replay_equals_live(h):
+    rid = req(h, episodes=2)
+    c = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=S)
+    rec = synthetic_recording("alice", c["claim_id"], rid, steps=30)
+    res = h.run("upload", {"claim_id": c["claim_id"], "recording": rec}, user="alice", now=2 * S)
+    assert res["accepted"] and res["request_status"] == "open"
+    c2 = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=3 * S)
+    rec2 = synthetic_recording("alice", c2["claim_id"], rid, seed=2)
+    assert h.run("upload", {"claim_id": c2["claim_id"], "recording": rec2}, user="alice")["request_status"] == "closed"
+    st = h.f.state.stats["alice"]
+    assert (st.recordings, st.accepted, st.rejected, st.total_s) == (2, 2, 0, pytest.approx(4.0))
+    replayed = fold(G, h.events)
+    assert replayed.state == h.f.state and replayed.answers == h.f.answers
+
+
+def test_exclusive_claims(h):
+    rid = req(h, users=("alice", "bob"))
+    h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob")
+    assert e.value.code == "taken"
+
+
+def test_not_permitted_unknown_and_disabled(h):
+    rid = req(h, users=("alice",))
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": rid, "robot": "r"}, user="bob")
+    assert e.value.code == "forbidden"
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": "nope", "robot": "r"}, user="alice")
+    assert e.value.code == "not_found"
+    h.run("user.disable", {"name": "alice"})
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": rid, "robot": "r"}, user="alice")
+    assert e.value.code == "forbidden"
+    with pytest.raises(FleetError):
+        req(h, users=("carol",))
+
+
+def test_lease_expiry_and_request_expiry_by_tick(h):
+    rid = req(h, lease_s=10.0, users=("*",))
+    c = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=0)
+    h.run("tick", {}, now=9 * S)
+    assert c["claim_id"] in h.f.state.claims
+    h.run("renew", {"claim_id": c["claim_id"]}, user="alice", now=9 * S)
+    h.run("tick", {}, now=15 * S)
+    assert c["claim_id"] in h.f.state.claims
+    h.run("tick", {}, now=20 * S)
+    assert c["claim_id"] not in h.f.state.claims and h.f.state.requests[rid].free() == 1
+    h.run("tick", {}, now=3601 * S)
+    assert h.f.state.requests[rid].status == "expired"
+
+
+def test_cancel_releases_claims(h):
+    rid = req(h)
+    h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    h.run("request.cancel", {"request_id": rid})
+    assert h.f.state.claims == {} and h.f.state.requests[rid].status == "cancelled"
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    assert e.value.code == "closed"
+
+
+def test_upload_checks_the_recording_against_the_claim(h):
+    rid = req(h, users=("alice", "bob"), episodes=2)
+    ca = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    cb = h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob")
+    # Bob uploads Alice's recording on his claim: rejected, counted, his slot back.
+    rec = synthetic_recording("alice", ca["claim_id"], rid)
+    res = h.run("upload", {"claim_id": cb["claim_id"], "recording": rec}, user="bob")
+    assert not res["accepted"] and "names user 'alice'" in res["reason"]
+    assert h.f.state.stats["bob"].rejected == 1
+    # Alice cannot upload on Bob's claim at all.
+    with pytest.raises(FleetError) as e:
+        h.run("upload", {"claim_id": cb["claim_id"], "recording": rec}, user="alice")
+    assert e.value.code in ("no_claim",)
+
+
+def test_duplicate_upload_answers_without_a_second_event(h):
+    rid = req(h, episodes=2)
+    c = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    rec = synthetic_recording("alice", c["claim_id"], rid)
+    h.run("upload", {"claim_id": c["claim_id"], "recording": rec}, user="alice")
+    n = len(h.events)
+    again = h.run("upload", {"claim_id": c["claim_id"], "recording": rec}, user="alice")
+    assert again["duplicate"] and len(h.events) == n
+
+
+def test_repeated_command_id_gets_the_first_answer_even_after_replay(h):
+    rid = req(h, episodes=3)
+    first = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", command_id="same")
+    assert h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", command_id="same") == first
+    assert len(h.f.state.claims) == 1
+    assert fold(G, h.events).answers["alice/same"] == first
+    # Another user's identical command id is another command.
+    assert h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob", command_id="same") != first
