@@ -155,7 +155,7 @@ def test_duplicate_upload_answers_without_a_second_event(h):
 
 
 def test_repeated_command_id_gets_the_first_answer_even_after_replay(h):
-    rid = req(h, episodes=3)
+    rid = req(h, episodes=3, users=("*",))
     first = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", command_id="same")
     assert h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", command_id="same") == first
     assert len(h.f.state.claims) == 1
