@@ -18,7 +18,6 @@ from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -176,7 +175,7 @@ def inspect(data: bytes) -> Inspection:
             if got != expected:
                 raise ValueError(f"channel {ch.topic} has schema {got}, expected {expected}")
         goal = next((json.loads(m.data) for _, _, m in reader.iter_messages(topics=["/goal"])), None)
-    except (McapError, ValueError, KeyError, TypeError, AttributeError, EOFError) as e:
+    except Exception as e:  # untrusted bytes: the MCAP reader fails in many ways (struct, zstd, unicode...)
         raise FleetError("not_a_recording", f"the upload is not a valid recording: {e}") from e
     return Inspection(meta, counts, _rule_violation(meta, counts, goal))
 
