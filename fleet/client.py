@@ -13,17 +13,19 @@ from fleet.service import new_command_id
 
 
 def call(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, command_id: str | None = None,
-         timeout: float = 10.0, retry_s: float = 0.0) -> Any:
+         timeout: float = 10.0, retry_s: float = 0.0, bulk: bytes | None = None) -> Any:
     """Sends one command and returns its result; raises FleetError for an error answer or silence.
 
-    Silence is retried with the same command_id for `retry_s` (a router reload takes about a
-    second): that is safe, since a repeated command returns the first answer.
+    `bulk`: the bytes of a bulk command (an upload), sent as the payload with the envelope as the
+    attachment. Silence is retried with the same command_id for `retry_s` (a router reload takes
+    about a second): that is safe, since a repeated command returns the first answer.
     """
-    payload = codec.pack({"command_id": command_id or new_command_id(), "body": body or {}})
+    envelope = codec.pack({"command_id": command_id or new_command_id(), "body": body or {}})
+    payload, attachment = (envelope, None) if bulk is None else (bulk, envelope)
     deadline = time.monotonic() + retry_s
     while True:
         started = time.monotonic()
-        for reply in session.get(key, payload=payload, timeout=timeout):
+        for reply in session.get(key, payload=payload, attachment=attachment, timeout=timeout):
             if reply.ok is not None:
                 return codec.unpack(reply.ok.payload.to_bytes(), max_bytes=1 << 31)
             raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
@@ -40,6 +42,12 @@ def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
             return reply.ok.payload.to_bytes()
         raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
     raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s")
+
+
+def upload(session: zenoh.Session, user: str, claim_id: str, recording: bytes, **kw: Any) -> Any:
+    """Uploads a recording on a claim; answered once the recording is durable at the gateway."""
+    return call(session, keys.user_command(user, "upload"), {"claim_id": claim_id}, bulk=recording,
+                **{"timeout": 60.0, **kw})
 
 
 def gateway(session: zenoh.Session, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:

@@ -52,6 +52,9 @@ Decision = list[Draft] | Answer
 class CommandSpec:
     schema: Schema
     max_bytes: int = 1 << 16
+    # Bulk bytes (an upload) travel as the query payload itself, the {command_id, body} envelope as
+    # its attachment, and reach decide as body[bulk_field]: no msgpack copy of many megabytes.
+    bulk_field: str | None = None
     # I/O a command needs before decide (e.g. storing an upload's blob); returns the command to decide.
     prepare: Callable[[Command], Command] | None = None
 

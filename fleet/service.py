@@ -177,10 +177,28 @@ class ServiceShell:
         if spec is None:
             raise FleetError("unknown_command", f"{self.name} has no command {name!r}; it has {sorted(specs)}")
         payload = item.query.payload
-        if payload is None:
+        if spec.bulk_field:
+            attachment = item.query.attachment
+            if attachment is None or payload is None:
+                raise invalid(f"command {name} sends its {spec.bulk_field} as the payload and msgpack "
+                              "{command_id, body} as the attachment (fleet.client.call(..., bulk=data))")
+            if len(payload) > spec.max_bytes:
+                raise FleetError("too_large", f"{spec.bulk_field} of {len(payload)} bytes is over the limit of "
+                                 f"{spec.max_bytes}; record a shorter episode or raise the limit")
+            envelope_bytes, bulk = attachment.to_bytes(), payload.to_bytes()
+        elif payload is None:
             raise invalid(f"command {name} has no payload; send msgpack {{command_id, body}}")
-        env = validate(COMMAND_ENVELOPE, codec.unpack(payload.to_bytes(), spec.max_bytes), "command")
-        body = validate(spec.schema, env["body"], f"{name} body")
+        else:
+            envelope_bytes, bulk = payload.to_bytes(), None
+        env = validate(COMMAND_ENVELOPE, codec.unpack(envelope_bytes, spec.max_bytes if bulk is None else 1 << 16),
+                       "command")
+        body = env["body"]
+        if spec.bulk_field:
+            if spec.bulk_field in body:
+                raise invalid(f"{spec.bulk_field} goes in the payload, not in the body",
+                              {spec.bulk_field: "not allowed in the body"})
+            body = {**body, spec.bulk_field: bulk}
+        body = validate(spec.schema, body, f"{name} body")
         return Command(name, env["command_id"], body, user, now), spec
 
     def _stage(self, cmd: Command, drafts: Any, events: list[Event]) -> Any:

@@ -135,6 +135,10 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._height = np.float32(cam.height)
         self._renderer: CameraRenderer | None = None
         self._nsub = cfg.substeps
+        # Read by step() every control step: plain attributes, not lookups through the config.
+        self._mode = cfg.action_mode
+        self._goal_radius, self._max_steps = cfg.goal_radius, cfg.max_steps
+        self._end_on_loss = cfg.gaps.end_on_tracking_loss
 
         obs: dict[str, spaces.Space] = {}
         if "goal" in self._want:
@@ -239,7 +243,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 mujoco.mj_step(self._m, self._d, n)
         self._steps += 1
         q = self._qpos
-        x, y, yaw = float(q[0]), float(q[1]), float(q[3])
+        x, y, yaw = q.item(0), q.item(1), q.item(3)
         self._integrate_odometry()
         if self._gap is None:
             self._est = (x, y, yaw)
@@ -251,13 +255,13 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self._collision = bool(sd[self._bump[0]] > 0 or sd[self._bump[1]] > 0)
         dist = math.hypot(self._goal[0] - x, self._goal[1] - y)
         progress, self._dist = self._dist - dist, dist
-        if dist < self.config.goal_radius:
+        if dist < self._goal_radius:
             reason: str | None = "goal"
         elif self._collision:
             reason = "collision"
-        elif not self._tracking and self.config.gaps.end_on_tracking_loss:
+        elif not self._tracking and self._end_on_loss:
             reason = "tracking_lost"
-        elif self._steps >= self.config.max_steps:
+        elif self._steps >= self._max_steps:
             reason = "timeout"
         else:
             reason = None
@@ -267,13 +271,14 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     def _command(self, action: np.ndarray) -> tuple[float, float]:
         """Left and right wheel commands in [-1, 1]."""
-        mode = self.config.action_mode
-        if mode == "task":
-            x, y, theta = (min(max(float(v), -1.0), 1.0) for v in action)
+        # tolist() gives Python floats (exactly the array's values) ten times faster than
+        # unpacking numpy scalars.
+        a = action.tolist() if isinstance(action, np.ndarray) else np.asarray(action, np.float64).tolist()
+        if self._mode == "task":
+            x, y, theta = (min(max(v, -1.0), 1.0) for v in a)
             return unicycle.task_to_wheels(x, y, theta)
-        a0, a1 = action
-        left, right = float(a0), float(a1)
-        if mode == "residual":
+        left, right = a
+        if self._mode == "residual":
             _, alpha = unicycle.heading_to(self._est, self._goal)
             wl, wr = unicycle.wheels(alpha)
             left, right = wl + left, wr + right
@@ -282,7 +287,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     def _integrate_odometry(self) -> None:
         q = self._qpos
-        wl, wr = float(q[self._wheel[0]]), float(q[self._wheel[1]])
+        wl, wr = q.item(self._wheel[0]), q.item(self._wheel[1])
         dl = (wl - self._enc_last[0]) * WHEEL_RADIUS
         dr = (wr - self._enc_last[1]) * WHEEL_RADIUS
         self._enc_last = (wl, wr)

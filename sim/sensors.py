@@ -117,55 +117,66 @@ class RayCaster:
         # A miss is -1; mod _FAR makes it _FAR - 1, farther than anything, and keeps every hit
         # (0 < z < _FAR) as it is: no mask, no branch.
         np.mod(dist, _FAR, out=self._far)
-        h = float(pnt[2])
+        np.multiply(self._far_cols, 1.0 / float(pnt[2]), out=self._scaled)
+        self._row_of.take(np.searchsorted(self._limits, self._scaled), out=self.boundary)
         if world.has_low_obstacles:
-            self.boundary[:] = _with_low_obstacles(self, world, h)
-        else:
-            np.multiply(self._far_cols, 1.0 / h, out=self._scaled)
-            self._row_of.take(np.searchsorted(self._limits, self._scaled), out=self.boundary)
+            _low_obstacles(self, world)
         np.multiply(self._far_depth, self._depth_norm, out=self._depth_tmp)
         np.minimum(self._depth_tmp, 1.0, out=self.depth)
 
+    def _cast_rows(self, columns: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """Geom hit first by the ray through the centre of pixel (row, column) of each pair."""
+        t = (rows + 0.5 - self.cam.cy) / self.cam.fy
+        rot = self._rot
+        dirs = np.outer(self._cam_dirs[columns, 0], rot[:, 0]) - np.outer(t, rot[:, 1]) - rot[:, 2]
+        n = rows.size
+        geom, dist = np.empty(n, dtype=np.int32), np.empty(n)
+        mujoco.mj_multiRay(
+            self._m, self._d, self._pnt, dirs.reshape(-1), WORLD_GROUPS, 1, -1, geom, dist, None, n, _FAR
+        )
+        return geom
 
-def _with_low_obstacles(caster: RayCaster, world: World, h: float) -> np.ndarray:
+
+def _low_obstacles(caster: RayCaster, world: World) -> None:
+    """Correct `caster.boundary` where an obstacle lower than the camera stands in front of the
+    first tall solid. A ray at floor level finds those columns (~4 us: it tests only the low
+    geoms); in most steps there are none."""
     k, cam = caster._k, caster.cam
-    tall = caster._far_cols  # misses are _FAR - 1
-    rows = boundary_rows(caster._dist[:k], h, cam)
     foot, low, pnt = caster._foot, caster._low, caster._pnt
     foot[0], foot[1], foot[2] = pnt[0], pnt[1], 0.002
     mujoco.mj_multiRay(
         caster._m, caster._d, foot, caster._vec_flat[: 3 * k], LOW_GROUPS, 1, -1,
         caster._low_geom, low, None, k, _FAR,
     )  # fmt: skip
-    hit = (low > 0) & (low < tall)
+    np.mod(low, _FAR, out=low)  # misses farther than anything, as in cast
+    hit = low < caster._far_cols
     if not np.count_nonzero(hit):
-        return rows
-    # Rows from the tall solid's boundary down to the low obstacle's front face may see floor
-    # past the low obstacle: cast each of them.
-    rows_low = boundary_rows(np.where(hit, low, -1.0), h, cam)
-    d = world.data
-    rot = caster._rot
-    slopes = caster._cam_dirs[:k, 0]
-    which, cand = [], []
-    for c in np.nonzero(hit)[0]:
-        r = np.arange(int(rows[c]), int(rows_low[c]))
-        which.append(np.full(r.size, c))
-        cand.append(r)
-    if not cand or sum(r.size for r in cand) == 0:
-        return np.where(hit, rows_low, rows)
-    which_a, rows_a = np.concatenate(which), np.concatenate(cand)
-    t = (rows_a + 0.5 - cam.cy) / cam.fy
-    dirs = np.outer(slopes[which_a], rot[:, 0]) - np.outer(t, rot[:, 1]) - rot[:, 2]
-    m = rows_a.size
-    g = np.empty(m, dtype=np.int32)
-    dist = np.empty(m)
-    mujoco.mj_multiRay(world.model, d, pnt, dirs.reshape(-1), WORLD_GROUPS, 1, -1, g, dist, None, m, _FAR)
-    out = np.where(hit, rows_low, rows).astype(np.float64)
-    floor_hits = g == world.floor_geom
-    # Candidates are in increasing row order per column: the first floor hit per column wins.
-    for c in np.unique(which_a[floor_hits]):
-        out[c] = rows_a[floor_hits & (which_a == c)].min()
-    return out
+        return
+    # The rows from the tall solid's boundary down to the low obstacle's front face may see
+    # floor past the low obstacle: the boundary is the first of them whose pixel ray meets the
+    # floor, else the low obstacle's own boundary. Behind a low obstacle the first row mostly
+    # sees floor already, so it is cast alone first; only columns where it does not get the
+    # rest of their rows cast.
+    h = float(pnt[2])
+    columns = np.nonzero(hit)[0]
+    top = caster.boundary[columns].astype(np.intp)
+    bottom = boundary_rows(low[columns], h, cam).astype(np.intp)
+    out = bottom.astype(np.float32)
+    todo = top < bottom
+    first = columns[todo]
+    seen = caster._cast_rows(first, top[todo]) == world.floor_geom
+    out[np.nonzero(todo)[0][seen]] = top[todo][seen]
+    rest = np.nonzero(todo)[0][~seen]
+    n = bottom[rest] - top[rest] - 1
+    if n.sum() > 0:
+        which = np.repeat(rest, n)
+        starts = np.cumsum(n) - n
+        rows = top[which] + 1 + np.arange(n.sum()) - np.repeat(starts, n)
+        floor = caster._cast_rows(columns[which], rows) == world.floor_geom
+        # Rows come in increasing order per column and are all above `bottom`: the minimum of
+        # the floor rows per column is the first that sees floor.
+        np.minimum.at(out, which[floor], rows[floor].astype(np.float32))
+    caster.boundary[columns] = out
 
 
 def floor_boundary(world: World) -> np.ndarray:

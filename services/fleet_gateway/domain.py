@@ -417,7 +417,7 @@ USER_COMMANDS: dict[str, CommandSpec] = {
     "release": CommandSpec({"claim_id": Field(str, max_len=160)}),
     # The shell's prepare step stores the recording and replaces it by {sha, size, meta, rejection}.
     "upload": CommandSpec({"claim_id": Field(str, max_len=160), "recording": Field(bytes)},
-                          max_bytes=MAX_UPLOAD_BYTES + 4096),
+                          max_bytes=MAX_UPLOAD_BYTES, bulk_field="recording"),
     "episodes": CommandSpec(_EMPTY),
     "stats": CommandSpec(_EMPTY),
 }
@@ -435,7 +435,7 @@ class Gateway:
         prepare = prepare or {}
         self.service_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in SERVICE_COMMANDS.items()}
         self.user_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in USER_COMMANDS.items()}
-        self.user_commands["upload"] = replace(self.user_commands["upload"], max_bytes=max_upload_bytes + 4096)
+        self.user_commands["upload"] = replace(self.user_commands["upload"], max_bytes=max_upload_bytes)
 
     def initial(self) -> GatewayState:
         return GatewayState()

@@ -1,10 +1,9 @@
 """Every kind of malformed payload gets a clear error and changes no state."""
 
-import msgpack
 import pytest
 
 from fleet import codec, keys
-from fleet.client import call
+from fleet.client import call, upload
 from fleet.errors import FleetError
 from fleet.testing import LocalSite
 
@@ -68,15 +67,22 @@ def test_unknown_command_and_bad_uploads(site: LocalSite):
     with pytest.raises(FleetError) as e:
         call(alice, keys.user_command("alice", "launch-missiles"), {})
     assert e.value.code == "unknown_command"
-    for garbage in (b"", b"not an mcap file", b"\x89MCAP0\r\n" + b"\x00" * 100):
+    for garbage in (b"x", b"not an mcap file", b"\x89MCAP0\r\n" + b"\x00" * 100):
         with pytest.raises(FleetError) as e:
-            call(alice, keys.user_command("alice", "upload"), {"claim_id": claim["claim_id"], "recording": garbage})
+            upload(alice, "alice", claim["claim_id"], garbage)
         assert e.value.code == "not_a_recording", e.value
+    upload_key = keys.user_command("alice", "upload")
+    # The old form (recording inside the msgpack body) and a recording in the body are refused.
     with pytest.raises(FleetError) as e:
-        call(alice, keys.user_command("alice", "upload"), {"claim_id": claim["claim_id"], "recording": "text"})
+        call(alice, upload_key, {"claim_id": claim["claim_id"], "recording": b"abc"})
+    assert e.value.code == "invalid" and "attachment" in e.value.message
+    with pytest.raises(FleetError) as e:
+        call(alice, upload_key, {"claim_id": claim["claim_id"], "recording": b"abc"}, bulk=b"abc")
     assert e.value.code == "invalid" and "recording" in e.value.fields
-    too_big = msgpack.packb({"command_id": "big", "body": {"claim_id": claim["claim_id"],
-                                                          "recording": b"\x00" * (65 << 20)}})
-    kind, answer = _raw_get(alice, keys.user_command("alice", "upload"), too_big)
-    assert kind == "err" and answer["code"] == "too_large"
+    with pytest.raises(FleetError) as e:
+        call(alice, upload_key, {"claim_id": 7}, bulk=b"abc")
+    assert e.value.code == "invalid" and "claim_id" in e.value.fields
+    with pytest.raises(FleetError) as e:
+        upload(alice, "alice", claim["claim_id"], b"\x00" * (65 << 20))
+    assert e.value.code == "too_large"
     assert (_journal_seq(site), site.gateway("status")) == before

@@ -28,8 +28,7 @@ def test_gateway_sigkill_during_uploads(tmp_path):
                         claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"},
                                                command_id=claim_cmd, timeout=3)
                         rec = synthetic_recording("alice", claim["claim_id"], rid, seed=i, frame_bytes=20_000)
-                        res = client.as_user(alice, "alice", "upload",
-                                             {"claim_id": claim["claim_id"], "recording": rec},
+                        res = client.upload(alice, "alice", claim["claim_id"], rec,
                                              command_id=f"upload-{i}", timeout=3)
                         acked[i] = res["sha"]
                         break

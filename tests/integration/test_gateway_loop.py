@@ -29,7 +29,7 @@ def test_request_notify_claim_upload_close_stats(site: LocalSite):
     assert [r["request_id"] for r in client.as_user(alice, "alice", "requests")] == [rid]
     claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
     rec = synthetic_recording("alice", claim["claim_id"], rid, steps=20, seed=1)
-    res = client.as_user(alice, "alice", "upload", {"claim_id": claim["claim_id"], "recording": rec})
+    res = client.upload(alice, "alice", claim["claim_id"], rec)
     assert res["accepted"] is True and res["request_status"] == "closed"
 
     assert site.gateway("request.list", {"status": "closed"})[0]["request_id"] == rid
@@ -49,7 +49,7 @@ def test_rules_of_the_app_reject_with_reason_and_count(site: LocalSite):
     for seed, kw in enumerate([{"start_goal_m": 1.5}, {"picked_up": True}, {"stop_reason": "bored"}]):
         claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
         rec = synthetic_recording("alice", claim["claim_id"], rid, seed=seed, **kw)
-        res = client.as_user(alice, "alice", "upload", {"claim_id": claim["claim_id"], "recording": rec})
+        res = client.upload(alice, "alice", claim["claim_id"], rec)
         assert res["accepted"] is False
         reasons[next(iter(kw))] = res["reason"]
     assert "closer than 2.0 m" in reasons["start_goal_m"]
@@ -98,7 +98,7 @@ def test_expired_lease_puts_the_request_back(site: LocalSite):
     # Alice's lease is gone: her upload is refused and changes nothing.
     rec = synthetic_recording("alice", claim["claim_id"], rid)
     with pytest.raises(FleetError) as e:
-        client.as_user(alice, "alice", "upload", {"claim_id": claim["claim_id"], "recording": rec})
+        client.upload(alice, "alice", claim["claim_id"], rec)
     assert e.value.code == "no_claim"
 
 
@@ -120,8 +120,8 @@ def test_same_recording_uploaded_twice_is_accepted_once(site: LocalSite):
                                           "episodes": 2})["request_id"]
     claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
     rec = synthetic_recording("alice", claim["claim_id"], rid)
-    a = client.as_user(alice, "alice", "upload", {"claim_id": claim["claim_id"], "recording": rec})
-    b = client.as_user(alice, "alice", "upload", {"claim_id": claim["claim_id"], "recording": rec})
+    a = client.upload(alice, "alice", claim["claim_id"], rec)
+    b = client.upload(alice, "alice", claim["claim_id"], rec)
     assert a["sha"] == b["sha"] and b["duplicate"] is True
     assert site.gateway("stats")["alice"]["accepted"] == 1
     assert site.gateway("request.list")[0]["done"] == 1

@@ -40,7 +40,7 @@ def _upload_one(site: LocalSite, s, user: str, seed: int) -> str:
     rid = site.gateway("request.create", body)["request_id"]
     claim = client.as_user(s, user, "claim", {"request_id": rid, "robot": "r1"})
     rec = synthetic_recording(user, claim["claim_id"], rid, seed=seed)
-    return client.as_user(s, user, "upload", {"claim_id": claim["claim_id"], "recording": rec})["sha"]
+    return client.upload(s, user, claim["claim_id"], rec)["sha"]
 
 
 def test_a_user_cannot_reach_another_users_keys_or_recordings(site: LocalSite):
