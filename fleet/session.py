@@ -32,10 +32,11 @@ class BusConfig:
     user: str | None = None
     password: str | None = None  # the bus key (see bus_key); never a user's plain password
     tls: TlsConfig | None = None
+    listen: list[str] = field(default_factory=list)  # a peer's own endpoints (a router listens on `endpoints`)
 
     @classmethod
     def load(cls, path: Path | str) -> BusConfig:
-        """Reads a JSON file {endpoints, mode, user, password, tls: {root_ca, cert, key}}."""
+        """Reads a JSON file {endpoints, mode, user, password, listen, tls: {root_ca, cert, key}}."""
         try:
             d = json.loads(Path(path).read_text())
         except (OSError, ValueError) as e:
@@ -59,6 +60,8 @@ class BusConfig:
             key: {"endpoints": list(self.endpoints)},
             "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": self.mode != "client"}},
         }
+        if self.listen and self.mode == "peer":
+            cfg["listen"] = {"endpoints": list(self.listen)}
         if self.mode != "router":
             cfg["connect"]["timeout_ms"] = 0 if persistent else 3000
             cfg["connect"]["exit_on_failure"] = not persistent

@@ -86,6 +86,7 @@ class Site:
         return str(self.config()["site_id"])
 
     def service_keys(self) -> dict[str, str]:
+        self.config()  # a clear error where there is no site
         return json.loads((self.data / "secrets" / "services.json").read_text())
 
     def user_keys(self) -> dict[str, str]:

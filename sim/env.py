@@ -32,11 +32,10 @@ from sim.envspec import (
     EnvSpec,
     Ranges,
     Split,
-    generate,
+    generate_with_cells,
     new_start_goal,
     sample_seed,
     split_of,
-    start_goal_cells,
 )
 from sim.gaps import Gaps, GapState
 from sim.render import CameraRenderer, Frames
@@ -163,7 +162,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (dim,), np.float32)
         self.world: World | None = None
         self._world_episodes = 0  # episodes run in the current world
-        self._cells: tuple[np.ndarray, np.ndarray] | None = None  # its start/goal cells
+        self._cells: tuple[np.ndarray, np.ndarray] | None = None  # its start/goal cells, if drawn
 
     # --- episode -------------------------------------------------------------------------------
 
@@ -181,8 +180,6 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
             and self.world is not None
             and self._world_episodes < cfg.episodes_per_world
         ):
-            if self._cells is None:
-                self._cells = start_goal_cells(self.world.spec, cfg.ranges)
             spec = new_start_goal(self.world.spec, self.np_random, self._cells, cfg.ranges)  # type: ignore[arg-type]
             self.world.spec = spec
             self.world.reset()
@@ -192,15 +189,16 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 spec = options["spec"]
                 if not isinstance(spec, EnvSpec):
                     raise TypeError(f"options['spec'] must be a sim.envspec.EnvSpec, got {type(spec).__name__}")
+                self._cells = None
             else:
                 world_seed = options.get("world_seed")
                 if world_seed is None:
                     world_seed = sample_seed(self.np_random, cfg.split)
-                spec = generate(int(world_seed), cfg.ranges)
+                spec, self._cells = generate_with_cells(int(world_seed), cfg.ranges)
             self.world = build(spec, cfg.intrinsics, cfg.physics)
-            # A world given as options (an evaluation episode, a hand-made room) is not reused.
+            # A world given as options (an evaluation episode, a hand-made room) is not reused:
+            # the same options give the same episode.
             self._world_episodes = cfg.episodes_per_world if options else 1
-            self._cells = None
         w = self.world
         self._m, self._d = w.model, w.data
         self._qpos, self._ctrl, self._sensordata = w.data.qpos, w.data.ctrl, w.data.sensordata

@@ -210,10 +210,10 @@ def occupancy(spec: EnvSpec, res: float = 0.05, radius: float = ROBOT_RADIUS) ->
         i0, i1 = max(int((s.y - r - by0) / res), 0), min(int((s.y + r - by0) / res) + 1, ny)
         if j0 >= j1 or i0 >= i1:
             continue
+        # A row and a column of cell centres broadcast to the window (no meshgrid copies).
         xs = bx0 + (np.arange(j0, j1) + 0.5) * res
         ys = by0 + (np.arange(i0, i1) + 0.5) * res
-        px, py = np.meshgrid(xs, ys)
-        blocked[i0:i1, j0:j1] |= distance_to_shape(s, px, py) < inflate
+        blocked[i0:i1, j0:j1] |= distance_to_shape(s, xs[None, :], ys[:, None]) < inflate
     # Cells of the bounding box outside every room (an L-shaped layout) are not floor.
     inside = np.zeros_like(blocked)
     for room in spec.rooms:
@@ -437,6 +437,11 @@ def new_start_goal(
 
 def generate(seed: int, ranges: Ranges | None = None) -> EnvSpec:
     """Sample a feasible world deterministically from `seed` (same seed, same world)."""
+    return generate_with_cells(seed, ranges)[0]
+
+
+def generate_with_cells(seed: int, ranges: Ranges | None = None) -> tuple[EnvSpec, tuple[np.ndarray, np.ndarray]]:
+    """`generate`, and the world's `start_goal_cells` that it computed on the way."""
     r = ranges or Ranges()
     rng = np.random.default_rng(seed)
     for _attempt in range(50):
@@ -453,13 +458,14 @@ def generate(seed: int, ranges: Ranges | None = None) -> EnvSpec:
             continue
         (k, g), (cx, cy) = pick, cells
         colors = tuple(tuple(float(v) for v in rng.uniform(0.15, 0.95, 3)) for _ in obstacles)
-        return dataclasses.replace(
+        spec = dataclasses.replace(
             draft,
             start=(float(cx[k]), float(cy[k]), float(rng.uniform(-math.pi, math.pi))),
             goal=(float(cx[g]), float(cy[g])),
             seed=seed,
             colors=colors,  # type: ignore[arg-type]
         )
+        return spec, cells
     raise RuntimeError(f"seed {seed}: no feasible world in 50 attempts; widen the ranges {r}")
 
 
@@ -475,6 +481,7 @@ __all__ = [
     "clearance",
     "distance_to_shape",
     "generate",
+    "generate_with_cells",
     "new_start_goal",
     "occupancy",
     "plan_path",

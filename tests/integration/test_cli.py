@@ -1,0 +1,71 @@
+"""The `fleet` command as a user runs it: up, status, users, requests, stats; deaths reported; clean stops."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+from fleet.testing import LocalSite
+
+
+def fleet(*args: str, stdin: str | None = None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *args], input=stdin, capture_output=True, text=True,
+                          timeout=60)
+
+
+def alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split()[2] != "Z"
+
+
+def test_cli_round_trip(site: LocalSite):
+    d = str(site.data)
+    assert fleet("users", "add", "carol", "--password-stdin", "--data", d, stdin="carol-password\n").returncode == 0
+    users = json.loads(fleet("users", "list", "--json", "--data", d).stdout)
+    assert [u["name"] for u in users] == ["carol"]
+    r = fleet("requests", "create", "--task", "to the door", "--users", "carol", "--episodes", "3", "--json",
+              "--data", d)
+    assert json.loads(r.stdout)["episodes"] == 3
+    assert "to the door" in fleet("requests", "list", "--data", d).stdout
+    status = json.loads(fleet("status", "--json", "--data", d).stdout)
+    assert "gateway" in status["services"] and status["counts"]["users"] == 1
+    assert status["counts"]["requests_open"] == 1
+    assert json.loads(fleet("stats", "--json", "--data", d).stdout)["carol"]["recordings"] == 0
+    bad = fleet("requests", "create", "--task", "x", "--users", "nobody", "--data", d)
+    assert bad.returncode == 2 and "unknown users" in bad.stderr and "Traceback" not in bad.stderr
+    short = fleet("users", "add", "dave", "--password-stdin", "--data", d, stdin="short\n")
+    assert short.returncode == 2 and "at least 8" in short.stderr
+
+
+def test_sigterm_stops_every_process(tmp_path):
+    site = LocalSite(tmp_path / "site")
+    site.start()
+    pids = site.pids()
+    site.proc.send_signal(signal.SIGTERM)
+    assert site.proc.wait(30) == 0
+    assert not any(alive(p) for p in pids.values())
+    assert "fleet: stopped" in site.proc.stdout.read()
+
+
+def test_a_dead_service_is_reported_not_hidden(tmp_path):
+    site = LocalSite(tmp_path / "site")
+    site.start()
+    pids = site.pids()
+    site.kill("gateway")
+    rc = site.proc.wait(30)
+    out = site.proc.stdout.read()
+    assert rc == 1
+    assert "gateway died" in out and "gateway.log" in out
+    time.sleep(0.5)
+    assert not alive(pids["router"])  # the rest was stopped, not left behind
+
+
+def test_status_without_a_site_is_a_clear_error(tmp_path):
+    r = fleet("status", "--data", str(tmp_path / "nowhere"))
+    assert r.returncode == 2 and "fleet up" in r.stderr
