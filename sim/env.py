@@ -1,7 +1,9 @@
 """ProceduralSimEnv: the Gymnasium env of ProceduralSim ("ProceduralSim-v0").
 
-Each reset builds a new world (from the env's split of seeds, or from `options`), each step runs
-one control step (10 Hz by default) of physics and returns the observations asked for:
+Each reset builds a new world (from the env's split of seeds, or from `options`; with
+`episodes_per_world` > 1 a drawn world serves that many episodes, each with a new start and goal),
+each step runs one control step (10 Hz by default) of physics and returns the observations asked
+for:
 
   goal          [distance (m), angle (rad, + = left)] to the goal, from the tracked pose
   boundary      floor boundary row / image height of `boundary_columns` evenly spaced columns
@@ -162,6 +164,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.action_space = spaces.Box(-1.0, 1.0, (dim,), np.float32)
         self.world: World | None = None
         self._world_episodes = 0  # episodes run in the current world
+        self._reusable = False  # whether the current world may serve further episodes
         self._cells: tuple[np.ndarray, np.ndarray] | None = None  # its start/goal cells, if drawn
 
     # --- episode -------------------------------------------------------------------------------
@@ -169,17 +172,14 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-        """New world. options: {"spec": EnvSpec} or {"world_seed": int}; else a seed of the
-        configured split drawn from the env's RNG (so reset(seed=s) is reproducible)."""
+        """New episode. options: {"spec": EnvSpec} or {"world_seed": int} build that world with its
+        own start and goal; else a world of the configured split drawn from the env's RNG (so
+        reset(seed=s) is reproducible), or, while the current drawn world has had fewer than
+        `episodes_per_world` episodes and no seed is given, a new start and goal in it."""
         super().reset(seed=seed)
         options = options or {}
         cfg = self.config
-        if (
-            seed is None
-            and not options
-            and self.world is not None
-            and self._world_episodes < cfg.episodes_per_world
-        ):
+        if seed is None and not options and self._reusable and self._world_episodes < cfg.episodes_per_world:
             spec = new_start_goal(self.world.spec, self.np_random, self._cells, cfg.ranges)  # type: ignore[arg-type]
             self.world.spec = spec
             self.world.reset()
@@ -196,9 +196,10 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                     world_seed = sample_seed(self.np_random, cfg.split)
                 spec, self._cells = generate_with_cells(int(world_seed), cfg.ranges)
             self.world = build(spec, cfg.intrinsics, cfg.physics)
+            self._world_episodes = 1
             # A world given as options (an evaluation episode, a hand-made room) is not reused:
             # the same options give the same episode.
-            self._world_episodes = cfg.episodes_per_world if options else 1
+            self._reusable = not options
         w = self.world
         self._m, self._d = w.model, w.data
         self._qpos, self._ctrl, self._sensordata = w.data.qpos, w.data.ctrl, w.data.sensordata
@@ -222,6 +223,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         return obs, {
             "world_seed": spec.seed,
             "split": split_of(spec.seed) if spec.seed is not None else None,
+            "episode_in_world": self._world_episodes,
             "reason": None,
         }
 
