@@ -161,7 +161,10 @@ class ServiceShell:
             result = self._stage(cmd, decision, events)
             return lambda: reply_ok(q, result)
         if item.kind == "journal":
-            after = int(q.parameters.get("after") or 0)
+            raw = q.parameters.get("after") or "0"
+            if not raw.isdigit():
+                raise invalid(f"journal parameter after={raw!r} must be a seq (a non-negative integer)")
+            after = int(raw)
             page = [self.redact(ev).to_dict() for ev in itertools.islice(self.journal.read(after), JOURNAL_PAGE)]
             return lambda: reply_ok(q, {"events": page, "last_seq": self.journal.last_seq})
         handler = self.extra[item.kind]

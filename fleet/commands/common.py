@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -24,6 +24,16 @@ def add_data_arg(p: argparse.ArgumentParser) -> None:
 
 def add_json_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON for scripts")
+
+
+def operator_command(group: argparse._SubParsersAction, name: str, func: Callable[[argparse.Namespace], int],
+                     help: str) -> argparse.ArgumentParser:
+    """A subcommand that talks to the site as its operator: it takes --data and --json."""
+    p = group.add_parser(name, help=help)
+    add_data_arg(p)
+    add_json_arg(p)
+    p.set_defaults(func=func)
+    return p
 
 
 @contextmanager

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 
-from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway, table
+from fleet.commands.common import admin_session, emit, gateway, operator_command, table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("requests", help="create, list or cancel recording requests")
     s = p.add_subparsers(dest="action", required=True)
-    c = s.add_parser("create", help="ask workers for recordings")
+    c = operator_command(s, "create", _create, "ask workers for recordings")
     c.add_argument("--task", required=True, help="what the worker should do, in words")
     c.add_argument("--users", default="*", help="comma-separated permitted users, or * for all")
     c.add_argument("--episodes", type=int, default=1)
@@ -18,16 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--expires-s", type=float, default=24 * 3600.0)
     c.add_argument("--lease-s", type=float, default=120.0, help="how long a claim holds without renewal")
     c.add_argument("--id", default="", help="the request id (default: generated)")
-    lst = s.add_parser("list")
+    lst = operator_command(s, "list", _list, "list the requests")
     lst.add_argument("--status", default="", choices=["", "open", "closed", "cancelled", "expired"])
-    cancel = s.add_parser("cancel")
-    cancel.add_argument("request_id")
-    for q in (c, lst, cancel):
-        add_data_arg(q)
-        add_json_arg(q)
-    c.set_defaults(func=_create)
-    lst.set_defaults(func=_list)
-    cancel.set_defaults(func=_cancel)
+    operator_command(s, "cancel", _cancel, "cancel a request and its claims").add_argument("request_id")
 
 
 def _create(args: argparse.Namespace) -> int:

@@ -4,15 +4,12 @@ from __future__ import annotations
 
 import argparse
 
-from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway, table
+from fleet.commands.common import admin_session, emit, gateway, operator_command, table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("stats", help="recordings per worker")
-    add_data_arg(p)
-    add_json_arg(p)
-    p.add_argument("--user", default="", help="only this worker")
-    p.set_defaults(func=run)
+    operator_command(sub, "stats", run, "recordings per worker").add_argument("--user", default="",
+                                                                             help="only this worker")
 
 
 def run(args: argparse.Namespace) -> int:

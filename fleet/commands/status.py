@@ -5,15 +5,12 @@ from __future__ import annotations
 import argparse
 
 from fleet import keys
-from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway
+from fleet.commands.common import admin_session, emit, gateway, operator_command
 from fleet.errors import FleetError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("status", help="services and robots online, and the main counts")
-    add_data_arg(p)
-    add_json_arg(p)
-    p.set_defaults(func=run)
+    operator_command(sub, "status", run, "services and robots online, and the main counts")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -6,24 +6,18 @@ import argparse
 import getpass
 import sys
 
-from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, gateway, table
+from fleet.commands.common import admin_session, emit, gateway, operator_command, table
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("users", help="add, list or disable workers")
     s = p.add_subparsers(dest="action", required=True)
-    add = s.add_parser("add", help="add a worker (password from --password-stdin or a prompt)")
+    add = operator_command(s, "add", _add, "add a worker (password from --password-stdin or a prompt)")
     add.add_argument("name")
     add.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
-    lst = s.add_parser("list", help="list the workers")
-    dis = s.add_parser("disable", help="disable a worker: the router refuses them from then on")
-    dis.add_argument("name")
-    for q in (add, lst, dis):
-        add_data_arg(q)
-        add_json_arg(q)
-    add.set_defaults(func=_add)
-    lst.set_defaults(func=_list)
-    dis.set_defaults(func=_disable)
+    operator_command(s, "list", _list, "list the workers")
+    operator_command(s, "disable", _disable, "disable a worker: the router refuses them from then on").add_argument(
+        "name")
 
 
 def _add(args: argparse.Namespace) -> int:
