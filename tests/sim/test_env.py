@@ -9,7 +9,7 @@ from gymnasium.utils.env_checker import check_env
 import sim
 from sim import unicycle
 from sim.env import ProceduralSimEnv, SimConfig
-from sim.envspec import Shape, split_of
+from sim.envspec import EVAL_SEED_OFFSET, Shape, generate, split_of, validate
 from sim.gaps import Gaps
 from sim.vec import VecProceduralSim
 
@@ -146,11 +146,58 @@ def test_split_decides_which_seeds_an_env_draws():
     assert info["world_seed"] == 42 and info["split"] == "train"
 
 
+def test_episodes_per_world_reuses_the_compiled_world_with_new_starts_and_goals():
+    def episodes(seed):
+        env = ProceduralSimEnv(observations=("goal",), episodes_per_world=3)
+        out = [(*env.reset(seed=seed), env.world_spec, env.world.model)]
+        out += [(*env.reset(), env.world_spec, env.world.model) for _ in range(4)]
+        return out
+
+    out = episodes(7)
+    infos = [info for _, info, _, _ in out]
+    assert [i["episode_in_world"] for i in infos] == [1, 2, 3, 1, 2]
+    assert len({i["world_seed"] for i in infos[:3]}) == 1 and infos[3]["world_seed"] != infos[0]["world_seed"]
+    models = [m for *_, m in out]
+    assert models[0] is models[1] is models[2] and models[3] is not models[0]
+    first = generate(infos[0]["world_seed"])
+    specs = [spec for _, _, spec, _ in out]
+    assert specs[0] == first
+    for spec in specs[1:3]:
+        assert (spec.walls, spec.obstacles, spec.colors) == (first.walls, first.obstacles, first.colors)
+        assert (spec.start, spec.goal) != (first.start, first.goal)
+    again = episodes(7)
+    assert [s for _, _, s, _ in again] == specs, "the same seed gives the same episodes"
+
+
+def test_reused_worlds_keep_start_and_goal_feasible():
+    env = ProceduralSimEnv(observations=("goal",), episodes_per_world=6)
+    env.reset(seed=3)
+    for _ in range(5):
+        env.reset()
+        spec = env.world_spec
+        validate(spec)  # start and goal free, connected, at least 2 m apart
+        t = env.telemetry()
+        assert t.pose[:2] == pytest.approx(spec.start[:2], abs=0.01), "the robot stands at the new start"
+
+
+def test_evaluation_episodes_stay_the_same_with_reused_worlds():
+    env = ProceduralSimEnv(observations=("goal", "boundary"), episodes_per_world=5)
+    ref = generate(EVAL_SEED_OFFSET + 4)
+    obs, info = env.reset(options={"world_seed": EVAL_SEED_OFFSET + 4})
+    assert env.world_spec == ref and info["episode_in_world"] == 1
+    env.reset()
+    assert env.world_spec.seed != ref.seed, "an evaluation world is not reused for training episodes"
+    obs2, _ = env.reset(options={"world_seed": EVAL_SEED_OFFSET + 4})
+    assert env.world_spec == ref and all(np.array_equal(obs[k], obs2[k]) for k in obs)
+
+
 def test_config_errors_say_what_to_do():
     with pytest.raises(ValueError, match="unknown observations"):
         SimConfig(observations=("lidar",))
     with pytest.raises(ValueError, match="whole number"):
         SimConfig(control_hz=7.0)
+    with pytest.raises(ValueError, match="episodes_per_world"):
+        SimConfig(episodes_per_world=0)
     with pytest.raises(RuntimeError, match="reset"):
         ProceduralSimEnv().step(np.zeros(2))
 
@@ -169,6 +216,12 @@ def test_vectorised_env_batches_and_autoresets():
     assert set(infos["final_obs"]) == set(range(8))
     obs, *_ = vec.step(np.zeros((8, 2)))  # new episodes running
     assert np.isfinite(obs["goal"]).all()
+    reuse = VecProceduralSim(4, max_steps=3, episodes_per_world=2)
+    _, info = reuse.reset(seed=100)
+    for _k in range(3):
+        *_, infos = reuse.step(np.zeros((4, 2)))
+    assert set(infos["final_obs"]) == set(range(4))
+    assert [e.world_spec.seed for e in reuse.envs] == list(info["world_seed"]), "autoreset reuses the world"
     vec2 = VecProceduralSim(8, max_steps=5)
     obs2, _ = vec2.reset(seed=100)
     ref, _ = VecProceduralSim(8, max_steps=5).reset(seed=100)

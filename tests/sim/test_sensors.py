@@ -8,7 +8,7 @@ from sim.camera import CameraIntrinsics
 from sim.envspec import Shape, generate, occupancy
 from sim.render import CameraRenderer, mask_boundary
 from sim.sensors import RayCaster, floor_boundary
-from sim.world import build
+from sim.world import WORLD_GROUPS, build
 
 
 @pytest.fixture(scope="module")
@@ -108,3 +108,41 @@ def test_camera_intrinsics_reach_the_renderer(make_room, renderers):
     assert cols.size >= 2
     assert abs(cols.mean() + 0.5 - u) < 0.75
     assert cols.size == pytest.approx(2 * cam.fx * post.half_x / z, abs=1.5)
+
+
+def _first_floor_rows(world):
+    """The definition of the floor boundary, by brute force: per column, the first row whose
+    pixel ray (from the camera centre) meets the floor; the image height if none does."""
+    cam, d = world.intrinsics, world.data
+    rot = d.cam_xmat[world.camera].reshape(3, 3)
+    s, t = np.meshgrid(cam.column_slopes(), cam.row_slopes())  # (rows, columns)
+    dirs = s[..., None] * rot[:, 0] - t[..., None] * rot[:, 1] - rot[:, 2]
+    n = dirs.shape[0] * dirs.shape[1]
+    geom, dist = np.empty(n, dtype=np.int32), np.empty(n)
+    mujoco.mj_multiRay(
+        world.model, d, d.cam_xpos[world.camera], dirs.reshape(-1), WORLD_GROUPS, 1, -1, geom, dist, None, n, 1e6
+    )
+    floor = (geom == world.floor_geom).reshape(dirs.shape[:2])
+    return np.where(floor.any(axis=0), floor.argmax(axis=0), cam.height)
+
+
+@pytest.mark.parametrize(
+    "cam",
+    [*CAMERAS, CameraIntrinsics(160, 90, 80.0, 80.0, 80.0, 45.5)],
+    ids=["default", "offcentre", "integer-horizon"],
+)
+def test_fast_floor_boundary_equals_the_first_floor_row_of_every_column(cam):
+    # The per-step boundary (one horizontal ray per column turned into a row by a lookup, a
+    # floor-level pass for low obstacles) must give exactly the first pixel row that sees floor.
+    low_poses = 0
+    for seed in range(10):
+        world = build(generate(seed), cam)
+        grid = occupancy(world.spec)
+        ii, jj = np.nonzero(grid.free)
+        rng = np.random.default_rng(seed)
+        for k in rng.choice(ii.size, 5, replace=False):
+            _place(world, *grid.centre(ii[k], jj[k]), rng.uniform(-math.pi, math.pi))
+            fast, ref = floor_boundary(world), _first_floor_rows(world)
+            assert np.array_equal(fast, ref), f"seed {seed}: columns {np.nonzero(fast != ref)[0]}"
+            low_poses += world.has_low_obstacles
+    assert low_poses >= 10, "the sample must include worlds with obstacles below the camera"
