@@ -74,8 +74,9 @@ class SimConfig:
     gaps: Gaps = field(default_factory=Gaps)
     ticks_per_rev: int = 20  # encoder slots per wheel revolution
     # Episodes drawn in one world before a reset builds the next (a new start and goal each, in
-    # the same compiled model): a reset that builds costs ~4 ms, one that reuses ~0.1 ms. Only
-    # resets without a seed or options reuse; reset(seed=...) and options always build.
+    # the same compiled model): a reset that builds costs ~2.6 ms (generate + compile), one that
+    # reuses ~0.25 ms. Only resets without a seed or options reuse; reset(seed=...) and options
+    # always build.
     episodes_per_world: int = 1
 
     def __post_init__(self) -> None:

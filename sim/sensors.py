@@ -13,8 +13,9 @@ beyond z, so the uppermost floor row is the smallest v with h / t < z:
 One ray per column. Obstacles lower than the camera are the exception (rays pass over them and
 may see floor behind): a second horizontal ray per column, at floor level and testing only those
 obstacles, finds the columns where one stands in front; there the rows in between are cast one
-pixel ray each and the first that hits the floor wins. All rays start at the camera centre (or
-right below it), so each pass is a single batched `mj_multiRay`.
+pixel ray each (the first row alone first: behind a low obstacle it mostly sees floor already)
+and the first that hits the floor wins. All rays start at the camera centre (or right below it),
+so each pass is a single batched `mj_multiRay`.
 """
 
 from __future__ import annotations
@@ -162,11 +163,13 @@ def _low_obstacles(caster: RayCaster, world: World) -> None:
     top = caster.boundary[columns].astype(np.intp)
     bottom = boundary_rows(low[columns], h, cam).astype(np.intp)
     out = bottom.astype(np.float32)
-    todo = top < bottom
-    first = columns[todo]
-    seen = caster._cast_rows(first, top[todo]) == world.floor_geom
-    out[np.nonzero(todo)[0][seen]] = top[todo][seen]
-    rest = np.nonzero(todo)[0][~seen]
+    todo = np.nonzero(top < bottom)[0]  # (indices into `columns`) the others have no rows between
+    if todo.size == 0:
+        caster.boundary[columns] = out
+        return
+    seen = caster._cast_rows(columns[todo], top[todo]) == world.floor_geom
+    out[todo[seen]] = top[todo[seen]]
+    rest = todo[~seen]
     n = bottom[rest] - top[rest] - 1
     if n.sum() > 0:
         which = np.repeat(rest, n)

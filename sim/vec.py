@@ -2,7 +2,9 @@
 
 Lighter than gymnasium's SyncVectorEnv: no per-env wrappers, observations written straight into
 preallocated batch arrays. Episodes reset on the step they end ("same-step" autoreset): the
-returned observation is the new episode's first, the last one is in infos["final_obs"].
+returned observation is the new episode's first, the last one is in infos["final_obs"]. An
+autoreset builds a new world (~2.6 ms, as long as ~30 steps) unless `episodes_per_world` > 1 lets
+it reuse the compiled one (~0.25 ms).
 """
 
 from __future__ import annotations
