@@ -7,8 +7,8 @@ Starts a real site (`fleet up`: router + gateway processes) in a temporary folde
   reply) from one client process keeping `--window` commands in flight;
 - raw_zenoh_gets_per_s: the same client against a bare queryable (another process on the same
   router) that replies at once: the ceiling the bus itself gives;
-- upload_mb_per_s_1mb / _20mb: recordings uploaded one after another (inspect, sha256, durable
-  blob, event, reply), median over several;
+- upload_mb_per_s_1mb / _20mb: recordings uploaded by `--uploaders` robots at once (inspect, sha256,
+  durable blob, event, reply), aggregate MB/s, median over rounds; `_sequential`: one at a time;
 - replay_events_per_s: the gateway's journal read and folded into its state, offline.
 Figures are medians over repeats; the last line printed is one JSON object.
 """
@@ -81,7 +81,7 @@ def echo_server(data: Path) -> None:
     session.close()
 
 
-def measure(quick: bool, window: int) -> dict:
+def measure(quick: bool, window: int, uploaders: int) -> dict:
     repeats = 3 if quick else 5
     n_cmd = 2000 if quick else 10000
     with tempfile.TemporaryDirectory() as tmp, LocalSite(Path(tmp) / "site") as site:
@@ -106,20 +106,37 @@ def measure(quick: bool, window: int) -> dict:
         echo.stdin.close()  # type: ignore[union-attr]
         echo.wait(10)
 
-        upload = {}
-        for size_mb, count in ((1, 10 if quick else 20), (20, 3 if quick else 6)):
-            rates = []
-            for i in range(count):
-                c = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
-                steps = 20
-                rec = synthetic_recording("alice", c["claim_id"], rid, steps=steps, seed=size_mb * 1000 + i,
-                                          frame_bytes=int(size_mb * (1 << 20) / steps * 0.75))
+        # Uploads: robots upload at the same time, so `--uploaders` of them keep one upload each in
+        # flight; the figure is the aggregate MB/s over a round. Sequential MB/s is reported beside it.
+        upload: dict[int, list[float]] = {}
+        sequential: dict[int, list[float]] = {}
+        seed = [0]
+
+        def recording(size_mb: int) -> tuple[str, bytes]:
+            seed[0] += 1
+            c = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
+            steps = 20
+            return c["claim_id"], synthetic_recording("alice", c["claim_id"], rid, steps=steps, seed=seed[0],
+                                                      frame_bytes=int(size_mb * (1 << 20) / steps * 0.75))
+
+        def send(claim_id: str, rec: bytes) -> None:
+            assert client.upload(alice, "alice", claim_id, rec, timeout=60)["accepted"]
+
+        for size_mb, rounds in ((1, 5 if quick else 10), (20, 2 if quick else 4)):
+            upload[size_mb], sequential[size_mb] = [], []
+            for _ in range(rounds):
+                recs = [recording(size_mb) for _ in range(uploaders)]
                 t = time.perf_counter()
-                res = client.upload(alice, "alice", c["claim_id"], rec,
-                                     timeout=60)
-                rates.append(len(rec) / (1 << 20) / (time.perf_counter() - t))
-                assert res["accepted"], res
-            upload[size_mb] = rates
+                threads = [threading.Thread(target=send, args=r) for r in recs]
+                for th in threads:
+                    th.start()
+                for th in threads:
+                    th.join()
+                upload[size_mb].append(sum(len(r) for _, r in recs) / (1 << 20) / (time.perf_counter() - t))
+                claim_id, rec = recording(size_mb)
+                t = time.perf_counter()
+                send(claim_id, rec)
+                sequential[size_mb].append(len(rec) / (1 << 20) / (time.perf_counter() - t))
         # Offline replay of a copy of the journal this run wrote (the live one stays the gateway's).
         copy = Path(tmp) / "journal-copy"
         shutil.copytree(site.data / "gateway" / "journal", copy)
@@ -137,6 +154,8 @@ def measure(quick: bool, window: int) -> dict:
         "commands_vs_raw_ratio": round(med(cmd_rates) / med(raw_rates), 3),
         "upload_mb_per_s_1mb": round(med(upload[1]), 1),
         "upload_mb_per_s_20mb": round(med(upload[20]), 1),
+        "upload_mb_per_s_1mb_sequential": round(med(sequential[1]), 1),
+        "upload_mb_per_s_20mb_sequential": round(med(sequential[20]), 1),
         "replay_events_per_s": round(med(replay_rates)),
         "replayed_events": replayed,
         "spread": {"commands_per_s": [round(x) for x in cmd_rates],
@@ -144,7 +163,8 @@ def measure(quick: bool, window: int) -> dict:
                    "upload_mb_per_s_1mb": [round(x, 1) for x in upload[1]],
                    "upload_mb_per_s_20mb": [round(x, 1) for x in upload[20]],
                    "replay_events_per_s": [round(x) for x in replay_rates]},
-        "config": {"quick": quick, "window": window, "commands_per_repeat": n_cmd, "repeats": repeats},
+        "config": {"quick": quick, "window": window, "commands_per_repeat": n_cmd, "repeats": repeats,
+                   "uploaders": uploaders},
     }
 
 
@@ -152,6 +172,7 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="a shorter run (under 60 s)")
     p.add_argument("--window", type=int, default=64, help="commands in flight")
+    p.add_argument("--uploaders", type=int, default=4, help="uploads in flight at once")
     p.add_argument("--out", type=Path, default=Path("bench/results/gateway.json"))
     p.add_argument("--echo-server", type=Path, help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -159,13 +180,15 @@ def main() -> int:
         echo_server(args.echo_server)
         return 0
     started = time.perf_counter()
-    result = measure(args.quick, args.window)
+    result = measure(args.quick, args.window, args.uploaders)
     result["wall_s"] = round(time.perf_counter() - started, 1)
     targets = {"commands_per_s": 2000, "upload_mb_per_s_1mb": 100, "upload_mb_per_s_20mb": 100,
                "replay_events_per_s": 100_000}
     for k, target in targets.items():
-        print(f"{k:<24} {result[k]:>12,}   target {target:,}  {'ok' if result[k] >= target else 'MISSED'}")
-    print(f"{'raw_zenoh_gets_per_s':<24} {result['raw_zenoh_gets_per_s']:>12,}   (same client, bare queryable)")
+        print(f"{k:<32} {result[k]:>12,}   target {target:,}  {'ok' if result[k] >= target else 'MISSED'}")
+    print(f"{'raw_zenoh_gets_per_s':<32} {result['raw_zenoh_gets_per_s']:>12,}   (same client, bare queryable)")
+    for k in ("upload_mb_per_s_1mb_sequential", "upload_mb_per_s_20mb_sequential"):
+        print(f"{k:<32} {result[k]:>12,}   (one upload at a time)")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=2))
     print(json.dumps(result))

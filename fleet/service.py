@@ -16,13 +16,14 @@ import threading
 import time
 import uuid
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, replace
 from typing import Any
 
 import zenoh
 
 from fleet import codec, keys
-from fleet.domain import Answer, Command, CommandSpec, Domain, Folded, Notice, causation, fold
+from fleet.domain import Answer, Command, CommandSpec, Domain, Draft, Folded, Notice, causation, fold
 from fleet.envelope import Event
 from fleet.errors import FleetError, invalid
 from fleet.journal import Journal
@@ -38,6 +39,13 @@ COMMAND_ENVELOPE = {
 }
 BATCH = 256
 JOURNAL_PAGE = 5000
+
+
+@dataclass
+class _Pending:
+    query: zenoh.Query
+    command: Command
+    prepared: Future[Command] | None  # the command after its prepare step, once that I/O is done
 
 
 @dataclass
@@ -76,6 +84,7 @@ class ServiceShell:
         log.info("%s: replayed %d events in %.2f s%s", name, self.folded.seq, time.perf_counter() - started,
                  f" (repaired {journal.repaired})" if journal.repaired else "")
         self._declared: list[Any] = []
+        self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix=f"{name}-prepare")
 
     @property
     def state(self) -> Any:
@@ -119,20 +128,16 @@ class ServiceShell:
     def process(self, batch: list[Inbound], tick: bool = False) -> None:
         now = time.time_ns()
         events: list[Event] = []
-        replies: list[Callable[[], None]] = []
-        for item in batch:
-            try:
-                replies.append(self._handle(item, now, events))
-            except FleetError as e:
-                log.info("%s: %s refused: %s", self.name, item.query.key_expr, e)
-                replies.append(lambda q=item.query, e=e: reply_error(q, e))
-            except Exception as e:  # a bug must answer, not hang the caller
-                log.exception("%s: %s failed", self.name, item.query.key_expr)
-                err = FleetError("internal", f"{type(e).__name__}: {e}; see the {self.name} log")
-                replies.append(lambda q=item.query, e=err: reply_error(q, e))
+        # First the I/O of the prepare steps, in parallel (uploads: hashing and durable blob writes,
+        # which read no state); then, in arrival order, each command is decided against the state.
+        started = [self._guarded(item, lambda item=item: self._start(item, now)) for item in batch]
+        replies = [s if callable(s) else self._guarded(item, lambda s=s: self._finish(s, events))
+                   for item, s in zip(batch, started, strict=True)]
         if tick:
             cmd = Command("tick", f"tick-{now}", {}, None, now)
-            self._stage(cmd, self.domain.decide(self.state, cmd), events)
+            decision = self.domain.decide(self.state, cmd)
+            if not isinstance(decision, Answer):
+                self._stage(cmd, decision, events)
         self.journal.append(events)
         for ev in events:
             self.session.put(keys.event(ev.stream, ev.type), codec.pack(self.redact(ev).to_dict()),
@@ -146,20 +151,26 @@ class ServiceShell:
         for item in batch:
             item.query.drop()
 
-    def _handle(self, item: Inbound, now: int, events: list[Event]) -> Callable[[], None]:
+    def _guarded(self, item: Inbound, step: Callable[[], Any]) -> Any:
+        """Runs one step of a query; a refusal or a bug becomes its error reply, never a hang."""
+        try:
+            return step()
+        except FleetError as e:
+            log.info("%s: %s refused: %s", self.name, item.query.key_expr, e)
+            return lambda q=item.query, e=e: reply_error(q, e)
+        except Exception as e:
+            log.exception("%s: %s failed", self.name, item.query.key_expr)
+            err = FleetError("internal", f"{type(e).__name__}: {e}; see the {self.name} log")
+            return lambda q=item.query, e=err: reply_error(q, e)
+
+    def _start(self, item: Inbound, now: int) -> Callable[[], None] | _Pending:
         q = item.query
         if item.kind in ("service", "user"):
             cmd, spec = self._parse(item, now)
             done = self.folded.answers.get(causation(cmd))
             if done is not None:
                 return lambda: reply_ok(q, done)
-            if spec.prepare:
-                cmd = spec.prepare(cmd)
-            decision = self.domain.decide(self.state, cmd)
-            if isinstance(decision, Answer):
-                return lambda: reply_ok(q, decision.result)
-            result = self._stage(cmd, decision, events)
-            return lambda: reply_ok(q, result)
+            return _Pending(q, cmd, self._pool.submit(spec.prepare, cmd) if spec.prepare else None)
         if item.kind == "journal":
             raw = q.parameters.get("after") or "0"
             if not raw.isdigit():
@@ -167,9 +178,17 @@ class ServiceShell:
             after = int(raw)
             page = [self.redact(ev).to_dict() for ev in itertools.islice(self.journal.read(after), JOURNAL_PAGE)]
             return lambda: reply_ok(q, {"events": page, "last_seq": self.journal.last_seq})
-        handler = self.extra[item.kind]
-        handler(q, self.state)
+        self.extra[item.kind](q, self.state)
         return lambda: None
+
+    def _finish(self, p: _Pending, events: list[Event]) -> Callable[[], None]:
+        done = self.folded.answers.get(causation(p.command))  # the same command twice in one batch
+        if done is not None:
+            return lambda: reply_ok(p.query, done)
+        cmd = p.prepared.result() if p.prepared else p.command
+        decision = self.domain.decide(self.state, cmd)
+        result = decision.result if isinstance(decision, Answer) else self._stage(cmd, decision, events)
+        return lambda: reply_ok(p.query, result)
 
     def _parse(self, item: Inbound, now: int) -> tuple[Command, CommandSpec]:
         key = str(item.query.key_expr)
@@ -204,10 +223,10 @@ class ServiceShell:
         body = validate(spec.schema, body, f"{name} body")
         return Command(name, env["command_id"], body, user, now), spec
 
-    def _stage(self, cmd: Command, drafts: Any, events: list[Event]) -> Any:
+    def _stage(self, cmd: Command, drafts: list[Draft], events: list[Event]) -> Any:
         """Applies the drafts as events (durable once the batch is appended); returns the answer."""
-        if isinstance(drafts, Answer) or not drafts:
-            return drafts.result if isinstance(drafts, Answer) else None
+        if not drafts:
+            return None
         cause = causation(cmd)
         for d in drafts:
             ev = Event(self.domain.stream, self.folded.seq + 1, d.type, cmd.now_ns, self.name, cause, d.body)
@@ -219,6 +238,7 @@ class ServiceShell:
         self.stop.set()
         for d in self._declared:
             d.undeclare()
+        self._pool.shutdown()
         self.journal.close()
 
 
