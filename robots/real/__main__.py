@@ -1,0 +1,5 @@
+import sys
+
+from robots.real.adapter import main
+
+sys.exit(main())

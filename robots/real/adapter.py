@@ -1,0 +1,251 @@
+"""The real-robot adapter: one process on the robot's companion computer.
+
+    python -m robots.real --port /dev/ttyUSB0 --user alice --password-file pw --site-id SITE \\
+        --endpoint tcp/10.0.0.2:7447 [--camera 0|file.mp4] [--pose udp:0.0.0.0:5005|bus|none] \\
+        [--controller udp:127.0.0.1:5006 | --operator script.json] [--auto --goal 3,0 --episodes 1]
+
+It joins the bus as the worker's user exactly as a simulated robot does (robots/app), drives the
+robot over its serial line, and runs the app loop at 10 Hz: the shell below only sequences the
+flow (claim, checks, start, review, submit) around `RobotApp.tick`, with every bus call off the loop
+on a worker thread so the heartbeat and the stops never wait for the network.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import logging
+import signal
+import sys
+import threading
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from fleet.errors import FleetError
+from fleet.session import BusConfig, bus_key
+from robots.app import episode as E
+from robots.app.ekf import PoseEKF
+from robots.app.fleet_link import FleetLink
+from robots.app.interfaces import Camera, Operator, PoseSource
+from robots.app.operator import ScriptedOperator
+from robots.app.policy import PolicyDriver, PolicyRunner
+from robots.app.runner import RobotApp
+from robots.real.body import SerialBody
+from robots.real.camera import OpenCvCamera
+from robots.real.controller import UdpController
+from robots.real.pose_source import BusPoseSource, UdpPoseSource
+from robots.real.serial_link import SerialLink
+
+log = logging.getLogger("robots.real")
+
+
+class Shell:
+    """Sequences one episode after another around the app loop (`--auto`: no worker at the screen:
+    claim the first request offered, keep every uploadable recording)."""
+
+    def __init__(self, app: RobotApp, link: FleetLink, goal: tuple[float, float], auto: bool,
+                 episodes: int | None):
+        self.app, self.link, self.goal, self.auto, self.episodes = app, link, goal, auto, episodes
+        self.bus = cf.ThreadPoolExecutor(1, thread_name_prefix="bus")
+        self.pending: tuple[cf.Future, Callable[[Any], None]] | None = None
+        self.finished = 0
+        self.next_try_ns = 0
+        self.waiting_sha: str | None = None
+        self.answers: list[dict[str, Any]] = []
+
+    def _later(self, fn: Callable[[], Any], then: Callable[[Any], None]) -> None:
+        self.pending = (self.bus.submit(fn), then)
+
+    def done(self) -> bool:
+        return self.episodes is not None and self.finished >= self.episodes and self.pending is None
+
+    def advance(self, now_ns: int) -> None:
+        if self.pending is not None:
+            fut, then = self.pending
+            if not fut.done():
+                return
+            self.pending = None
+            try:
+                then(fut.result())
+            except FleetError as e:
+                log.warning("%s", e)
+                self.next_try_ns = now_ns + 2_000_000_000
+            return
+        ep = self.app.ep
+        phase = ep.phase
+        if phase in (E.Phase.IDLE, E.Phase.UPLOADED) or (phase == E.Phase.DISCARDED and ep.claim_id == ""):
+            if self.auto and not self.done() and now_ns >= self.next_try_ns:
+                self.next_try_ns = now_ns + 1_000_000_000
+                self._later(self.link.requests, self._take_first)
+        elif phase == E.Phase.CHECKS and now_ns >= self.next_try_ns:
+            self.next_try_ns = now_ns + 1_000_000_000
+            self._later(self.link.network_ok, self._checked)
+        elif phase == E.Phase.ARMED:
+            try:
+                self.app.start(self.goal, now_ns)
+                log.info("driving toward %s (%s)", self.goal, ep.mode)
+            except E.Refused as e:
+                log.error("cannot start: %s", e)
+                self._discard(now_ns, str(e))
+        elif phase == E.Phase.STOPPED and self.auto:
+            log.info("stopped: %s after %.1f s", ep.stop_reason, (ep.ended_ns - ep.started_ns) / 1e9)
+            recording = self.app.review(keep=ep.uploadable)
+            if recording is None:
+                self._release(ep.claim_id)
+            else:
+                self.waiting_sha = self.link.submit(ep.claim_id, recording)
+                log.info("recording %s (%d bytes) in the outbox", self.waiting_sha[:12], len(recording))
+        elif phase == E.Phase.REVIEWED and self.waiting_sha in self.link.results:
+            answer = self.link.results[self.waiting_sha]
+            self.answers.append(answer)
+            log.info("upload answered: %s", answer)
+            self.app.uploaded()
+            self.finished += 1
+        elif phase == E.Phase.DISCARDED and ep.claim_id:
+            log.info("discarded: %s", ep.discard_reason)
+            self._release(ep.claim_id)
+
+    def _discard(self, now_ns: int, why: str) -> None:
+        self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=self.app.ep.claim_id, discard_reason=why, ended_ns=now_ns)
+
+    def _release(self, claim_id: str) -> None:
+        self.app.ep = E.Episode(E.Phase.DISCARDED, discard_reason=self.app.ep.discard_reason)
+        self.finished += 1
+        self._later(lambda: self.link.release(claim_id), lambda _r: None)
+
+    def _take_first(self, requests: list[dict[str, Any]]) -> None:
+        usable = [r for r in requests if r["policy"] == "teleop" or r["policy"] in self.app.policies]
+        if not usable:
+            return
+        req = usable[0]
+
+        def claim() -> dict[str, Any]:
+            return self.link.claim(req["request_id"])
+
+        def claimed(c: dict[str, Any]) -> None:
+            log.info("claimed %s: %s", req["request_id"], req["task"])
+            self.app.begin(req["request_id"], c["claim_id"], req["policy"], req["task"])
+            self.next_try_ns = 0
+
+        self._later(claim, claimed)
+
+    def _checked(self, network_ok: bool) -> None:
+        results = self.app.check(network_ok)
+        for r in results:
+            if not r.ok:
+                log.warning("check %s failed: %s", r.name, r.message)
+
+    def close(self) -> None:
+        self.bus.shutdown(wait=False, cancel_futures=True)
+
+
+def _pair(text: str) -> tuple[float, float]:
+    try:
+        a, b = text.split(",")
+        return float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not X,Y in metres (x ahead, y left)") from None
+
+
+def _hostport(spec: str, default_port: int) -> tuple[str, int]:
+    _, _, rest = spec.partition(":")
+    host, _, port = rest.partition(":")
+    return host or "127.0.0.1", int(port or default_port)
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m robots.real", description=__doc__.split("\n\n")[0])
+    p.add_argument("--port", required=True, help="the robot's serial port, e.g. /dev/ttyUSB0")
+    p.add_argument("--user", required=True)
+    p.add_argument("--password-file", required=True, type=Path, help="a file holding the worker's password")
+    p.add_argument("--site-id", required=True, help="the site's id (site.json); it salts the bus key")
+    p.add_argument("--endpoint", action="append", help="router endpoint(s); default tcp/127.0.0.1:7447")
+    p.add_argument("--robot", default="r1", help="this robot's name")
+    p.add_argument("--camera", help="device index or video file")
+    p.add_argument("--pose", default="udp:127.0.0.1:5005",
+                   help="visual tracking: udp:HOST:PORT, bus, or none (wheel odometry only)")
+    p.add_argument("--controller", default="udp:127.0.0.1:5006", help="the remote control: udp:HOST:PORT")
+    p.add_argument("--operator", type=Path, help="a scripted operator (JSON) instead of the controller")
+    p.add_argument("--policy-dir", type=Path, help="policies as <version>.onnx (+ <version>.backbone.onnx)")
+    p.add_argument("--outbox", type=Path, help="durable upload queue; default ~/.openbot-fleet/outbox/USER-ROBOT")
+    p.add_argument("--goal", type=_pair, default=(3.0, 0.0), help="X,Y of the goal from the start, metres")
+    p.add_argument("--auto", action="store_true", help="claim the first request, keep every uploadable episode")
+    p.add_argument("--episodes", type=int, help="exit after this many episodes")
+    p.add_argument("--hz", type=float, default=10.0)
+    p.add_argument("--std-bound", type=float, default=0.5, help="position std (m) past which tracking is lost")
+    p.add_argument("--log-level", default="INFO")
+    return p.parse_args(argv)
+
+
+def load_policies(folder: Path | None) -> dict[str, PolicyDriver]:
+    if folder is None:
+        return {}
+    out = {}
+    for f in sorted(folder.glob("*.onnx")):
+        if f.name.endswith(".backbone.onnx"):
+            continue
+        version = f.stem
+        backbone = folder / f"{version}.backbone.onnx"
+        out[version] = PolicyDriver(PolicyRunner(f), version, PolicyRunner(backbone) if backbone.exists() else None)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        password = args.password_file.read_text().strip()
+    except OSError as e:
+        log.error("cannot read the password file: %s", e)
+        return 2
+    cfg = BusConfig(endpoints=args.endpoint or ["tcp/127.0.0.1:7447"], user=args.user,
+                    password=bus_key(args.site_id, args.user, password))
+    outbox = args.outbox or Path.home() / ".openbot-fleet" / "outbox" / f"{args.user}-{args.robot}"
+    serial = SerialLink(args.port).start()
+    link = FleetLink(cfg, args.user, args.robot, outbox).start()
+    pose: PoseSource | None = None
+    if args.pose == "bus":
+        assert link.session is not None
+        pose = BusPoseSource(link.session, args.user, args.robot)
+    elif args.pose.startswith("udp:"):
+        pose = UdpPoseSource(*_hostport(args.pose, 5005))
+    operator: Operator = ScriptedOperator.load(args.operator) if args.operator else \
+        UdpController(*_hostport(args.controller, 5006))
+    camera: Camera | None = None
+    if args.camera is not None:
+        camera = OpenCvCamera(int(args.camera) if args.camera.isdigit() else args.camera)
+    app = RobotApp(args.user, args.robot, SerialBody(serial), operator, pose, camera, load_policies(args.policy_dir),
+                   PoseEKF(std_bound_m=args.std_bound))
+    shell = Shell(app, link, args.goal, args.auto, args.episodes)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    if not serial.wait_connected(10):
+        log.warning("the robot on %s has not answered yet; still trying", args.port)
+    period = 1.0 / args.hz
+    next_t = time.monotonic()
+    try:
+        while not stop.is_set() and not shell.done():
+            now = time.time_ns()
+            app.tick(now)
+            shell.advance(now)
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay < 0:
+                next_t = time.monotonic()  # fell behind: run on, never burst to catch up
+            stop.wait(max(0.0, delay))
+    finally:
+        serial.close()  # stops the motors first
+        shell.close()
+        for thing in (pose, camera, operator):
+            close = getattr(thing, "close", None)
+            if close is not None:
+                close()
+        link.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

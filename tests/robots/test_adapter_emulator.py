@@ -1,0 +1,143 @@
+"""The real-robot adapter process against the firmware in the emulator and a real site on loopback:
+claim, drive, record, upload; a bump ends the episode as a collision; SIGKILL stops the motors."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cable import CabledRobot
+from fw_emu import build, missing_tools
+
+from fleet import client, keys, recording
+from fleet.testing import LocalSite
+
+REPO = Path(__file__).resolve().parents[2]
+PASSWORD = "alice-password"
+
+
+@pytest.fixture(scope="module")
+def firmware():
+    reason = missing_tools()
+    if reason:
+        pytest.skip(f"emulator tests need the AVR toolchain and simavr: {reason}")
+    build()
+
+
+@pytest.fixture
+def robot(firmware, tmp_path):
+    r = CabledRobot(tmp_path / "ttyROBOT", "--sonar", "none", "--battery", "12.0")
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def site(tmp_path):
+    with LocalSite(tmp_path / "site") as s:
+        yield s
+
+
+def adapter(tmp_path: Path, site: LocalSite, robot: CabledRobot, script: list[dict], goal: str) -> subprocess.Popen:
+    (tmp_path / "pw").write_text(PASSWORD)
+    (tmp_path / "operator.json").write_text(json.dumps(script))
+    argv = [sys.executable, "-m", "robots.real", "--port", str(robot.path), "--user", "alice",
+            "--password-file", str(tmp_path / "pw"), "--site-id", site.site.site_id, "--endpoint", site.endpoint(),
+            "--pose", "none", "--operator", str(tmp_path / "operator.json"), "--auto", "--goal", goal,
+            "--episodes", "1", "--outbox", str(tmp_path / "outbox"), "--log-level", "INFO"]
+    return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+
+
+def finish(proc: subprocess.Popen, timeout: float = 60) -> str:
+    try:
+        out, _ = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, _ = proc.communicate()
+        raise AssertionError(f"the adapter did not finish:\n{out}") from None
+    assert proc.returncode == 0, out
+    return out
+
+
+def wait(pred, timeout=20.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.05)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def teleop_request(site: LocalSite) -> str:
+    return site.gateway("request.create", {"policy": "teleop", "task": "drive ahead", "users": ["alice"],
+                                           "episodes": 1})["request_id"]
+
+
+def the_recording(alice, sha: str) -> dict[str, list[dict]]:
+    data = client.fetch(alice, keys.user("alice", "recording", sha))
+    out: dict[str, list[dict]] = {}
+    for topic, _, msg in recording.messages(data):
+        out.setdefault(topic, []).append(msg)
+    return out
+
+
+def test_claims_drives_to_the_goal_records_and_the_gateway_accepts(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    rid = teleop_request(site)
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.6, "right": 0.6}], "2.2,0")
+    out = finish(proc)
+    assert "goal_reached" in out, out
+    eps = client.as_user(alice, "alice", "episodes")
+    assert len(eps) == 1 and eps[0]["accepted"], (eps, out)
+    ep = eps[0]
+    assert ep["request_id"] == rid and ep["stop_reason"] == "goal_reached" and ep["robot"] == "r1"
+    rec = the_recording(alice, ep["sha"])
+    assert len(rec["/controls"]) == ep["steps"] > 10
+    assert all(c["left"] == pytest.approx(0.6) for c in rec["/controls"])
+    last = rec["/pose"][-1]["pose"]["position"]
+    assert last["x"] == pytest.approx(2.2, abs=0.3)
+    assert rec["/odometry"][-1]["left_ticks"] > 100
+    assert rec["/battery"][-1]["volts"] == pytest.approx(12.0, abs=0.3)
+    assert rec["/sonar"][-1]["distance_cm"] == 300
+    assert {t["source"] for t in rec["/tracking"]} == {"ekf"}
+    assert rec["/episode/end"][0]["stop_reason"] == "goal_reached"
+    assert site.gateway("request.list", {"status": "closed"})[0]["request_id"] == rid
+    assert robot.emu.state()["drive"] == "0,0"
+
+
+def test_a_bump_ends_the_episode_as_a_collision(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    teleop_request(site)
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.4, "right": 0.4}], "20,0")
+    wait(lambda: robot.emu.state()["drive"] == "102,102", what="the adapter to drive")
+    time.sleep(0.5)
+    robot.emu.ctl("bump cf")
+    out = finish(proc)
+    robot.emu.ctl("bump none")
+    eps = client.as_user(alice, "alice", "episodes")
+    assert [e["stop_reason"] for e in eps] == ["collision"], out
+    assert eps[0]["accepted"]
+    rec = the_recording(alice, eps[0]["sha"])
+    assert rec["/bumper"][-1]["code"] == "cf"
+
+
+def test_sigkill_of_the_adapter_lets_the_heartbeat_stop_the_motors(tmp_path, site, robot):
+    site.add_user("alice", PASSWORD)
+    teleop_request(site)
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.5, "right": 0.5}], "50,0")
+    try:
+        wait(lambda: robot.emu.state()["drive"] == "128,128", what="the adapter to drive")
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(10)
+        killed = time.monotonic()
+        state = wait(lambda: (s := robot.emu.state())["drive"] == "0,0" and s, timeout=5, what="motors stopped")
+        assert time.monotonic() - killed < 2.5, state
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        proc.communicate()
