@@ -14,7 +14,7 @@ import mujoco
 import numpy as np
 
 from sim.camera import CameraIntrinsics
-from sim.envspec import EnvSpec
+from sim.envspec import EnvSpec, Shape
 from sim.robot import OPENBOT_XML
 
 #: Collision bits, as in openbot.xml: 1 floor, 2 obstacles and walls.
@@ -88,6 +88,38 @@ def _add_box(body: mujoco.MjsBody, s, group: int, rgba) -> None:
     )
 
 
+def merged_walls(walls: tuple[Shape, ...]) -> list[Shape]:
+    """The same solid with fewer boxes: axis-aligned boxes that share their extent across one
+    axis and overlap or touch along the other become one (a world's side walls are one box per
+    room side, ~12 per world, ~8 merged). Every ray cast costs ~0.25 us per geom of set-up and
+    each ray ~10 ns per geom, so this cuts the per-step ray cost by about a sixth."""
+    out = [w for w in walls if w.kind != "box" or w.yaw != 0.0]
+    boxes = [w for w in walls if w.kind == "box" and w.yaw == 0.0]
+    for along_x in (True, False):
+        groups: dict[tuple[float, float, float], list[Shape]] = {}
+        for b in boxes:
+            key = (b.y, b.half_y, b.height) if along_x else (b.x, b.half_x, b.height)
+            groups.setdefault(key, []).append(b)
+        boxes = []
+        for (c, half, height), members in groups.items():
+            spans = sorted(
+                (b.x - b.half_x, b.x + b.half_x) if along_x else (b.y - b.half_y, b.y + b.half_y) for b in members
+            )
+            merged = [list(spans[0])]
+            for lo, hi in spans[1:]:
+                if lo <= merged[-1][1]:
+                    merged[-1][1] = max(merged[-1][1], hi)
+                else:
+                    merged.append([lo, hi])
+            for lo, hi in merged:
+                mid, half_len = (lo + hi) / 2, (hi - lo) / 2
+                if along_x:
+                    boxes.append(Shape("box", mid, c, half_len, half, height))
+                else:
+                    boxes.append(Shape("box", c, mid, half, half_len, height))
+    return boxes + out
+
+
 def build(spec: EnvSpec, intrinsics: CameraIntrinsics | None = None, physics: Physics | None = None) -> World:
     cam = intrinsics or CameraIntrinsics()
     phys = physics or Physics()
@@ -125,7 +157,7 @@ def build(spec: EnvSpec, intrinsics: CameraIntrinsics | None = None, physics: Ph
         group=GROUP_TALL,
         rgba=list(FLOOR_RGBA),
     )
-    for w in spec.walls:
+    for w in merged_walls(spec.walls):
         _add_box(wb, w, GROUP_TALL, WALL_RGBA)
     camera_height = 0.1
     low = False

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import mujoco
@@ -5,10 +6,10 @@ import numpy as np
 import pytest
 
 from sim.camera import CameraIntrinsics
-from sim.envspec import Shape, generate, occupancy
+from sim.envspec import Shape, clearance, generate, occupancy
 from sim.render import CameraRenderer, mask_boundary
 from sim.sensors import RayCaster, floor_boundary
-from sim.world import WORLD_GROUPS, build
+from sim.world import WORLD_GROUPS, build, merged_walls
 
 
 @pytest.fixture(scope="module")
@@ -146,3 +147,21 @@ def test_fast_floor_boundary_equals_the_first_floor_row_of_every_column(cam):
             assert np.array_equal(fast, ref), f"seed {seed}: columns {np.nonzero(fast != ref)[0]}"
             low_poses += world.has_low_obstacles
     assert low_poses >= 10, "the sample must include worlds with obstacles below the camera"
+
+
+def test_merged_walls_are_the_same_solid_in_fewer_boxes():
+    merged_total = walls_total = 0
+    for seed in range(40):
+        spec = generate(seed)
+        merged = merged_walls(spec.walls)
+        walls_total += len(spec.walls)
+        merged_total += len(merged)
+        same = dataclasses.replace(spec, walls=tuple(merged))
+        # Footprints agree cell by cell on a 2 cm grid (radius 0: the solids themselves)...
+        assert np.array_equal(occupancy(spec, 0.02, 0.0).free, occupancy(same, 0.02, 0.0).free)
+        # ...and so do the exact distances from random points.
+        rng = np.random.default_rng(seed)
+        x0, y0, x1, y1 = spec.bounds()
+        for x, y in zip(rng.uniform(x0, x1, 20), rng.uniform(y0, y1, 20), strict=True):
+            assert clearance(spec, x, y) == pytest.approx(clearance(same, x, y), abs=1e-12)
+    assert merged_total < 0.8 * walls_total
