@@ -106,27 +106,47 @@ class FleetLink:
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
+        self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
         self._token: Any = None
         self._sub: Any = None
 
     # ---- lifecycle ----
     def start(self) -> FleetLink:
-        """Opens a persistent session: it starts without a router and reconnects on its own."""
-        self.session = open_session(self.cfg, persistent=True)
-        self._token = self.session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
-        self._sub = self.session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
-        for target in (self._upload_loop, self._renew_loop):
+        """Returns at once; the session opens in the background. A Zenoh client cannot open without a
+        router (`open_session(persistent=True)` still fails then), so the link retries the open until
+        the router answers; from then on the session reconnects on its own."""
+        for target in (self._connect_loop, self._upload_loop, self._renew_loop):
             t = threading.Thread(target=target, name=target.__name__, daemon=True)
             t.start()
             self._threads.append(t)
         return self
 
+    def wait_ready(self, timeout: float) -> bool:
+        return self._ready.wait(timeout)
+
+    def _connect_loop(self) -> None:
+        backoff = 0.2
+        while not self._stop.is_set():
+            try:
+                session = open_session(self.cfg, persistent=True)
+            except FleetError as e:
+                log.info("bus not reachable yet (%s); retrying in %.1f s", e.code, backoff)
+                self._stop.wait(backoff)
+                backoff = min(2.0, backoff * 2)
+                continue
+            self._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
+            self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
+            self.session = session
+            self._ready.set()
+            self._wake.set()
+            return
+
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
         for t in self._threads:
-            t.join(timeout=5)
+            t.join(timeout=65)  # an upload in flight finishes or times out (60 s)
         for thing in (self._sub, self._token):
             with contextlib.suppress(Exception):
                 thing.undeclare()
@@ -139,7 +159,8 @@ class FleetLink:
 
     # ---- the worker's commands ----
     def _call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
-        assert self.session is not None, "start() the link first"
+        if self.session is None:
+            raise FleetError("unavailable", "the bus is not reachable yet; the robot keeps trying")
         return client.as_user(self.session, self.user, command, body, timeout=timeout)
 
     def requests(self) -> list[dict[str, Any]]:
@@ -180,6 +201,8 @@ class FleetLink:
     # ---- background work ----
     def _upload_loop(self) -> None:
         while not self._stop.is_set():
+            if not self._ready.wait(0.5):
+                continue
             for item in self.outbox.pending():
                 if self._stop.is_set():
                     return
@@ -188,7 +211,7 @@ class FleetLink:
             self._wake.clear()
 
     def _upload(self, item: OutboxItem) -> None:
-        assert self.session is not None
+        assert self.session is not None  # set before _ready
         try:
             answer = client.upload(self.session, self.user, item.claim_id, item.path.read_bytes(), timeout=60.0)
         except FleetError as e:

@@ -207,6 +207,9 @@ def main(argv: list[str] | None = None) -> int:
     link = FleetLink(cfg, args.user, args.robot, outbox).start()
     pose: PoseSource | None = None
     if args.pose == "bus":
+        log.info("waiting for the bus: the visual poses come over it")
+        while not link.wait_ready(5):
+            log.info("still waiting for the router at %s", ", ".join(cfg.endpoints))
         assert link.session is not None
         pose = BusPoseSource(link.session, args.user, args.robot)
     elif args.pose.startswith("udp:"):
