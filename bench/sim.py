@@ -10,8 +10,9 @@ machine slows both. Every number is the median over repeats (at least 5); `sprea
 [min, max] over the repeats. The last line printed is one JSON object.
 
 Keys: env_steps_per_s (stepping only, resets apart), raw_mj_steps_per_s, overhead_ratio (time of
-one env step over the time of its physics substeps alone), breakdown_us (per env step: physics,
-ray casting, the rest in Python), env_steps_per_s_gym_make (the same through gymnasium.make and
+one env step over the time of its physics substeps alone), breakdown_us (per env step: physics;
+ray casting, timed as a repeat of the cast on the same state, so with warm caches: a lower bound;
+the rest, Python and cold caches), env_steps_per_s_gym_make (the same through gymnasium.make and
 its wrappers), episode_steps_per_s (resets included; also with episodes_per_world=10),
 reset_ms, render_fps (RGB at 90 x 160), vec_env_steps_per_s (by number of envs, resets included;
 also with episodes_per_world=10).
