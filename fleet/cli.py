@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "fleet.commands.users",
     "fleet.commands.requests",
     "fleet.commands.stats",
+    "fleet.commands.policy",
     "fleet.commands.service",
     "sim.cli",
 ]

@@ -41,7 +41,8 @@ def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
         raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
-    raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s")
+    raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s: nothing there, its owner "
+                     "is down, or this user may not reach it")
 
 
 def upload(session: zenoh.Session, user: str, claim_id: str, recording: bytes, **kw: Any) -> Any:

@@ -41,6 +41,7 @@ def core_processes(site: Site) -> list[ProcessSpec]:
     return [
         python_module("router", "fleet.router", site),
         python_module("gateway", "services.fleet_gateway", site),
+        python_module("registry", "services.registry", site),
     ]
 
 

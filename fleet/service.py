@@ -23,6 +23,7 @@ from typing import Any
 import zenoh
 
 from fleet import codec, keys
+from fleet.blobs import SHA_RE, BlobStore
 from fleet.domain import Answer, Command, CommandSpec, Domain, Draft, Folded, Notice, causation, fold
 from fleet.envelope import Event
 from fleet.errors import FleetError, invalid
@@ -94,6 +95,16 @@ class ServiceShell:
         """An extra queryable answered by the worker thread: handler(query, state)."""
         self.extra[kind] = handler
         self._declare(key, kind)
+
+    def serve_blobs(self, store: BlobStore) -> None:
+        """Answers `<prefix>/blob/<sha>` for the blobs this service owns; silent on others, which
+        another owner may have."""
+        def blob(q: zenoh.Query, state: Any) -> None:
+            sha = str(q.key_expr).rsplit("/", 1)[-1]
+            if SHA_RE.match(sha) and store.has(sha):
+                q.reply(q.key_expr, store.get(sha))
+
+        self.serve(keys.blob("*"), "blob", blob)
 
     def _declare(self, key: str, kind: str) -> None:
         self._declared.append(self.session.declare_queryable(key, lambda q: self.inbox.put(Inbound(kind, q))))

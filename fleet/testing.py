@@ -144,3 +144,28 @@ class LocalSite:
 
     def gateway(self, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:
         return client.gateway(self.admin(), command, body, **{"retry_s": 10, **kw})
+
+
+def tiny_policy_onnx(obs_dim: int = 4, scale: float = 0.5) -> tuple[bytes, dict[str, Any]]:
+    """A small valid ONNX model `wheels = tanh(scale * obs[:, :2])` and its spec, for registry tests."""
+    import onnx
+    from onnx import TensorProto, helper
+
+    graph = helper.make_graph(
+        [helper.make_node("Slice", ["obs", "starts", "ends", "axes"], ["first2"]),
+         helper.make_node("Mul", ["first2", "scale"], ["scaled"]),
+         helper.make_node("Tanh", ["scaled"], ["wheels"])],
+        "tiny_policy",
+        [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", obs_dim])],
+        [helper.make_tensor_value_info("wheels", TensorProto.FLOAT, ["N", 2])],
+        [helper.make_tensor("starts", TensorProto.INT64, [1], [0]),
+         helper.make_tensor("ends", TensorProto.INT64, [1], [2]),
+         helper.make_tensor("axes", TensorProto.INT64, [1], [1]),
+         helper.make_tensor("scale", TensorProto.FLOAT, [], [scale])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
+    model.ir_version = 8
+    onnx.checker.check_model(model)
+    spec = {"inputs": {"obs": {"shape": ["N", obs_dim], "dtype": "float32"}},
+            "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
+    return model.SerializeToString(), spec

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
-SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell"}
+SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell",
+            "registry": "services.registry.shell"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:

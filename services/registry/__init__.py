@@ -1,0 +1,1 @@
+"""The policy registry: versions of control policies and perception backbones, and which is live."""

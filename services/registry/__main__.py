@@ -1,0 +1,5 @@
+import sys
+
+from services.registry.shell import main
+
+sys.exit(main())

@@ -1,0 +1,172 @@
+"""The registry's functional core: versions (ONNX blob, spec, lineage, figures) and the live one per kind."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.schema import Field, in_range, one_of
+
+STREAM = "registry"
+KINDS = ("control", "perception")
+MAX_MODEL_BYTES = 64 << 20
+
+
+@dataclass
+class Version:
+    version: str  # "<kind>-v<n>"
+    kind: str
+    sha: str  # the ONNX model's blob
+    size: int
+    spec: dict[str, Any]  # inputs and outputs: {name: {shape, dtype, doc}}
+    parent: str  # the version it was trained from ("" for none)
+    episodes: int  # fleet episodes it was trained on
+    steps: int  # environment steps it was trained on
+    figures: dict[str, float]  # its evaluation figures (success_rate, spl, ...)
+    note: str
+    created_ns: int
+
+
+@dataclass
+class RegistryState:
+    versions: dict[str, Version] = field(default_factory=dict)
+    live: dict[str, str] = field(default_factory=dict)  # kind -> version
+    promotions: dict[str, list[str]] = field(default_factory=dict)  # kind -> live versions, oldest first
+
+    def count(self, kind: str) -> int:
+        return sum(v.kind == kind for v in self.versions.values())
+
+
+def apply(s: RegistryState, ev: Event) -> RegistryState:
+    b = ev.body
+    if ev.type == "version.published":
+        s.versions[b["version"]] = Version(**{k: b[k] for k in Version.__dataclass_fields__ if k != "created_ns"},
+                                           created_ns=ev.time_ns)
+    elif ev.type == "version.promoted":
+        s.live[b["kind"]] = b["version"]
+        s.promotions.setdefault(b["kind"], []).append(b["version"])
+    elif ev.type == "version.rolled_back":
+        s.live[b["kind"]] = b["version"]
+        s.promotions[b["kind"]] = s.promotions[b["kind"]][:-1]
+    else:
+        raise ValueError(f"registry cannot apply unknown event type {ev.type!r}")
+    return s
+
+
+def describe(s: RegistryState, v: Version) -> dict[str, Any]:
+    return {**asdict(v), "live": s.live.get(v.kind) == v.version}
+
+
+def answer(s: RegistryState, ev: Event) -> Any:
+    return describe(s, s.versions[ev.body["version"]])
+
+
+def _version(s: RegistryState, name: str) -> Version:
+    v = s.versions.get(name)
+    if v is None:
+        raise FleetError("not_found", f"no version {name!r}; `fleet policy list` shows them")
+    return v
+
+
+def _publish(s: RegistryState, c: Command) -> Decision:
+    b = c.body
+    if b["parent"] and b["parent"] not in s.versions:
+        raise FleetError("invalid", "the parent version is unknown", {"parent": f"no version {b['parent']!r}"})
+    version = f"{b['kind']}-v{s.count(b['kind']) + 1}"
+    published = Draft("version.published", {
+        "version": version, "kind": b["kind"], "sha": b["sha"], "size": b["size"], "spec": b["spec"],
+        "parent": b["parent"], "episodes": b["episodes"], "steps": b["steps"], "figures": b["figures"],
+        "note": b["note"]})
+    promoted = Draft("version.promoted", {"version": version, "kind": b["kind"]})
+    return [published, promoted] if b["promote"] else [published]
+
+
+def _promote(s: RegistryState, c: Command) -> Decision:
+    v = _version(s, c.body["version"])
+    if s.live.get(v.kind) == v.version:
+        return Answer(describe(s, v))
+    return [Draft("version.promoted", {"version": v.version, "kind": v.kind})]
+
+
+def _rollback(s: RegistryState, c: Command) -> Decision:
+    kind = c.body["kind"]
+    history = s.promotions.get(kind, [])
+    if len(history) < 2:
+        raise FleetError("nothing_to_roll_back", f"{kind} has had {len(history)} live version(s); "
+                         "promote a version instead")
+    return [Draft("version.rolled_back", {"kind": kind, "version": history[-2], "from": history[-1]})]
+
+
+def _list(s: RegistryState, c: Command) -> Decision:
+    return Answer([describe(s, v) for v in s.versions.values() if c.body["kind"] in ("", v.kind)])
+
+
+def _show(s: RegistryState, c: Command) -> Decision:
+    return Answer(describe(s, _version(s, c.body["version"])))
+
+
+def _live(s: RegistryState, c: Command) -> Decision:
+    return Answer({k: describe(s, s.versions[v]) for k, v in s.live.items()})
+
+
+_HANDLERS: dict[str, Callable[[RegistryState, Command], Decision]] = {
+    "publish": _publish, "promote": _promote, "rollback": _rollback, "list": _list, "show": _show, "live": _live,
+}
+
+
+def decide(s: RegistryState, c: Command) -> Decision:
+    return _HANDLERS[c.name](s, c)
+
+
+def _figures(v: dict) -> str | None:
+    bad = [k for k, x in v.items() if not isinstance(k, str) or isinstance(x, bool) or not isinstance(x, int | float)]
+    return f"not name -> number: {bad[:5]}" if bad else None
+
+
+def _spec(v: dict) -> str | None:
+    for part in ("inputs", "outputs"):
+        if not isinstance(v.get(part), dict) or not v[part]:
+            return f"needs {part}: {{name: {{shape, dtype}}}}"
+    return None
+
+
+KIND = Field(str, check=one_of(*KINDS))
+COMMANDS: dict[str, CommandSpec] = {
+    # The shell's prepare step stores the model and puts its sha and size in the body.
+    "publish": CommandSpec({
+        "kind": KIND, "model": Field(bytes), "spec": Field(dict, check=_spec),
+        "parent": Field(str, required=False, default="", max_len=64),
+        "episodes": Field(int, required=False, default=0, check=in_range(0, 10**9)),
+        "steps": Field(int, required=False, default=0, check=in_range(0, 10**12)),
+        "figures": Field(dict, required=False, default={}, check=_figures),
+        "note": Field(str, required=False, default="", max_len=2000),
+        "promote": Field(bool, required=False, default=False),
+    }, max_bytes=MAX_MODEL_BYTES, bulk_field="model"),
+    "promote": CommandSpec({"version": Field(str, max_len=64)}),
+    "rollback": CommandSpec({"kind": KIND}),
+    "list": CommandSpec({"kind": Field(str, required=False, default="", check=lambda v: one_of("", *KINDS)(v))}),
+    "show": CommandSpec({"version": Field(str, max_len=64)}),
+    "live": CommandSpec({}),
+}
+
+
+class Registry:
+    """The Domain the shell runs (fleet.domain.Domain)."""
+
+    stream = STREAM
+    user_commands: dict[str, CommandSpec] = {}
+
+    def __init__(self, prepare: dict[str, Callable[[Command], Command]] | None = None):
+        prepare = prepare or {}
+        self.service_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in COMMANDS.items()}
+
+    def initial(self) -> RegistryState:
+        return RegistryState()
+
+    apply = staticmethod(apply)
+    decide = staticmethod(decide)
+    answer = staticmethod(answer)
