@@ -64,7 +64,7 @@ class GatewayShell(ServiceShell):
     def start(self) -> None:
         super().start()
         self.serve(keys.user("*", "recording", "*"), "recording", self.serve_recording)
-        self.serve(keys.blob("*"), "blob", self.serve_blob)
+        self.serve_blobs(self.blobs)
 
     # -- I/O steps before decide --
     def prepare_user_add(self, cmd: Command) -> Command:
@@ -90,12 +90,6 @@ class GatewayShell(ServiceShell):
             reply_error(q, FleetError("not_found", f"user {user!r} has no recording {sha}"))
             return
         q.reply(q.key_expr, self.blobs.get(sha))
-
-    def serve_blob(self, q: zenoh.Query, s: GatewayState) -> None:
-        try:
-            q.reply(q.key_expr, self.blobs.get(str(q.key_expr).rsplit("/", 1)[-1]))
-        except FleetError as e:
-            reply_error(q, e)
 
     # -- after durable events --
     def after_events(self, s: GatewayState, events: list[Event]) -> None:
