@@ -67,6 +67,11 @@ class RobotApp:
         """Start driving toward `goal`, in metres relative to the robot's pose now (x ahead, y left)."""
         est = self.estimate or self.ekf.estimate()
         self.ep = E.start(self.ep, goal, now_ns, picked_up=False)
+        if self.pose is None:
+            # Wheel odometry only: the start defines the frame, so the uncertainty that piled up
+            # before it (idle drift, a reconnect) says nothing about this episode.
+            self.ekf.reset(est.x, est.y, est.theta)
+            est = self.ekf.estimate()
         self._start = (est.x, est.y, est.theta, self._z)
         self.recorder = Recorder(self.user, self.robot, self.ep, now_ns)
         begin = getattr(self.operator, "begin", None)

@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 from cable import CabledRobot
 from fw_emu import build, missing_tools
+from test_app import tiny_policy
 
 from fleet import client, keys, recording
 from fleet.testing import LocalSite
@@ -42,13 +43,14 @@ def site(tmp_path):
         yield s
 
 
-def adapter(tmp_path: Path, site: LocalSite, robot: CabledRobot, script: list[dict], goal: str) -> subprocess.Popen:
+def adapter(tmp_path: Path, site: LocalSite, robot: CabledRobot, script: list[dict], goal: str,
+            episodes: int = 1, extra: tuple[str, ...] = ()) -> subprocess.Popen:
     (tmp_path / "pw").write_text(PASSWORD)
     (tmp_path / "operator.json").write_text(json.dumps(script))
     argv = [sys.executable, "-m", "robots.real", "--port", str(robot.path), "--user", "alice",
             "--password-file", str(tmp_path / "pw"), "--site-id", site.site.site_id, "--endpoint", site.endpoint(),
             "--pose", "none", "--operator", str(tmp_path / "operator.json"), "--auto", "--goal", goal,
-            "--episodes", "1", "--outbox", str(tmp_path / "outbox"), "--log-level", "INFO"]
+            "--episodes", str(episodes), "--outbox", str(tmp_path / "outbox"), "--log-level", "INFO", *extra]
     return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
 
 
@@ -141,3 +143,40 @@ def test_sigkill_of_the_adapter_lets_the_heartbeat_stop_the_motors(tmp_path, sit
         if proc.poll() is None:
             proc.kill()
         proc.communicate()
+
+
+def test_pull_the_cable_mid_drive_discards_then_the_next_episode_is_accepted(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    rid = teleop_request(site)
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.6, "right": 0.6}], "2.2,0", episodes=2)
+    try:
+        wait(lambda: robot.emu.state()["drive"] == "153,153", what="the adapter to drive")
+        robot.pull()
+        wait(lambda: robot.emu.state()["drive"] == "0,0", timeout=5, what="the heartbeat to stop the motors")
+        time.sleep(1.0)
+        robot.plug()
+        out = finish(proc, timeout=90)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "serial link was lost" in out, out
+    eps = client.as_user(alice, "alice", "episodes")
+    assert [(e["stop_reason"], e["accepted"]) for e in eps] == [("goal_reached", True)], out
+    assert site.gateway("request.list", {"status": "closed"})[0]["request_id"] == rid
+
+
+def test_policy_mode_runs_the_onnx_policy_under_the_dead_man(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    (tmp_path / "policies").mkdir()
+    tiny_policy(tmp_path / "policies" / "v3.onnx")
+    site.gateway("request.create", {"policy": "v3", "task": "auto", "users": ["alice"], "episodes": 1})
+    # The dead-man is held for 1.5 s, then released: the drive stops as an operator release.
+    script = [{"t": 0, "deadman": True}, {"t": 1.5, "deadman": False}]
+    out = finish(adapter(tmp_path, site, robot, script, "5,0", extra=("--policy-dir", str(tmp_path / "policies"))))
+    eps = client.as_user(alice, "alice", "episodes")
+    assert [(e["mode"], e["policy_version"], e["stop_reason"], e["accepted"]) for e in eps] == [
+        ("policy", "v3", "operator_release", True)], out
+    rec = the_recording(alice, eps[0]["sha"])
+    assert rec["/policy"] and rec["/policy"][0]["version"] == "v3"
+    assert rec["/controls"][3]["left"] == pytest.approx(0.46, abs=0.05)
+    assert robot.emu.state()["drive"] == "0,0"

@@ -1,10 +1,11 @@
-"""The outbox: a recording made with the router down is uploaded when the site is back, exactly once."""
+"""The robot's bus link: presence, notifications, lease renewal, and the outbox (a recording made with the
+router down is uploaded when the site is back, exactly once)."""
 
 from __future__ import annotations
 
 import time
 
-from fleet import client
+from fleet import client, keys
 from fleet.testing import LocalSite, free_port, synthetic_recording
 from robots.app.fleet_link import FleetLink, Outbox
 
@@ -81,3 +82,27 @@ def test_outbox_write_is_atomic_and_ignores_leftovers(tmp_path):
     assert [(i.sha, i.claim_id) for i in box.pending()] == [(sha, "alice/c1")]
     box.done(sha)
     assert box.pending() == []
+
+
+def test_presence_notifications_and_the_lease_renewed_while_held(tmp_path):
+    with LocalSite(tmp_path / "site") as site:
+        site.add_user("alice", PASSWORD)
+        link = FleetLink(site.user_config("alice", PASSWORD), "alice", "r1", tmp_path / "outbox",
+                         renew_s=0.4).start()
+        try:
+            assert link.wait_ready(15)
+            wait(lambda: any(r.ok for r in site.admin().liveliness().get(keys.live("robot", "alice/r1"), timeout=1)),
+                 what="the robot's liveliness token")
+            time.sleep(0.5)
+            rid = site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["alice"],
+                                                  "episodes": 1, "lease_s": 1.5})["request_id"]
+            note = link.notifications.get(timeout=10)
+            assert note["request_id"] == rid
+            assert [r["request_id"] for r in link.requests()] == [rid]
+            claim = link.claim(rid)
+            time.sleep(4.0)  # well past the 1.5 s lease: only the renewals keep it
+            assert site.gateway("request.list")[0]["claims"] == 1
+            link.release(claim["claim_id"])
+            wait(lambda: site.gateway("request.list")[0]["free"] == 1, what="the released slot")
+        finally:
+            link.close()
