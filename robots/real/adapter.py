@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import logging
+import queue
 import signal
 import sys
 import threading
@@ -42,8 +43,10 @@ log = logging.getLogger("robots.real")
 
 
 class Shell:
-    """Sequences one episode after another around the app loop (`--auto`: no worker at the screen:
-    claim the first request offered, keep every uploadable recording)."""
+    """Sequences one episode after another around the app loop. `--auto`: no worker at the screen:
+    claim the first request offered, keep every uploadable recording. Otherwise the worker types
+    commands (`console`): `requests`, `claim <request_id>`, `start [X,Y]`, `keep [stop_reason]`,
+    `discard`."""
 
     def __init__(self, app: RobotApp, link: FleetLink, goal: tuple[float, float], auto: bool,
                  episodes: int | None):
@@ -54,6 +57,35 @@ class Shell:
         self.next_try_ns = 0
         self.waiting_sha: str | None = None
         self.answers: list[dict[str, Any]] = []
+        self.console: queue.Queue[str] = queue.Queue()
+        self.announced = E.Phase.IDLE
+
+    def read_console(self) -> None:
+        """Feeds stdin lines to `console` (a daemon thread: it never holds up the exit)."""
+        threading.Thread(target=lambda: [self.console.put(line.strip()) for line in sys.stdin],
+                         name="console", daemon=True).start()
+
+    def _command(self, line: str, now_ns: int) -> None:
+        word, _, arg = line.partition(" ")
+        ep = self.app.ep
+        try:
+            if word == "requests":
+                self._later(self.link.requests, _print_requests)
+            elif word == "claim" and arg:
+                self._later(lambda: self.link.requests(), lambda rs: self._claim(
+                    next((r for r in rs if r["request_id"] == arg), None) or _no_request(arg)))
+            elif word == "start":
+                self.goal = _pair(arg) if arg else self.goal
+                self.app.start(self.goal, now_ns)
+            elif word == "keep" and ep.phase == E.Phase.STOPPED:
+                self._submit(self.app.review(True, arg or None))
+            elif word == "discard":
+                self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=ep.claim_id, discard_reason="discarded")
+            else:
+                print(f"cannot {line!r} now (episode {ep.phase}); commands: requests, claim ID, start [X,Y], "
+                      "keep [REASON], discard", flush=True)
+        except (E.Refused, argparse.ArgumentTypeError) as e:
+            print(f"refused: {e}", flush=True)
 
     def _later(self, fn: Callable[[], Any], then: Callable[[Any], None]) -> None:
         self.pending = (self.bus.submit(fn), then)
@@ -62,6 +94,8 @@ class Shell:
         return self.episodes is not None and self.finished >= self.episodes and self.pending is None
 
     def advance(self, now_ns: int) -> None:
+        if self.pending is None and not self.console.empty():
+            self._command(self.console.get(), now_ns)
         if self.pending is not None:
             fut, then = self.pending
             if not fut.done():
@@ -69,12 +103,15 @@ class Shell:
             self.pending = None
             try:
                 then(fut.result())
-            except FleetError as e:
+            except (FleetError, E.Refused) as e:
                 log.warning("%s", e)
                 self.next_try_ns = now_ns + 2_000_000_000
             return
         ep = self.app.ep
         phase = ep.phase
+        if phase != self.announced:
+            self.announced = phase
+            self._announce(ep)
         if phase in (E.Phase.IDLE, E.Phase.UPLOADED) or (phase == E.Phase.DISCARDED and ep.claim_id == ""):
             if self.auto and not self.done() and now_ns >= self.next_try_ns:
                 self.next_try_ns = now_ns + 1_000_000_000
@@ -82,7 +119,7 @@ class Shell:
         elif phase == E.Phase.CHECKS and now_ns >= self.next_try_ns:
             self.next_try_ns = now_ns + 1_000_000_000
             self._later(self.link.network_ok, self._checked)
-        elif phase == E.Phase.ARMED:
+        elif phase == E.Phase.ARMED and self.auto:
             try:
                 self.app.start(self.goal, now_ns)
                 log.info("driving toward %s (%s)", self.goal, ep.mode)
@@ -90,13 +127,7 @@ class Shell:
                 log.error("cannot start: %s", e)
                 self._discard(now_ns, str(e))
         elif phase == E.Phase.STOPPED and self.auto:
-            log.info("stopped: %s after %.1f s", ep.stop_reason, (ep.ended_ns - ep.started_ns) / 1e9)
-            recording = self.app.review(keep=ep.uploadable)
-            if recording is None:
-                self._release(ep.claim_id)
-            else:
-                self.waiting_sha = self.link.submit(ep.claim_id, recording)
-                log.info("recording %s (%d bytes) in the outbox", self.waiting_sha[:12], len(recording))
+            self._submit(self.app.review(keep=ep.uploadable))
         elif phase == E.Phase.REVIEWED and self.waiting_sha in self.link.results:
             answer = self.link.results[self.waiting_sha]
             self.answers.append(answer)
@@ -106,6 +137,23 @@ class Shell:
         elif phase == E.Phase.DISCARDED and ep.claim_id:
             log.info("discarded: %s", ep.discard_reason)
             self._release(ep.claim_id)
+
+    def _announce(self, ep: E.Episode) -> None:
+        if ep.phase == E.Phase.STOPPED:
+            log.info("stopped: %s after %.1f s%s", ep.stop_reason, (ep.ended_ns - ep.started_ns) / 1e9,
+                     "" if self.auto else ("; review it: keep [REASON] or discard" if ep.uploadable
+                                           else "; it cannot be uploaded: discard"))
+        elif ep.phase == E.Phase.ARMED and not self.auto:
+            log.info("checks passed; place the robot and `start X,Y` (the goal from here, metres)")
+        else:
+            log.info("episode %s", ep.phase)
+
+    def _submit(self, recording: bytes | None) -> None:
+        ep = self.app.ep
+        if recording is None:
+            return  # discarded: the next advance releases the claim
+        self.waiting_sha = self.link.submit(ep.claim_id, recording)
+        log.info("recording %s (%d bytes) in the outbox", self.waiting_sha[:12], len(recording))
 
     def _discard(self, now_ns: int, why: str) -> None:
         self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=self.app.ep.claim_id, discard_reason=why, ended_ns=now_ns)
@@ -117,10 +165,10 @@ class Shell:
 
     def _take_first(self, requests: list[dict[str, Any]]) -> None:
         usable = [r for r in requests if r["policy"] == "teleop" or r["policy"] in self.app.policies]
-        if not usable:
-            return
-        req = usable[0]
+        if usable:
+            self._claim(usable[0])
 
+    def _claim(self, req: dict[str, Any]) -> None:
         def claim() -> dict[str, Any]:
             return self.link.claim(req["request_id"])
 
@@ -139,6 +187,17 @@ class Shell:
 
     def close(self) -> None:
         self.bus.shutdown(wait=False, cancel_futures=True)
+
+
+def _print_requests(requests: list[dict[str, Any]]) -> None:
+    for r in requests:
+        print(f"{r['request_id']}  {r['policy']}  {r['free']} free  {r['task']}", flush=True)
+    if not requests:
+        print("no requests for this user now", flush=True)
+
+
+def _no_request(rid: str) -> dict[str, Any]:
+    raise FleetError("not_found", f"no free request {rid!r} for this user; `requests` lists them")
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -222,6 +281,8 @@ def main(argv: list[str] | None = None) -> int:
     app = RobotApp(args.user, args.robot, SerialBody(serial), operator, pose, camera, load_policies(args.policy_dir),
                    PoseEKF(std_bound_m=args.std_bound))
     shell = Shell(app, link, args.goal, args.auto, args.episodes)
+    if not args.auto:
+        shell.read_console()
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())

@@ -7,6 +7,7 @@ import json
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -180,3 +181,45 @@ def test_policy_mode_runs_the_onnx_policy_under_the_dead_man(tmp_path, site, rob
     assert rec["/policy"] and rec["/policy"][0]["version"] == "v3"
     assert rec["/controls"][3]["left"] == pytest.approx(0.46, abs=0.05)
     assert robot.emu.state()["drive"] == "0,0"
+
+
+def test_the_worker_at_the_console_claims_starts_and_keeps(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    rid = teleop_request(site)
+    (tmp_path / "pw").write_text(PASSWORD)
+    (tmp_path / "operator.json").write_text(json.dumps([{"t": 0, "left": 0.6, "right": 0.6}]))
+    argv = [sys.executable, "-m", "robots.real", "--port", str(robot.path), "--user", "alice",
+            "--password-file", str(tmp_path / "pw"), "--site-id", site.site.site_id, "--endpoint", site.endpoint(),
+            "--pose", "none", "--operator", str(tmp_path / "operator.json"), "--episodes", "1",
+            "--outbox", str(tmp_path / "outbox")]
+    proc = subprocess.Popen(argv, cwd=REPO, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, bufsize=1)
+    lines: list[str] = []
+    threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True).start()
+
+    def say(cmd: str) -> None:
+        proc.stdin.write(cmd + "\n")
+        proc.stdin.flush()
+
+    def saw(text: str) -> bool:
+        return any(text in line for line in lines)
+
+    try:
+        say("requests")
+        wait(lambda: saw(f"{rid}  teleop  1 free"), what="the request list")
+        say("start 2.2,0")
+        wait(lambda: saw("refused"), what="a refusal before the claim")
+        say(f"claim {rid}")
+        wait(lambda: saw("checks passed"), what="the checks")
+        say("start 1.0,0")
+        wait(lambda: saw("2.0 m"), what="the 2 m rule")
+        say("start 2.2,0")
+        wait(lambda: saw("review it"), what="the stop")
+        say("keep")
+        proc.wait(30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, "".join(lines)
+    eps = client.as_user(alice, "alice", "episodes")
+    assert [(e["stop_reason"], e["accepted"]) for e in eps] == [("goal_reached", True)], "".join(lines)
