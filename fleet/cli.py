@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "fleet.commands.requests",
     "fleet.commands.stats",
     "fleet.commands.policy",
+    "fleet.commands.replay",
     "fleet.commands.service",
     "sim.cli",
 ]

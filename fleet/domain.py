@@ -71,6 +71,7 @@ class Domain(Protocol, Generic[S]):
     stream: str
     service_commands: dict[str, CommandSpec]
     user_commands: dict[str, CommandSpec]
+    secret_fields: tuple[str, ...]  # event body fields kept in the journal but never published or shown
 
     def initial(self) -> S: ...
 

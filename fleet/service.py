@@ -67,7 +67,6 @@ class ServiceShell:
     def __init__(self, name: str, domain: Domain[Any], session: zenoh.Session, journal: Journal,
                  tick_s: float | None = None,
                  notices: Callable[[Any, Event], list[Notice]] | None = None,
-                 redact: Callable[[Event], Event] | None = None,
                  on_events: Callable[[Any, list[Event]], None] | None = None):
         self.name = name
         self.domain = domain
@@ -75,7 +74,7 @@ class ServiceShell:
         self.journal = journal
         self.tick_s = tick_s
         self.notices = notices or (lambda state, ev: [])
-        self.redact = redact or (lambda ev: ev)
+        self.redact = redact_fields(*domain.secret_fields)
         self.on_events = on_events or (lambda state, evs: None)
         self.inbox: queue.Queue[Inbound] = queue.Queue()
         self.stop = threading.Event()

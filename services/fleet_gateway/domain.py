@@ -21,6 +21,7 @@ STREAM = "gateway"
 ALL_USERS = "*"
 DEFAULT_LEASE_S = 120.0
 MAX_UPLOAD_BYTES = 64 << 20
+SECRET_FIELDS = ("salt", "password_hash", "bus_key")  # kept in the journal, never shown or sent
 
 
 def _name(v: str) -> str | None:
@@ -426,8 +427,7 @@ class Gateway:
     """The Domain the shell runs (fleet.domain.Domain)."""
 
     stream = STREAM
-    service_commands = SERVICE_COMMANDS
-    user_commands = USER_COMMANDS
+    secret_fields = SECRET_FIELDS
 
     def __init__(self, max_upload_bytes: int = MAX_UPLOAD_BYTES,
                  prepare: dict[str, Callable[[Command], Command]] | None = None):

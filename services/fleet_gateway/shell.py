@@ -19,7 +19,7 @@ from fleet.errors import FleetError
 from fleet.journal import Journal
 from fleet.recording import inspect
 from fleet.runner import service_main
-from fleet.service import ServiceShell, redact_fields, reply_error
+from fleet.service import ServiceShell, reply_error
 from fleet.session import bus_key
 from fleet.site import Site, write_private
 from services.fleet_gateway.domain import MAX_UPLOAD_BYTES, Gateway, GatewayState
@@ -56,9 +56,7 @@ class GatewayShell(ServiceShell):
         domain = Gateway(max_upload_bytes, prepare={"user.add": self.prepare_user_add,
                                                     "upload": self.prepare_upload})
         super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream),
-                         tick_s=0.5, notices=notices,
-                         redact=redact_fields("salt", "password_hash", "bus_key"),
-                         on_events=self.after_events)
+                         tick_s=0.5, notices=notices, on_events=self.after_events)
         self.write_router_users()
 
     def start(self) -> None:

@@ -159,6 +159,7 @@ class Registry:
 
     stream = STREAM
     user_commands: dict[str, CommandSpec] = {}
+    secret_fields: tuple[str, ...] = ()
 
     def __init__(self, prepare: dict[str, Callable[[Command], Command]] | None = None):
         prepare = prepare or {}
