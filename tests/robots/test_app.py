@@ -227,3 +227,32 @@ def test_tick_delta_across_the_wrap():
     assert tick_delta(5, (1 << 32) - 3) == 8
     assert tick_delta((1 << 32) - 3, 5) == -8
     assert OPENBOT.duty(0.5) == 128 and OPENBOT.duty(-2) == -255
+
+
+def test_policy_with_a_perception_backbone(tmp_path):
+    # Backbone: image [1, H, W, 3] -> its mean brightness [1, 1]; the policy then sees 4 numbers.
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", ["image"], ["features"], axes=[1, 2, 3], keepdims=0),
+         helper.make_node("Unsqueeze", ["features", "one"], ["out"])],
+        "backbone", [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, None, None, 3])],
+        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, 1])],
+        initializer=[helper.make_tensor("one", TensorProto.INT64, [1], [1])])
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
+    model.ir_version = 8
+    onnx.save(model, str(tmp_path / "b.onnx"))
+    w = helper.make_tensor("W", TensorProto.FLOAT, [4, 2], [0, 0, 0, 0, 0, 0, 1, -1])
+    pg = helper.make_graph(
+        [helper.make_node("MatMul", ["observation", "W"], ["action"])], "p",
+        [helper.make_tensor_value_info("observation", TensorProto.FLOAT, [1, 4])],
+        [helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, 2])], initializer=[w])
+    pm = helper.make_model(pg, opset_imports=[helper.make_opsetid("", 13)])
+    pm.ir_version = 8
+    onnx.save(pm, str(tmp_path / "p.onnx"))
+    driver = PolicyDriver(PolicyRunner(tmp_path / "p.onnx"), "v1", PolicyRunner(tmp_path / "b.onnx"))
+    obs = driver.observe(3.0, 0.0, np.full((8, 8, 3), 0.5, np.float32))
+    assert obs.tolist() == pytest.approx([3.0, 0.0, 1.0, 0.5])
+    assert driver.act(obs) == pytest.approx((0.5, -0.5))
+    with pytest.raises(ValueError, match="needs camera frames"):
+        driver.observe(3.0, 0.0, None)
+    with pytest.raises(ValueError, match="must take `observation`"):
+        PolicyDriver(PolicyRunner(tmp_path / "b.onnx"), "v1")
