@@ -4,7 +4,9 @@ claim, drive, record, upload; a bump ends the episode as a collision; SIGKILL st
 from __future__ import annotations
 
 import json
+import math
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +20,7 @@ from test_app import tiny_policy
 
 from fleet import client, keys, recording
 from fleet.testing import LocalSite
+from robots.geometry import OPENBOT
 
 REPO = Path(__file__).resolve().parents[2]
 PASSWORD = "alice-password"
@@ -223,3 +226,64 @@ def test_the_worker_at_the_console_claims_starts_and_keeps(tmp_path, site, robot
     assert proc.returncode == 0, "".join(lines)
     eps = client.as_user(alice, "alice", "episodes")
     assert [(e["stop_reason"], e["accepted"]) for e in eps] == [("goal_reached", True)], "".join(lines)
+
+
+class FakeVio:
+    """A visual tracker for the emulated robot: integrates the harness's true wheel speeds and sends
+    the pose over UDP at 20 Hz, until `stop_after_s`."""
+
+    def __init__(self, robot: CabledRobot, port: int, stop_after_s: float):
+        self.robot, self.port, self.stop_after_s = robot, port, stop_after_s
+        self.sent = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        x = y = th = 0.0
+        started = None
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not self._stop.wait(0.05):
+                left, right = (OPENBOT.rpm_to_mps(float(v)) for v in self.robot.emu.state()["rpm"].split(","))
+                v, w = OPENBOT.wheels_to_twist(left, right)
+                x, y, th = x + v * math.cos(th) * 0.05, y + v * math.sin(th) * 0.05, th + w * 0.05
+                if v > 0 and started is None:
+                    started = time.monotonic()
+                if started is not None and time.monotonic() - started > self.stop_after_s:
+                    continue
+                s.sendto(json.dumps({"x": x, "y": y, "yaw": th}).encode(), ("127.0.0.1", self.port))
+                self.sent += 1
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+def test_visual_pose_then_its_loss_ends_an_automatic_drive_as_tracking_lost(tmp_path, site, robot):
+    alice = site.add_user("alice", PASSWORD)
+    (tmp_path / "policies").mkdir()
+    tiny_policy(tmp_path / "policies" / "v3.onnx")
+    site.gateway("request.create", {"policy": "v3", "task": "auto", "users": ["alice"], "episodes": 1})
+    port = free_port_udp()
+    vio = FakeVio(robot, port, stop_after_s=2.0)
+    try:
+        out = finish(adapter(tmp_path, site, robot, [{"t": 0, "deadman": True}], "30,0", extra=(
+            "--policy-dir", str(tmp_path / "policies"), "--pose", f"udp:127.0.0.1:{port}", "--std-bound", "0.08")))
+    finally:
+        vio.close()
+    assert vio.sent > 10
+    eps = client.as_user(alice, "alice", "episodes")
+    assert [(e["stop_reason"], e["accepted"]) for e in eps] == [("tracking_lost", True)], out
+    tracking = the_recording(alice, eps[0]["sha"])["/tracking"]
+    sources = [t["source"] for t in tracking]
+    assert sources[0] == "visual" and sources[-1] == "ekf"
+    # The covariance grows once the visual pose is gone.
+    cov = [t["covariance"][0] + t["covariance"][4] for t in tracking]
+    first_ekf = sources.index("ekf")
+    assert cov[-1] > 3 * cov[first_ekf - 1]
+
+
+def free_port_udp() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

@@ -56,15 +56,16 @@ class UnicycleBody:
 class TrackerOf:
     """The body's true pose as the visual tracker would send it."""
 
-    def __init__(self, body: UnicycleBody, lost_after_s: float | None = None):
-        self.body, self.lost_after_s, self.t = body, lost_after_s, 0
+    def __init__(self, body: UnicycleBody, lost_after_s: float | None = None, lifted_after_s: float | None = None):
+        self.body, self.lost_after_s, self.lifted_after_s, self.t = body, lost_after_s, lifted_after_s, 0
 
     def latest(self) -> PoseSample | None:
         self.t += 1
         if self.lost_after_s is not None and self.t * 0.1 > self.lost_after_s:
             return None
         x, y, th = self.body.pose
-        return PoseSample(self.t, x, y, th)
+        lifted = self.lifted_after_s is not None and self.t * 0.1 > self.lifted_after_s
+        return PoseSample(self.t, x, y, th, z=0.3 if lifted else 0.0)
 
     def close(self) -> None:
         pass
@@ -256,3 +257,12 @@ def test_policy_with_a_perception_backbone(tmp_path):
         driver.observe(3.0, 0.0, None)
     with pytest.raises(ValueError, match="must take `observation`"):
         PolicyDriver(PolicyRunner(tmp_path / "b.onnx"), "v1")
+
+
+def test_a_lifted_robot_is_discarded():
+    body = UnicycleBody()
+    app = RobotApp("alice", "r1", body, ScriptedOperator([(0.0, E.OperatorInput(left=0.5, right=0.5))]),
+                   TrackerOf(body, lifted_after_s=1.0))
+    ep = run_episode(app, goal=(20.0, 0.0))
+    assert ep.phase == E.Phase.DISCARDED and "picked up" in ep.discard_reason
+    assert body.drives[-1] == (0.0, 0.0)
