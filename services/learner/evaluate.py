@@ -1,0 +1,131 @@
+"""Evaluation on simulated environments never seen in training (the eval split of sim.envspec).
+
+Metrics of the paper plus SPL (success weighted by path length, Anderson et al. 2018):
+  success_rate     episodes that reach the goal (within the env's goal radius, no collision)
+  goal_distance_m  mean distance to the goal at the last step
+  collision_rate   episodes ended by a bump
+  spl              mean of success * shortest / max(driven, shortest), the shortest path planned
+                   on the world's occupancy grid (sim.envspec.plan_path)
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from services.learner import rewards as R
+from services.learner.observations import History, ObsSpec
+from services.learner.transitions import SIM_REASONS
+from sim.env import ProceduralSimEnv, SimConfig
+from sim.envspec import EnvSpec, Ranges, occupancy, plan_path
+
+#: Evaluation worlds: the sim's default rooms (1 to 4, with doors) with at least one obstacle per room.
+EVAL_RANGES = Ranges(obstacles_per_room=(1, 4))
+METRICS = ("success_rate", "goal_distance_m", "collision_rate", "spl")
+
+Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> wheels [N, 2] in [-1, 1]
+
+
+def sim_config(spec: ObsSpec, ranges: Ranges = EVAL_RANGES, **overrides: object) -> SimConfig:
+    """The env a policy of this observation spec drives in (wheel commands)."""
+    sizes = {"boundary_columns": spec.features} if spec.kind == "boundary" else {"depth_rays": spec.features}
+    return SimConfig(ranges=ranges, action_mode="wheels", observations=spec.sim_observations(), **sizes, **overrides)  # type: ignore[arg-type]
+
+
+def _length(points: np.ndarray) -> float:
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
+
+
+def shortest_path_length(spec: EnvSpec) -> float:
+    """Length of the grid path of sim.envspec.plan_path after string pulling: from each corner,
+    straight to the farthest later path point in sight on the robot-sized occupancy grid (the
+    8-connected grid path itself is up to ~8% longer than the free-space optimum)."""
+    path = np.asarray(plan_path(spec))
+    grid = occupancy(spec)
+    t = np.linspace(0.0, 1.0, 64)
+    i, length = 0, 0.0
+    while i < len(path) - 1:
+        seg = path[i] + (path[i + 1 :, None, :] - path[i]) * t[None, :, None]  # [m, 64, 2]
+        cj = np.clip(((seg[..., 0] - grid.x0) / grid.res).astype(int), 0, grid.free.shape[1] - 1)
+        ci = np.clip(((seg[..., 1] - grid.y0) / grid.res).astype(int), 0, grid.free.shape[0] - 1)
+        seen = np.nonzero(grid.free[ci, cj].all(axis=1))[0]
+        j = i + 1 + (int(seen[-1]) if seen.size else 0)
+        length += float(np.linalg.norm(path[j] - path[i]))
+        i = j
+    return length
+
+
+def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int) -> dict[str, float]:
+    obs_dict, _ = env.reset(options={"world_seed": world_seed})
+    history = History(spec)
+    obs = history.reset(spec.sim_frame(obs_dict)[None])
+    dist = [float(obs_dict["goal"][0])]
+    while True:
+        wheels = np.asarray(policy(obs), np.float32)[0]
+        obs_dict, _, terminated, truncated, info = env.step(wheels)
+        obs = history.push(spec.sim_frame(obs_dict)[None])
+        dist.append(float(obs_dict["goal"][0]))
+        if terminated or truncated:
+            break
+    success = info["reason"] == "goal"
+    shortest = shortest_path_length(env.world_spec)
+    driven = _length(env.trajectory())
+    return {
+        "success": float(success),
+        "goal_distance_m": float(obs_dict["goal"][0]),
+        "collision": float(info["reason"] == "collision"),
+        "spl": float(success) * shortest / max(driven, shortest, 1e-9),
+        "steps": float(len(env.trajectory()) - 1),
+        "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum()),
+    }
+
+
+def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES) -> dict[str, float]:
+    env = ProceduralSimEnv(sim_config(spec, ranges))
+    try:
+        eps = [run_episode(env, policy, spec, s) for s in seeds]
+    finally:
+        env.close()
+    mean = {k: float(np.mean([e[k] for e in eps])) for k in eps[0]}
+    return {
+        "success_rate": mean["success"],
+        "goal_distance_m": mean["goal_distance_m"],
+        "collision_rate": mean["collision"],
+        "spl": mean["spl"],
+        "return": mean["return"],  # the learner's reward (services.learner.rewards), per episode
+        "episodes": len(eps),
+    }
+
+
+def plot(results: dict[str, dict[str, float]], out: Path) -> Path:
+    """Bar chart of the four metrics, one bar per policy."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(METRICS), figsize=(3.2 * len(METRICS), 3.2))
+    names = list(results)
+    for ax, m in zip(axes, METRICS, strict=True):
+        vals = [results[n][m] for n in names]
+        ax.bar(names, vals, color=["#888888", "#4c72b0", "#dd8452", "#55a868"][: len(names)])
+        ax.set_title(m)
+        if m != "goal_distance_m":
+            ax.set_ylim(0, 1)
+        ax.tick_params(axis="x", rotation=30)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def table(results: dict[str, dict[str, float]]) -> str:
+    head = f"{'policy':<22}" + "".join(f"{m:>17}" for m in METRICS)
+    rows = [head]
+    for name, r in results.items():
+        rows.append(f"{name:<22}" + "".join(f"{r[m]:>17.3f}" for m in METRICS))
+    return "\n".join(rows)
+

@@ -1,0 +1,157 @@
+"""Export: one ONNX model per policy, the unicycle model inside the graph, deterministic, so a
+robot needs nothing but the file.
+
+  input   obs     [N, obs_dim] float32, the stacked observation of services.learner.observations:
+                  HISTORY frames oldest first, a frame = [goal distance m (clipped to 5),
+                  goal angle rad (+ = left), features...]; obs_dim = HISTORY * (2 + features)
+  output  wheels  [N, 2] float32 in [-1, 1], (left, right) =
+                  clip(unicycle(angle of the newest frame) + actor residual, -1, 1)
+
+The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
+(boundary | rays), obs_features, history, angle_index, plus the policy's name and version.
+`OnnxPolicy` runs a file with onnxruntime, as the robots and `fleet eval` do.
+
+    python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from services.learner.observations import ObsSpec
+from services.learner.sac import Actor, SACConfig
+
+OPSET = 17
+
+
+class DeployedPolicy(nn.Module):
+    """What the ONNX graph computes: the unicycle (eq. 1) plus the deterministic residual."""
+
+    def __init__(self, actor: Actor, spec: ObsSpec) -> None:
+        super().__init__()
+        self.actor = actor
+        self.angle_index = spec.angle_index
+
+    def forward(self, obs: Tensor) -> Tensor:
+        a = obs[:, self.angle_index]
+        c, s = torch.cos(a), torch.sin(a)
+        base = torch.stack((c - s, c + s), dim=-1) / math.sqrt(2.0)
+        return torch.clamp(base + self.actor.deterministic(obs), -1.0, 1.0)
+
+
+def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec]:
+    """The actor and observation spec of a pretrain checkpoint (best.pt / latest.pt)."""
+    sac = checkpoint["sac"]
+    cfg = SACConfig(**sac["config"])
+    spec = ObsSpec(**checkpoint["obs"]) if "obs" in checkpoint else ObsSpec(**_spec_of(checkpoint))
+    actor = Actor(sac["obs_dim"], cfg.hidden, cfg.residual_scale)
+    prefix = "actor."
+    actor.load_state_dict({k[len(prefix):]: v for k, v in sac["model"].items() if k.startswith(prefix)})
+    return actor.eval(), spec
+
+
+def _spec_of(checkpoint: dict) -> dict:
+    obs = checkpoint["config"]["obs"]
+    return {"kind": "boundary", "features": 32} if obs == "boundary" else {"kind": "rays", "features": 11}
+
+
+def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "") -> Path:
+    import onnx
+
+    model = DeployedPolicy(actor, spec).eval()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    example = torch.zeros(1, spec.dim)
+    torch.onnx.export(model, (example,), str(out), input_names=["obs"], output_names=["wheels"],
+                      dynamic_axes={"obs": {0: "N"}, "wheels": {0: "N"}}, opset_version=OPSET, dynamo=False)
+    m = onnx.load(str(out))
+    meta = {"policy": name, "version": version, "obs_kind": spec.kind, "obs_features": str(spec.features),
+            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim)}
+    for k, v in meta.items():
+        m.metadata_props.add(key=k, value=v)
+    m.doc_string = __doc__.split("\n\n")[1]
+    onnx.save(m, str(out))
+    return out
+
+
+class OnnxPolicy:
+    """An exported policy, run with onnxruntime: obs [N, obs_dim] -> wheels [N, 2]."""
+
+    def __init__(self, path: Path | str) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1  # one observation per step: threads only add overhead
+        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.name = meta.get("policy", Path(path).stem)
+        self.spec = ObsSpec(meta["obs_kind"], int(meta["obs_features"]), int(meta["history"]))  # type: ignore[arg-type]
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.session.run(["wheels"], {"obs": np.asarray(obs, np.float32)})[0]
+
+
+def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -> dict:
+    """The shipped form of a pretrain checkpoint in `out`: policy.onnx, actor.pt (the actor's
+    weights) and meta.json (the command and seed that trained it, its steps and wall time, and its
+    figures on `episodes` eval-split worlds, measured here on the exported ONNX model)."""
+    from services.learner import evaluate as E
+    from services.learner.pretrain import PretrainConfig, command_of
+    from sim.envspec import split_seeds
+
+    ckpt = torch.load(checkpoint, weights_only=False)
+    run = checkpoint.parent
+    # the config and wall time of the run, from the checkpoint or, for checkpoints that lack
+    # them, from the run's latest.pt and progress.jsonl
+    config = ckpt.get("config") or torch.load(run / "latest.pt", weights_only=False)["config"]
+    wall = ckpt.get("wall_s")
+    if wall is None:
+        rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
+        wall = next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
+    sac_cfg = SACConfig(**config.pop("sac"))
+    cfg = PretrainConfig(**{k: v for k, v in config.items() if k != "ranges"}, sac=sac_cfg)
+    actor, spec = actor_of(ckpt)
+    out.mkdir(parents=True, exist_ok=True)
+    version = f"{name}-pretrain-seed{cfg.seed}-step{ckpt['step']}"
+    onnx_path = export_onnx(actor, spec, out / "policy.onnx", name, version)
+    torch.save(actor.state_dict(), out / "actor.pt")
+    seeds = split_seeds("eval", episodes)
+    figures = E.evaluate(OnnxPolicy(onnx_path), spec, seeds)
+    meta = {
+        "policy": name,
+        "command": command_of(cfg, str(run)),
+        "seed": cfg.seed,
+        "steps_requested": cfg.steps,
+        "steps": ckpt["step"],
+        "wall_s": wall,
+        "sac": sac_cfg.__dict__,
+        "obs": spec.__dict__,
+        "validation": ckpt.get("validation"),
+        "eval": figures,
+        "eval_seeds": f"eval split {seeds[0]}..{seeds[-1]}",
+        "eval_command": f"fleet eval --policy {onnx_path} --episodes {episodes} --seed 0 --json",
+    }
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.learner.export", description="checkpoint -> ONNX")
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--out", type=Path, required=True, help="the .onnx file")
+    p.add_argument("--name", default="ours")
+    args = p.parse_args(argv)
+    actor, spec = actor_of(torch.load(args.checkpoint, weights_only=False))
+    print(json.dumps({"onnx": str(export_onnx(actor, spec, args.out, args.name))}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,193 @@
+"""Pretraining in ProceduralSim: SAC over vectorised simulated envs, with checkpoints.
+
+    python -m services.learner.pretrain --seed 0 --steps 600000 --out runs/ours
+    python -m services.learner.pretrain --obs rays --seed 0 --steps 600000 --out runs/depthrays
+
+Each env step the policy's wheel commands (unicycle + residual, as on a robot) drive
+`num_envs` envs; a finished episode becomes an EpisodeLog and its transitions, as an uploaded
+recording would (services.learner.transitions). Every `eval_every` steps the deterministic policy
+drives validation worlds (train split, seeds never drawn in training in practice, never the
+eval split) and the best one is kept. `--out` holds latest.pt (resumed from when present),
+best.pt, and progress.jsonl; training from a checkpoint resumes its step count, the replay buffer
+refills first (it is not saved: 100s of MB).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from services.learner import evaluate as E
+from services.learner import unicycle_policy
+from services.learner.cli import add_pretrain_arguments
+from services.learner.observations import History, ObsSpec
+from services.learner.replay import ReplayBuffer
+from services.learner.sac import SAC, SACConfig
+from services.learner.transitions import from_sim, transitions
+from sim.envspec import Ranges, split_seeds
+from sim.vec import VecProceduralSim
+
+#: Validation worlds: the end of the train split, kept apart from the eval split (only for
+#: choosing the best checkpoint).
+VALIDATION_FIRST = 999_000_000
+
+
+@dataclass
+class PretrainConfig:
+    seed: int = 0
+    steps: int = 600_000  # env steps, all envs together
+    obs: str = "boundary"  # boundary (ours) | rays (DepthRays)
+    num_envs: int = 8
+    learning_starts: int = 10_000
+    updates_per_step: float = 0.5  # gradient updates per env step
+    buffer_size: int = 300_000
+    eval_every: int = 25_000
+    eval_episodes: int = 50
+    checkpoint_every: int = 10_000
+    episodes_per_world: int = 4  # a world build costs ~4 ms; its extra episodes ~0.1 ms each
+    ranges: Ranges = field(default_factory=lambda: E.EVAL_RANGES)
+    threads: int = 1
+    sac: SACConfig = field(default_factory=SACConfig)
+
+    def obs_spec(self) -> ObsSpec:
+        return ObsSpec("boundary", 32) if self.obs == "boundary" else ObsSpec("rays", 11)
+
+
+def policy_of(actor: torch.nn.Module, spec: ObsSpec) -> E.Policy:
+    """The deterministic policy as the robot runs it: clip(unicycle + residual)."""
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            res = actor.deterministic(torch.from_numpy(obs)).numpy()
+        return np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + res, -1.0, 1.0)
+
+    return act
+
+
+def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
+    """Train (or resume) into `out`; returns the summary also written to out/summary.json."""
+    torch.set_num_threads(cfg.threads)
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    spec = cfg.obs_spec()
+    out.mkdir(parents=True, exist_ok=True)
+    latest = out / "latest.pt"
+    step, best, wall0 = 0, -1.0, 0.0
+    if latest.exists():
+        ckpt = torch.load(latest, weights_only=False)
+        sac = SAC.from_checkpoint(ckpt["sac"])
+        step, best, wall0 = ckpt["step"], ckpt["best"], ckpt["wall_s"]
+        # a resumed run continues with fresh streams; seeded, but not the same as an unbroken run
+        torch.manual_seed(cfg.seed + step)
+        rng = np.random.default_rng(cfg.seed + step)
+    else:
+        sac = SAC(spec.dim, cfg.sac)
+    buffer = ReplayBuffer(cfg.buffer_size, spec.dim, seed=cfg.seed + step)
+    n = cfg.num_envs
+    envs = VecProceduralSim(n, E.sim_config(spec, cfg.ranges, split="train", episodes_per_world=cfg.episodes_per_world))
+    obs_dict, _ = envs.reset(seed=int(rng.integers(2**31)))
+    history = History(spec, n)
+    obs = history.reset(spec.sim_frame(obs_dict))
+    ep_obs: list[list[np.ndarray]] = [[] for _ in range(n)]
+    ep_wheels: list[list[np.ndarray]] = [[] for _ in range(n)]
+    ep_dist: list[list[float]] = [[float(d)] for d in obs_dict["goal"][:, 0]]
+    recent: list[str] = []  # stop reasons of the last episodes, for the progress bar
+    log = (out / "progress.jsonl").open("a")
+    start = time.monotonic()
+    updates_owed, losses = 0.0, {}
+    fresh = step  # steps collected since (re)start: updates wait for learning_starts of them
+    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True)
+    scale = cfg.sac.residual_scale
+    while step < cfg.steps:
+        if len(buffer) < cfg.learning_starts and fresh == 0:
+            residual = rng.uniform(-scale, scale, (n, 2)).astype(np.float32)
+        else:
+            with torch.inference_mode():
+                residual = sac.actor.sample(torch.from_numpy(obs))[0].numpy()
+        wheels = np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + residual, -1.0, 1.0)
+        obs_dict, _, term, trunc, infos = envs.step(wheels)
+        frames = spec.sim_frame(obs_dict)
+        dist = obs_dict["goal"][:, 0].astype(np.float64)
+        done = term | trunc
+        for i, last in infos.get("final_obs", {}).items():
+            frames[i] = spec.sim_frame(last)
+            dist[i] = float(last["goal"][0])
+        next_obs = history.push(frames)
+        for i in range(n):
+            ep_obs[i].append(obs[i])
+            ep_wheels[i].append(wheels[i])
+            ep_dist[i].append(float(dist[i]))
+            if done[i]:
+                reason = infos["reason"][i]
+                buffer.add(transitions(from_sim(ep_obs[i], ep_wheels[i], ep_dist[i], reason, next_obs[i]), spec, scale))
+                recent = [*recent[-99:], reason]
+                ep_obs[i], ep_wheels[i], ep_dist[i] = [], [], [float(obs_dict["goal"][i, 0])]
+        obs = history.reset(spec.sim_frame(obs_dict), which=done) if done.any() else next_obs
+        step += n
+        if fresh < cfg.learning_starts:
+            fresh += n
+        if len(buffer) >= min(cfg.learning_starts, cfg.buffer_size) and fresh >= cfg.learning_starts:
+            updates_owed += n * cfg.updates_per_step
+            while updates_owed >= 1:
+                losses = sac.update(*buffer.sample(cfg.sac.batch_size))
+                updates_owed -= 1
+        bar.update(n)
+        if recent and step % (n * 50) == 0:
+            bar.set_postfix(success=f"{recent.count('goal') / len(recent):.2f}",
+                            collision=f"{recent.count('collision') / len(recent):.2f}",
+                            alpha=f"{float(losses['alpha']) if losses else 0:.3f}")
+        if step % cfg.eval_every < n or step >= cfg.steps:
+            seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
+            val = E.evaluate(policy_of(sac.actor, spec), spec, seeds, cfg.ranges)
+            wall = wall0 + time.monotonic() - start
+            row = {"step": step, "wall_s": round(wall, 1), **val,
+                   **{k: float(v) for k, v in losses.items()},
+                   "train_success": recent.count("goal") / max(1, len(recent))}
+            log.write(json.dumps(row) + "\n")
+            log.flush()
+            tqdm.write(json.dumps(row))
+            if val["success_rate"] > best:
+                best = val["success_rate"]
+                torch.save({"sac": sac.checkpoint(), "step": step, "validation": val, "obs": asdict(spec),
+                            "wall_s": wall, "config": asdict(cfg)}, out / "best.pt")
+        if step % cfg.checkpoint_every < n or step >= cfg.steps:
+            torch.save({"sac": sac.checkpoint(), "step": step, "best": best,
+                        "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}, latest)
+    bar.close()
+    envs.close()
+    summary = {"step": step, "best_validation_success": best, "wall_s": round(wall0 + time.monotonic() - start, 1)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+def config_of(args: argparse.Namespace) -> PretrainConfig:
+    """The config of `fleet learner pretrain` / `python -m services.learner.pretrain` arguments
+    (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
+    given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads")}
+    return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, sac=SACConfig(bf16=args.bf16))
+
+
+def command_of(cfg: PretrainConfig, out: str) -> str:
+    """The command line that trains `cfg` into `out`."""
+    flags = f"--seed {cfg.seed} --steps {cfg.steps} --obs {cfg.obs} --num-envs {cfg.num_envs} --threads {cfg.threads}"
+    return f"python -m services.learner.pretrain {flags}{' --bf16' if cfg.sac.bf16 else ''} --out {out}"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.learner.pretrain", description=__doc__.splitlines()[0])
+    args = add_pretrain_arguments(p).parse_args(argv)
+    summary = train(config_of(args), args.out, progress=not args.no_progress)
+    print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

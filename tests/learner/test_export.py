@@ -1,0 +1,49 @@
+import json
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+
+from services.learner.cli import PRETRAINED, SHIPPED
+from services.learner.export import DeployedPolicy, OnnxPolicy, export_onnx
+from services.learner.observations import ObsSpec
+from services.learner.sac import Actor
+from services.learner.unicycle_policy import wheels
+
+
+def test_onnx_equals_torch(tmp_path: Path) -> None:
+    torch.manual_seed(0)
+    spec = ObsSpec("boundary", 32)
+    actor = Actor(spec.dim, 64).eval()
+    path = export_onnx(actor, spec, tmp_path / "p.onnx", "ours", "v-test")
+    obs = np.random.default_rng(0).uniform(0, 1, (17, spec.dim)).astype(np.float32)
+    obs[:, spec.angle_index] = np.linspace(-np.pi, np.pi, 17)
+    policy = OnnxPolicy(path)
+    got = policy(obs)
+    with torch.no_grad():
+        want = DeployedPolicy(actor, spec)(torch.from_numpy(obs)).numpy()
+    assert got.shape == (17, 2)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    # the graph is the unicycle plus the residual, clipped
+    with torch.no_grad():
+        res = actor.deterministic(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(got, np.clip(wheels(obs[:, spec.angle_index]) + res, -1, 1), atol=1e-5)
+    assert policy.spec == spec
+    m = onnx.load(str(path))
+    meta = {p.key: p.value for p in m.metadata_props}
+    assert meta["obs_kind"] == "boundary" and meta["angle_index"] == str(spec.angle_index)
+    assert [i.name for i in m.graph.input] == ["obs"] and [o.name for o in m.graph.output] == ["wheels"]
+
+
+def test_the_shipped_policies_load_and_say_how_they_were_made() -> None:
+    for name, path in SHIPPED.items():
+        assert path.stat().st_size < 5_000_000
+        policy = OnnxPolicy(path)
+        assert policy(np.zeros((2, policy.spec.dim), np.float32)).shape == (2, 2)
+        meta = json.loads((path.parent / "meta.json").read_text())
+        assert meta["policy"] == name
+        assert meta["command"].startswith("python -m services.learner.pretrain ")
+        assert {"seed", "steps", "wall_s", "eval"} <= set(meta)
+        assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(meta["eval"])
+    assert (PRETRAINED / "actor.pt").exists()

@@ -1,0 +1,41 @@
+"""A short pretraining run beats the unicycle alone on a small easy set: seeded, single thread,
+so the same run every time (about 30 s)."""
+
+from pathlib import Path
+
+import torch
+
+from services.learner import evaluate as E
+from services.learner.export import actor_of
+from services.learner.pretrain import PretrainConfig, policy_of, train
+from services.learner.sac import SACConfig
+from services.learner.unicycle_policy import UnicyclePolicy
+from sim.envspec import Ranges, split_seeds
+
+# one empty room: the unicycle always arrives, at 1/sqrt(2) of full speed toward a goal ahead;
+# the residual learns to drive faster (the time penalty and the discount reward it)
+EASY = Ranges(rooms=(1, 1), obstacles_per_room=(0, 0))
+
+
+def test_short_training_beats_the_unicycle(tmp_path: Path) -> None:
+    cfg = PretrainConfig(seed=0, steps=6000, num_envs=4, learning_starts=1000, updates_per_step=0.5,
+                         buffer_size=20_000, eval_every=10**9, eval_episodes=2, checkpoint_every=10**9,
+                         ranges=EASY, threads=1, sac=SACConfig(hidden=64))
+    summary = train(cfg, tmp_path, progress=False)
+    assert summary["step"] == 6000
+    assert {"latest.pt", "best.pt", "progress.jsonl", "summary.json"} <= {p.name for p in tmp_path.iterdir()}
+    actor, spec = actor_of(torch.load(tmp_path / "latest.pt", weights_only=False))
+    seeds = split_seeds("eval", 10)
+    ours = E.evaluate(policy_of(actor, spec), spec, seeds, EASY)
+    base = E.evaluate(UnicyclePolicy(spec), spec, seeds, EASY)
+    assert ours["success_rate"] >= base["success_rate"] == 1.0
+    assert ours["return"] > base["return"] + 0.05
+
+
+def test_training_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    cfg = PretrainConfig(seed=1, steps=400, num_envs=4, learning_starts=200, buffer_size=5000, eval_every=10**9,
+                         eval_episodes=1, checkpoint_every=200, ranges=EASY, sac=SACConfig(hidden=16))
+    assert train(cfg, tmp_path, progress=False)["step"] == 400
+    more = PretrainConfig(**{**cfg.__dict__, "steps": 600})
+    assert train(more, tmp_path, progress=False)["step"] == 600
+    assert torch.load(tmp_path / "latest.pt", weights_only=False)["step"] == 600
