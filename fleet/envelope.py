@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import uuid
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from fleet.schema import Field, validate
@@ -24,7 +24,9 @@ class Event:
     v: int = VERSION
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        # Shallow on purpose (asdict deep-copies the body): the dict is packed at once, never changed.
+        return {"v": self.v, "stream": self.stream, "seq": self.seq, "id": self.id, "type": self.type,
+                "time_ns": self.time_ns, "source": self.source, "causation": self.causation, "body": self.body}
 
     @classmethod
     def from_dict(cls, d: Any) -> Event:

@@ -3,8 +3,8 @@
 - `rebuild`: folds a journal folder (read only: a live writer's tail is left alone) into the state
   of the service that wrote it.
 - `replay`: publishes logged events on a bus at their recorded pace, N times faster, or as fast as
-  the bus takes them, under a prefix of their own (default `replay`), since a live stream has
-  exactly one writer.
+  the bus takes them, under a prefix of their own (default `fleet/replay`, inside the site's ACL),
+  since a live stream has exactly one writer.
 - `Recorder`: captures every event under `<prefix>/ev/**` into one MCAP file, JSON-encoded with a
   JSON Schema so that Foxglove opens it.
 """
@@ -24,7 +24,7 @@ from typing import Any
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from fleet import codec
+from fleet import codec, keys
 from fleet.domain import Domain, Folded, fold
 from fleet.envelope import ENVELOPE, Event
 from fleet.journal import Journal
@@ -61,12 +61,13 @@ class ReplayStats:
     seconds: float
 
 
-def replay(session: zenoh.Session, events: Iterable[Event], speed: float | None, prefix: str = "replay",
+def replay(session: zenoh.Session, events: Iterable[Event], speed: float | None, prefix: str | None = None,
            stop: threading.Event | None = None) -> ReplayStats:
     """Publishes events under `<prefix>/ev/<stream>/<type>`: speed 1 keeps the recorded gaps,
     N is N times faster, None publishes as fast as the bus takes them (reliable, blocking).
     The secret fields of each stream's service are removed first, as its live writer does."""
     redactors = {name: redact_fields(*domain_of(name).secret_fields) for name in DOMAINS}
+    prefix = prefix or f"{keys.prefix()}/replay"
     start = time.perf_counter()
     first_ns: int | None = None
     n = 0

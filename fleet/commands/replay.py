@@ -32,7 +32,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     st.set_defaults(func=_state)
     pub.add_argument("--speed", type=float, default=1.0, help="1 = the recorded pace, 10 = ten times faster")
     pub.add_argument("--max", action="store_true", help="as fast as the bus takes them")
-    pub.add_argument("--prefix", default="replay", help="publish under <prefix>/ev/... (not the live streams)")
+    pub.add_argument("--prefix", help="publish under <prefix>/ev/... (default fleet/replay; never the live streams)")
     pub.set_defaults(func=_publish)
 
     rec = sub.add_parser("record", help="capture every event on the bus into one MCAP file (Foxglove opens it)")
@@ -77,7 +77,7 @@ def _publish(args: argparse.Namespace) -> int:
                 yield ev
                 bar.update()
         stats = replay(s, counted(), None if args.max else args.speed, args.prefix, stop)
-    print(f"replayed {stats.events} events in {stats.seconds:.2f} s under {args.prefix}/ev/")
+    print(f"replayed {stats.events} events in {stats.seconds:.2f} s")
     return 0
 
 

@@ -49,8 +49,9 @@ def test_offline_rebuild_equals_live_state_and_record_replay(site: LocalSite, tm
     assert [m["seq"] for m in msgs] == [e.seq for e in events[-len(msgs):]]
     assert all("bus_key" not in m["body"] for m in msgs)
 
-    heard = []
-    sub = site.admin().declare_subscriber("replay/ev/**", lambda s: heard.append(codec.unpack(s.payload.to_bytes())))
+    heard = []  # heard by another session, through the router and its ACL
+    listener = site._open(site.site.bus("dashboard"))
+    sub = listener.declare_subscriber("fleet/replay/ev/**", lambda s: heard.append(codec.unpack(s.payload.to_bytes())))
     time.sleep(0.5)
     stats = replay(site.admin(), events, speed=None)
     deadline = time.monotonic() + 5
@@ -62,7 +63,7 @@ def test_offline_rebuild_equals_live_state_and_record_replay(site: LocalSite, tm
 
     # The recorded pace, ten times faster: the replay takes about a tenth of the span.
     span = (events[-1].time_ns - events[0].time_ns) / 1e9
-    assert replay(site.admin(), events, speed=10.0, prefix="replay2").seconds >= span / 10 * 0.9
+    assert replay(site.admin(), events, speed=10.0, prefix="fleet/replay2").seconds >= span / 10 * 0.9
 
 
 def test_fleet_replay_state_cli(site: LocalSite):
