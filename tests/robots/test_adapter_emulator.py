@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 from cable import CabledRobot
 from fw_emu import build, missing_tools
-from test_app import tiny_policy
+from models import tiny_policy
 
 from fleet import client, keys, recording
 from fleet.testing import LocalSite

@@ -14,6 +14,7 @@ import msgpack
 import numpy as np
 import onnx
 import pytest
+from models import tiny_policy
 from onnx import TensorProto, helper
 
 from fleet import recording
@@ -118,20 +119,6 @@ def test_a_bump_stops_and_tracking_loss_in_teleop_is_discarded():
     ep = run_episode(app, goal=(20.0, 0.0))
     assert ep.stop_reason == "tracking_lost" and not ep.uploadable
     assert app.review(keep=False) is None and app.ep.phase == E.Phase.DISCARDED
-
-
-def tiny_policy(path, n_obs=3):
-    """action = tanh(W obs): a model with the app's input and output names."""
-    w = helper.make_tensor("W", TensorProto.FLOAT, [n_obs, 2], [0.0, 0.0, 0.2, 0.2, 0.5, 0.5][: n_obs * 2])
-    graph = helper.make_graph(
-        [helper.make_node("MatMul", ["observation", "W"], ["mm"]), helper.make_node("Tanh", ["mm"], ["action"])],
-        "policy", [helper.make_tensor_value_info("observation", TensorProto.FLOAT, [1, n_obs])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, 2])], initializer=[w])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
-    model.ir_version = 8
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-    return path
 
 
 def test_policy_runner_names_and_errors(tmp_path):
