@@ -110,7 +110,8 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     run = checkpoint.parent
     # the config and wall time of the run, from the checkpoint or, for checkpoints that lack
     # them, from the run's latest.pt and progress.jsonl
-    config = ckpt.get("config") or torch.load(run / "latest.pt", weights_only=False)["config"]
+    last = torch.load(run / "latest.pt", weights_only=False)
+    config = ckpt.get("config") or last["config"]
     wall = ckpt.get("wall_s")
     if wall is None:
         rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
@@ -129,7 +130,8 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
         "command": command_of(cfg, str(run)),
         "seed": cfg.seed,
         "steps_requested": cfg.steps,
-        "steps": ckpt["step"],
+        "steps": ckpt["step"],  # of the shipped checkpoint, the run's best on validation worlds
+        "run_steps": last["step"],  # where the run was when this was shipped
         "wall_s": wall,
         "sac": sac_cfg.__dict__,
         "obs": spec.__dict__,

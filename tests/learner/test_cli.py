@@ -1,0 +1,35 @@
+import argparse
+import json
+from pathlib import Path
+
+import pytest
+
+from services.learner import cli
+
+
+def run(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="fleet")
+    cli.register(p.add_subparsers(dest="command", required=True))
+    args = p.parse_args(argv)
+    return args.func(args)
+
+
+def test_eval_json_of_one_policy(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["eval", "--policy", "unicycle", "--episodes", "3", "--seed", "5", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(out)
+    assert out["episodes"] == 3 and 0 <= out["success_rate"] <= 1
+
+
+def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "eval.png"
+    assert run(["eval", "--policy", "all", "--episodes", "2", "--plot", str(png)]) == 0
+    text = capsys.readouterr().out
+    for name in ("unicycle", "depthrays", "ours"):
+        assert name in text
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_default_policy_is_the_shipped_one(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["eval", "--episodes", "1", "--json"]) == 0
+    assert "success_rate" in json.loads(capsys.readouterr().out)
