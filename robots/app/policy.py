@@ -1,7 +1,7 @@
 """Running an ONNX policy (and a perception backbone) on the device with onnxruntime.
 
-A thin wrapper on purpose: the learner defines the model's inputs and outputs. `PolicyRunner`
-takes a path and named inputs and returns named outputs; `PolicyDriver` is the app's use of it.
+`PolicyRunner` is a thin wrapper: a path, named inputs, named outputs. `PolicyDriver` is policy
+mode with the learner's export contract.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from typing import Any
 
 import numpy as np
 import onnxruntime as ort
+
+from services.learner.observations import HISTORY, History, ObsSpec
 
 
 class PolicyRunner:
@@ -27,6 +29,7 @@ class PolicyRunner:
         self.path = Path(path)
         self.inputs = {i.name: i for i in self.session.get_inputs()}
         self.output_names = [o.name for o in self.session.get_outputs()]
+        self.metadata: dict[str, str] = dict(self.session.get_modelmeta().custom_metadata_map)
 
     def run(self, **inputs: Any) -> dict[str, np.ndarray]:
         missing = sorted(set(self.inputs) - set(inputs))
@@ -40,32 +43,57 @@ class PolicyRunner:
 
 @dataclass
 class PolicyDriver:
-    """Policy mode. The observation is the goal in the robot frame (distance, sin and cos of its
-    heading), then the backbone's features of the camera image when there is a backbone. Input
-    `observation` [1, n], output `action` [1, 2]: the wheel commands in [-1, 1].
-
-    The names are this app's convention until the learner issue fixes its export; a model with
-    other names fails at load with the names it has."""
+    """Policy mode, with the learner's model contract (services/learner/export.py): input `obs`
+    [N, history * (2 + features)], output `wheels` [N, 2] in [-1, 1]; the model's metadata names
+    `obs_kind`, `obs_features` and `history`. The observation is built by the learner's own code
+    (services.learner.observations), so robot and simulator cannot disagree: per step a frame
+    [goal distance (clipped), goal angle, features...], the last `history` frames stacked, the first
+    frame repeated at the start. On a robot the features are the perception backbone's output for
+    the camera image (`<version>.backbone.onnx`: an image [1, H, W, 3] in [0, 1] in, the features out)."""
 
     policy: PolicyRunner
     version: str
     backbone: PolicyRunner | None = None
 
     def __post_init__(self) -> None:
-        if "observation" not in self.policy.inputs or "action" not in self.policy.output_names:
-            raise ValueError(f"policy {self.policy.path.name} must take `observation` and give `action`; it takes "
-                             f"{sorted(self.policy.inputs)} and gives {self.policy.output_names}")
+        name = self.policy.path.name
+        if "obs" not in self.policy.inputs or "wheels" not in self.policy.output_names:
+            raise ValueError(f"policy {name} must take `obs` and give `wheels` (services/learner/export.py); "
+                             f"it takes {sorted(self.policy.inputs)} and gives {self.policy.output_names}")
+        meta = self.policy.metadata
+        try:
+            self.spec = ObsSpec(kind=meta.get("obs_kind", "boundary"), features=int(meta.get("obs_features", "0")),
+                                history=int(meta.get("history", str(HISTORY))))
+        except ValueError as e:
+            raise ValueError(f"policy {name} has unreadable observation metadata {meta}: {e}") from e
+        width = self.policy.inputs["obs"].shape[-1]
+        if isinstance(width, int) and width != self.spec.dim:
+            raise ValueError(f"policy {name} takes {width} numbers but its metadata describes {self.spec.dim}")
+        if self.spec.features and self.backbone is None:
+            raise ValueError(f"policy {name} needs {self.spec.features} {self.spec.kind} features per frame from a "
+                             f"perception backbone; put {self.version}.backbone.onnx beside it")
+        self._history = History(self.spec)
+        self._fresh = True
 
-    def observe(self, goal_distance: float, goal_heading: float, image: np.ndarray | None) -> np.ndarray:
-        obs = [goal_distance, np.sin(goal_heading), np.cos(goal_heading)]
-        if self.backbone is not None:
+    def reset(self) -> None:
+        """A new episode: the next frame fills the whole history."""
+        self._fresh = True
+
+    def observe(self, goal_distance: float, goal_angle: float, image: np.ndarray | None) -> np.ndarray:
+        features = np.zeros(0, np.float32)
+        if self.spec.features:
+            assert self.backbone is not None
             if image is None:
                 raise ValueError("this policy has a perception backbone and needs camera frames; start with --camera")
             name = next(iter(self.backbone.inputs))
-            features = next(iter(self.backbone.run(**{name: image[None]}).values()))
-            obs += [float(f) for f in np.ravel(features)]
-        return np.asarray(obs, dtype=np.float32)
+            features = np.ravel(next(iter(self.backbone.run(**{name: image[None]}).values())))
+            if features.size != self.spec.features:
+                raise ValueError(f"the backbone gave {features.size} features, the policy takes {self.spec.features}")
+        frame = self.spec.frame(np.array([[goal_distance, goal_angle]], np.float32), features[None])
+        obs = self._history.reset(frame) if self._fresh else self._history.push(frame)
+        self._fresh = False
+        return obs[0]
 
     def act(self, observation: np.ndarray) -> tuple[float, float]:
-        a = np.ravel(self.policy.run(observation=observation[None])["action"])
+        a = np.ravel(self.policy.run(obs=observation[None])["wheels"])
         return float(np.clip(a[0], -1, 1)), float(np.clip(a[1], -1, 1))

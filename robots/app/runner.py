@@ -74,6 +74,8 @@ class RobotApp:
             est = self.ekf.estimate()
         self._start = (est.x, est.y, est.theta, self._z)
         self.recorder = Recorder(self.user, self.robot, self.ep, now_ns)
+        if self.ep.mode == "policy":
+            self.policies[self.ep.policy_version].reset()
         begin = getattr(self.operator, "begin", None)
         if begin is not None:
             begin(now_ns)

@@ -15,7 +15,9 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import logging
+import os
 import queue
+import select
 import signal
 import sys
 import threading
@@ -60,10 +62,23 @@ class Shell:
         self.console: queue.Queue[str] = queue.Queue()
         self.announced = E.Phase.IDLE
 
-    def read_console(self) -> None:
-        """Feeds stdin lines to `console` (a daemon thread: it never holds up the exit)."""
-        threading.Thread(target=lambda: [self.console.put(line.strip()) for line in sys.stdin],
-                         name="console", daemon=True).start()
+    def read_console(self, stop: threading.Event) -> None:
+        """Feeds stdin lines to `console`. Raw reads of fd 0 with a timeout, not `sys.stdin`: a thread
+        blocked inside the buffered stdin at exit makes the interpreter abort ("could not acquire lock")."""
+
+        def run() -> None:
+            buf = b""
+            while not stop.is_set():
+                if not select.select([0], [], [], 0.2)[0]:
+                    continue
+                chunk = os.read(0, 4096)
+                if not chunk:
+                    return
+                *lines, buf = (buf + chunk).split(b"\n")
+                for line in lines:
+                    self.console.put(line.decode(errors="replace").strip())
+
+        threading.Thread(target=run, name="console", daemon=True).start()
 
     def _command(self, line: str, now_ns: int) -> None:
         word, _, arg = line.partition(" ")
@@ -281,9 +296,9 @@ def main(argv: list[str] | None = None) -> int:
     app = RobotApp(args.user, args.robot, SerialBody(serial), operator, pose, camera, load_policies(args.policy_dir),
                    PoseEKF(std_bound_m=args.std_bound))
     shell = Shell(app, link, args.goal, args.auto, args.episodes)
-    if not args.auto:
-        shell.read_console()
     stop = threading.Event()
+    if not args.auto:
+        shell.read_console(stop)
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
     if not serial.wait_connected(10):
@@ -308,6 +323,7 @@ def main(argv: list[str] | None = None) -> int:
             if close is not None:
                 close()
         link.close()
+        stop.set()
     return 0
 
 

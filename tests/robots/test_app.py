@@ -12,10 +12,8 @@ import time
 import cv2
 import msgpack
 import numpy as np
-import onnx
 import pytest
-from models import tiny_policy
-from onnx import TensorProto, helper
+from models import tiny_backbone_and_policy, tiny_policy
 
 from fleet import recording
 from robots.app import episode as E
@@ -123,12 +121,26 @@ def test_a_bump_stops_and_tracking_loss_in_teleop_is_discarded():
 
 def test_policy_runner_names_and_errors(tmp_path):
     runner = PolicyRunner(tiny_policy(tmp_path / "p.onnx"))
-    out = runner.run(observation=np.array([[1.0, 0.0, 1.0]]))
-    assert out["action"].shape == (1, 2) and out["action"][0, 0] == pytest.approx(math.tanh(0.5), abs=1e-6)
+    obs = np.zeros((1, 10))
+    obs[0, 8] = 5.0
+    out = runner.run(obs=obs)
+    assert out["wheels"].shape == (1, 2) and out["wheels"][0, 0] == pytest.approx(math.tanh(0.5), abs=1e-6)
+    assert runner.metadata["history"] == "5"
     with pytest.raises(ValueError, match="missing"):
-        runner.run(obs=[[0, 0, 0]])
+        runner.run(observation=obs)
     with pytest.raises(ValueError, match="cannot load"):
         PolicyRunner(tmp_path / "nope.onnx")
+
+
+def test_policy_observation_is_the_learners_history(tmp_path):
+    driver = PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "v3.onnx")), "v3")
+    first = driver.observe(7.0, 0.1, None)
+    assert first.tolist() == pytest.approx([5.0, 0.1] * 5)  # clipped, and the first frame fills the history
+    second = driver.observe(4.0, -0.2, None)
+    assert second.tolist() == pytest.approx([5.0, 0.1] * 4 + [4.0, -0.2])
+    assert driver.act(second) == pytest.approx((math.tanh(0.4), math.tanh(0.4)), abs=1e-6)
+    driver.reset()
+    assert driver.observe(3.0, 0.0, None).tolist() == pytest.approx([3.0, 0.0] * 5)
 
 
 def test_policy_mode_drives_only_under_the_dead_man(tmp_path):
@@ -142,7 +154,7 @@ def test_policy_mode_drives_only_under_the_dead_man(tmp_path):
     assert body.drives[-1] == (0.0, 0.0) and body.pose[0] > 0.3
     data = app.review(keep=True)
     steps = [m for _, _, m in recording.messages(data, ["/policy"])]
-    assert steps and all(s["version"] == "v3" and len(s["observation"]) == 3 for s in steps)
+    assert steps and all(s["version"] == "v3" and len(s["observation"]) == 10 for s in steps)
     assert recording.inspect(data).meta.policy_version == "v3"
     with pytest.raises(E.Refused, match="no policy"):
         RobotApp("alice", "r1", UnicycleBody(), op).begin("r", "c", "v9", "t")
@@ -218,32 +230,17 @@ def test_tick_delta_across_the_wrap():
 
 
 def test_policy_with_a_perception_backbone(tmp_path):
-    # Backbone: image [1, H, W, 3] -> its mean brightness [1, 1]; the policy then sees 4 numbers.
-    graph = helper.make_graph(
-        [helper.make_node("ReduceMean", ["image"], ["features"], axes=[1, 2, 3], keepdims=0),
-         helper.make_node("Unsqueeze", ["features", "one"], ["out"])],
-        "backbone", [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, None, None, 3])],
-        [helper.make_tensor_value_info("out", TensorProto.FLOAT, [1, 1])],
-        initializer=[helper.make_tensor("one", TensorProto.INT64, [1], [1])])
-    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 13)])
-    model.ir_version = 8
-    onnx.save(model, str(tmp_path / "b.onnx"))
-    w = helper.make_tensor("W", TensorProto.FLOAT, [4, 2], [0, 0, 0, 0, 0, 0, 1, -1])
-    pg = helper.make_graph(
-        [helper.make_node("MatMul", ["observation", "W"], ["action"])], "p",
-        [helper.make_tensor_value_info("observation", TensorProto.FLOAT, [1, 4])],
-        [helper.make_tensor_value_info("action", TensorProto.FLOAT, [1, 2])], initializer=[w])
-    pm = helper.make_model(pg, opset_imports=[helper.make_opsetid("", 13)])
-    pm.ir_version = 8
-    onnx.save(pm, str(tmp_path / "p.onnx"))
-    driver = PolicyDriver(PolicyRunner(tmp_path / "p.onnx"), "v1", PolicyRunner(tmp_path / "b.onnx"))
+    policy, backbone = tiny_backbone_and_policy(tmp_path)
+    driver = PolicyDriver(PolicyRunner(policy), "v1", PolicyRunner(backbone))
     obs = driver.observe(3.0, 0.0, np.full((8, 8, 3), 0.5, np.float32))
-    assert obs.tolist() == pytest.approx([3.0, 0.0, 1.0, 0.5])
+    assert obs.tolist() == pytest.approx([3.0, 0.0, 0.5])
     assert driver.act(obs) == pytest.approx((0.5, -0.5))
     with pytest.raises(ValueError, match="needs camera frames"):
         driver.observe(3.0, 0.0, None)
-    with pytest.raises(ValueError, match="must take `observation`"):
-        PolicyDriver(PolicyRunner(tmp_path / "b.onnx"), "v1")
+    with pytest.raises(ValueError, match="perception backbone"):
+        PolicyDriver(PolicyRunner(policy), "v1")
+    with pytest.raises(ValueError, match="must take `obs`"):
+        PolicyDriver(PolicyRunner(backbone), "v1")
 
 
 def test_a_lifted_robot_is_discarded():
