@@ -44,3 +44,16 @@ def tiny_backbone_and_policy(folder):
         initializer=[helper.make_tensor("W", TensorProto.FLOAT, [3, 2], [0, 0, 0, 0, 1, -1])])
     policy = save(pg, folder / "v1.onnx", obs_kind="boundary", obs_features="1", history="1")
     return policy, backbone
+
+
+def flat_backbone(path, features: int):
+    """A stand-in backbone: every feature is the image's mean brightness ([1, features])."""
+    graph = helper.make_graph(
+        [helper.make_node("ReduceMean", ["image"], ["m"], axes=[1, 2, 3], keepdims=0),
+         helper.make_node("Unsqueeze", ["m", "one"], ["m2"]),
+         helper.make_node("Tile", ["m2", "reps"], ["features"])],
+        "backbone", [helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, None, None, 3])],
+        [helper.make_tensor_value_info("features", TensorProto.FLOAT, [1, features])],
+        initializer=[helper.make_tensor("one", TensorProto.INT64, [1], [1]),
+                     helper.make_tensor("reps", TensorProto.INT64, [2], [1, features])])
+    return save(graph, path)

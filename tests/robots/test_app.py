@@ -8,12 +8,13 @@ import json
 import math
 import socket
 import time
+from pathlib import Path
 
 import cv2
 import msgpack
 import numpy as np
 import pytest
-from models import tiny_backbone_and_policy, tiny_policy
+from models import flat_backbone, tiny_backbone_and_policy, tiny_policy
 
 from fleet import recording
 from robots.app import episode as E
@@ -250,3 +251,19 @@ def test_a_lifted_robot_is_discarded():
     ep = run_episode(app, goal=(20.0, 0.0))
     assert ep.phase == E.Phase.DISCARDED and "picked up" in ep.discard_reason
     assert body.drives[-1] == (0.0, 0.0)
+
+
+SHIPPED = Path(__file__).resolve().parents[2] / "services" / "learner" / "pretrained" / "policy.onnx"
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="the learner ships no pretrained policy here")
+def test_the_learners_shipped_policy_runs_with_a_backbone(tmp_path):
+    policy = PolicyRunner(SHIPPED)
+    features = int(policy.metadata["obs_features"])
+    driver = PolicyDriver(policy, policy.metadata.get("version", "shipped"),
+                          PolicyRunner(flat_backbone(tmp_path / "b.onnx", features)))
+    image = np.ones((48, 64, 3), np.float32)  # "no floor boundary in sight" (1 = no floor visible)
+    obs = driver.observe(3.0, 0.0, image)
+    assert obs.shape == (driver.spec.dim,)
+    left, right = driver.act(obs)
+    assert -1 <= left <= 1 and -1 <= right <= 1
