@@ -1,0 +1,49 @@
+"""Reading exports back: Foxglove's well-known schemas and the JSON Schemas embedded in an MCAP file."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import jsonschema
+from mcap.reader import make_reader
+
+# The fields of Foxglove's well-known schemas that its panels read (foxglove/schemas, JSON flavour).
+FOXGLOVE_FIELDS = {
+    "foxglove.CompressedImage": {"timestamp", "frame_id", "data", "format"},
+    "foxglove.RawImage": {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"},
+    "foxglove.PoseInFrame": {"timestamp", "frame_id", "pose"},
+    "foxglove.Log": {"timestamp", "level", "message", "name", "file", "line"},
+}
+
+
+def read_checked(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """Every message of a JSON MCAP file, by topic, each checked against its channel's JSON Schema
+    and, for Foxglove's schemas, for the fields Foxglove needs."""
+    out: dict[str, list[dict[str, Any]]] = {}
+    validators: dict[int, jsonschema.Draft202012Validator] = {}
+    with open(path, "rb") as f:
+        for schema, ch, m in make_reader(f).iter_messages(log_time_order=True):
+            assert ch.message_encoding == "json" and schema is not None and schema.encoding == "jsonschema"
+            if schema.id not in validators:
+                spec = json.loads(schema.data)
+                jsonschema.Draft202012Validator.check_schema(spec)
+                validators[schema.id] = jsonschema.Draft202012Validator(spec)
+            msg = json.loads(m.data)
+            validators[schema.id].validate(msg)
+            if schema.name in FOXGLOVE_FIELDS:
+                assert FOXGLOVE_FIELDS[schema.name] <= set(msg), (schema.name, sorted(msg))
+                ts = msg["timestamp"]
+                assert ts["sec"] * 10**9 + ts["nsec"] == m.log_time
+            if schema.name == "foxglove.PoseInFrame":
+                assert set(msg["pose"]) == {"position", "orientation"}
+            out.setdefault(ch.topic, []).append(msg)
+    return out
+
+
+def schemas_of(path: Path) -> dict[str, str]:
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None
+    return {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
