@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "fleet.commands.stats",
     "fleet.commands.policy",
     "fleet.commands.replay",
+    "fleet.commands.export",
     "fleet.commands.service",
     "sim.cli",
 ]
