@@ -20,6 +20,7 @@ import argparse
 import json
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -46,11 +47,19 @@ def ours(bf16: bool, rng: np.random.Generator) -> tuple[SAC, ReplayBuffer]:
     return SAC(OBS_DIM, SACConfig(hidden=256, batch_size=BATCH, bf16=bf16)), buf
 
 
-def time_ours(sac: SAC, buf: ReplayBuffer, k: int) -> float:
-    t = time.perf_counter()
-    for _ in range(k):
-        sac.update(*buf.sample(BATCH))
-    return k / (time.perf_counter() - t)
+def timed(fn: Callable[[], object], k: int) -> tuple[float, float]:
+    """k / wall seconds and k / CPU seconds of this process for fn()."""
+    w, c = time.perf_counter(), time.process_time()
+    fn()
+    return k / (time.perf_counter() - w), k / (time.process_time() - c)
+
+
+def time_ours(sac: SAC, buf: ReplayBuffer, k: int) -> tuple[float, float]:
+    def run() -> None:
+        for _ in range(k):
+            sac.update(*buf.sample(BATCH))
+
+    return timed(run, k)
 
 
 def sb3(rng: np.random.Generator):  # a stable_baselines3.SAC (an optional dependency: not in the signature)
@@ -78,10 +87,8 @@ def sb3(rng: np.random.Generator):  # a stable_baselines3.SAC (an optional depen
     return model
 
 
-def time_sb3(model, k: int) -> float:
-    t = time.perf_counter()
-    model.train(gradient_steps=k, batch_size=BATCH)
-    return k / (time.perf_counter() - t)
+def time_sb3(model, k: int) -> tuple[float, float]:  # model: a stable_baselines3.SAC
+    return timed(lambda: model.train(gradient_steps=k, batch_size=BATCH), k)
 
 
 def main() -> int:
@@ -96,18 +103,21 @@ def main() -> int:
     rounds, k = (5, 40) if args.quick else (9, 150)
     fp32, bf16, base = ours(False, rng), ours(True, rng), sb3(rng)
     runs: dict[str, list[float]] = {"ours_fp32": [], "ours_bf16": [], "sb3": []}
+    cpu: dict[str, list[float]] = {n: [] for n in runs}
     # warm-up: first calls allocate and pick kernels
     time_ours(*fp32, 5)
     time_ours(*bf16, 5)
     time_sb3(base, 5)
     for _ in range(rounds):
-        runs["ours_fp32"].append(time_ours(*fp32, k))
-        runs["ours_bf16"].append(time_ours(*bf16, k))
-        runs["sb3"].append(time_sb3(base, k))
+        for name, (w, c) in (("ours_fp32", time_ours(*fp32, k)), ("ours_bf16", time_ours(*bf16, k)),
+                             ("sb3", time_sb3(base, k))):
+            runs[name].append(w)
+            cpu[name].append(c)
     med = {n: statistics.median(v) for n, v in runs.items()}
-    print(f"{'SAC updates/s (batch 256, 256-256, CPU)':<44}{'median':>10}{'min':>10}{'max':>10}")
+    med_cpu = {n: statistics.median(v) for n, v in cpu.items()}
+    print(f"{'SAC updates/s (batch 256, 256-256, CPU)':<40}{'median':>10}{'min':>10}{'max':>10}{'per CPU s':>12}")
     for n, v in runs.items():
-        print(f"{n:<44}{med[n]:>10.1f}{min(v):>10.1f}{max(v):>10.1f}")
+        print(f"{n:<40}{med[n]:>10.1f}{min(v):>10.1f}{max(v):>10.1f}{med_cpu[n]:>12.1f}")
     result = {
         "sac_updates_per_s": round(med["ours_bf16"], 1),
         "sac_fp32_updates_per_s": round(med["ours_fp32"], 1),
@@ -115,6 +125,11 @@ def main() -> int:
         "ratio_vs_sb3": round(med["ours_bf16"] / med["sb3"], 2),
         "ratio_fp32_vs_sb3": round(med["ours_fp32"] / med["sb3"], 2),
         "spread": {n: [round(min(v), 1), round(max(v), 1)] for n, v in runs.items()},
+        # per second of this process's CPU time: what the update costs, whatever else the shared
+        # machine runs meanwhile (wall time stretches when other processes take the core)
+        "sac_updates_per_cpu_s": round(med_cpu["ours_bf16"], 1),
+        "sb3_updates_per_cpu_s": round(med_cpu["sb3"], 1),
+        "ratio_vs_sb3_cpu": round(med_cpu["ours_bf16"] / med_cpu["sb3"], 2),
         "threads": args.threads,
         "rounds": rounds,
         "updates_per_round": k,
