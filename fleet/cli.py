@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "fleet.commands.export",
     "fleet.commands.service",
     "sim.cli",
+    "services.learner.cli",
 ]
 
 
