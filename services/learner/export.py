@@ -112,10 +112,10 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     # them, from the run's latest.pt and progress.jsonl
     last = torch.load(run / "latest.pt", weights_only=False)
     config = ckpt.get("config") or last["config"]
-    wall = ckpt.get("wall_s")
-    if wall is None:
-        rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
-        wall = next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
+    rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
+    wall = ckpt.get("wall_s") or next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
+    # the target, as the run saw it on its validation worlds
+    reached = next(({"step": r["step"], "wall_s": r["wall_s"]} for r in rows if r["success_rate"] >= 0.9), None)
     sac_cfg = SACConfig(**config.pop("sac"))
     cfg = PretrainConfig(**{k: v for k, v in config.items() if k != "ranges"}, sac=sac_cfg)
     actor, spec = actor_of(ckpt)
@@ -133,6 +133,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
         "steps": ckpt["step"],  # of the shipped checkpoint, the run's best on validation worlds
         "run_steps": last["step"],  # where the run was when this was shipped
         "wall_s": wall,
+        "validation_0.9_reached": reached,
         "sac": sac_cfg.__dict__,
         "obs": spec.__dict__,
         "validation": ckpt.get("validation"),
