@@ -95,13 +95,13 @@ EVENT_SCHEMA = json.dumps({
 }).encode()
 
 
-def _jsonable(v: Any) -> Any:
+def jsonable(v: Any) -> Any:
     if isinstance(v, bytes):
         return {"bytes_len": len(v)}  # events carry no bulk data; say so rather than fail
     if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
+        return {str(k): jsonable(x) for k, x in v.items()}
     if isinstance(v, list | tuple):
-        return [_jsonable(x) for x in v]
+        return [jsonable(x) for x in v]
     return v
 
 
@@ -150,7 +150,7 @@ class Recorder:
         topic = f"/{ev.stream}"
         if topic not in self.channels:
             self.channels[topic] = self.writer.register_channel(topic, "json", self.schema)
-        self.writer.add_message(self.channels[topic], ev.time_ns, json.dumps(_jsonable(ev.to_dict())).encode(),
+        self.writer.add_message(self.channels[topic], ev.time_ns, json.dumps(jsonable(ev.to_dict())).encode(),
                                 time.time_ns(), ev.seq & 0xFFFFFFFF)
         self.count += 1
         if self.on_event:

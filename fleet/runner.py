@@ -6,11 +6,13 @@ import argparse
 import logging
 import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 import zenoh
 
+from fleet.errors import FleetError
 from fleet.service import ServiceShell
 from fleet.session import open_session
 from fleet.site import Site, default_data_dir
@@ -31,10 +33,15 @@ def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Names
     args = parser.parse_args(argv)
     setup_logging(name)
     site = Site(args.data.resolve())
-    session = open_session(site.bus(name), persistent=True)
-    shell = build(site, session, args)
+    stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: shell.stop.set())
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = open_session(site.bus(name), persistent=True, stop=stop)
+    except FleetError:
+        return 0 if stop.is_set() else 1
+    shell = build(site, session, args)
+    shell.stop = stop
     shell.start()
     logging.getLogger(name).info("%s up: %d events replayed, serving", name, shell.folded.seq)
     try:

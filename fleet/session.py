@@ -7,6 +7,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
+import threading
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -14,6 +17,8 @@ from typing import Any
 import zenoh
 
 from fleet.errors import FleetError
+
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -52,8 +57,8 @@ class BusConfig:
         path.chmod(0o600)
 
     def zenoh_config(self, persistent: bool = False) -> dict[str, Any]:
-        """persistent: a service or robot that starts without the router and reconnects on its own;
-        otherwise (a command-line tool) opening fails within a few seconds when no router answers."""
+        """persistent: a service or robot, which rides out router outages (see open_session);
+        otherwise a command-line tool, whose opening fails within a few seconds without a router."""
         key = "listen" if self.mode == "router" else "connect"
         cfg: dict[str, Any] = {
             "mode": self.mode,
@@ -90,7 +95,28 @@ def bus_key(site_id: str, user: str, password: str) -> str:
     return hashlib.scrypt(password.encode(), salt=salt, n=2**14, r=8, p=1, dklen=24).hex()
 
 
-def open_session(cfg: BusConfig, persistent: bool = False) -> zenoh.Session:
+def open_session(cfg: BusConfig, persistent: bool = False, stop: threading.Event | None = None) -> zenoh.Session:
+    """Opens a session. A command-line tool (persistent=False) fails within seconds without a
+    router. A service or robot (persistent=True) waits for the router, retrying with backoff until
+    it answers or `stop` is set (a Zenoh client cannot open without one); once open, the session
+    rides out outages and reconnects by itself. A wrong password retries too: the router does not
+    say why it refused, so the log line names both causes."""
+    delay = 0.1
+    while True:
+        try:
+            return _open(cfg, persistent)
+        except FleetError as e:
+            if not persistent or (stop is not None and stop.is_set()):
+                raise
+            log.warning("%s; retrying in %.1f s", e, delay)
+            if stop is not None and stop.wait(delay):
+                raise
+            if stop is None:
+                time.sleep(delay)
+            delay = min(2.0, delay * 2)
+
+
+def _open(cfg: BusConfig, persistent: bool) -> zenoh.Session:
     try:
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg.zenoh_config(persistent))))
     except zenoh.ZError as e:

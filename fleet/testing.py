@@ -96,6 +96,7 @@ class LocalSite:
         for s in self.sessions:
             s.close()
         self.sessions.clear()
+        self.__dict__.pop("_admin", None)  # closed with the rest: a restart opens a new one
         if self.proc and self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
             try:

@@ -23,7 +23,7 @@ from mcap.writer import CompressionType, Writer
 from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.recording import CHANNELS, EpisodeMeta, stamp
-from fleet.replay import DOMAINS, EVENT_SCHEMA, _jsonable, domain_of, read_events
+from fleet.replay import DOMAINS, EVENT_SCHEMA, domain_of, jsonable, read_events
 from fleet.service import redact_fields
 from services.fleet_gateway.domain import SECRET_FIELDS as GATEWAY_SECRETS
 
@@ -168,7 +168,7 @@ def _redactor(service: str) -> Callable[[Event], Event]:
 
 def event_line(ev: Event) -> str:
     def short(v: Any) -> str:
-        s = json.dumps(_jsonable(v), separators=(",", ":"))
+        s = json.dumps(jsonable(v), separators=(",", ":"))
         return s if len(s) <= 60 else s[:57] + "..."
     body = " ".join(f"{k}={short(v)}" for k, v in ev.body.items())
     return f"#{ev.seq} {ev.type} {body} (by {ev.causation or ev.source})".replace("  ", " ")
@@ -198,7 +198,7 @@ def write_events(events: Iterable[Event], service: str, out: Path,
             if topic not in channels:
                 channels[topic] = w.register_channel(topic, "json", event_schema)
             seq = ev.seq & 0xFFFFFFFF
-            w.add_message(channels[topic], ev.time_ns, json.dumps(_jsonable(ev.to_dict())).encode(), ev.time_ns, seq)
+            w.add_message(channels[topic], ev.time_ns, json.dumps(jsonable(ev.to_dict())).encode(), ev.time_ns, seq)
             w.add_message(log_channel, ev.time_ns, json.dumps(log_msg(ev.time_ns, event_level(ev), event_line(ev),
                                                                       ev.stream)).encode(), ev.time_ns, seq)
             n += 1
