@@ -1,0 +1,5 @@
+import sys
+
+from services.dashboard.shell import main
+
+sys.exit(main())

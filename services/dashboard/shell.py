@@ -1,0 +1,190 @@
+"""The dashboard process: follows the gateway and registry streams and presence, serves the page.
+
+One worker thread owns the view. Zenoh callbacks only enqueue; the worker folds what they heard,
+reads journals (backfill at start, holes in seq, a writer that came back) with `session.get`, and
+hands each new snapshot to the web side (`web.Hub`), at most every PUSH_S.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import queue
+import signal
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fleet import client, codec, keys
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.runner import setup_logging
+from fleet.session import open_session
+from fleet.site import Site, default_data_dir
+from services.dashboard import web
+from services.dashboard.order import Reorder
+from services.dashboard.view import STREAMS, View, presence, snapshot
+
+NAME = "dashboard"
+DEFAULT_PORT = 8765
+PUSH_S = 0.2  # snapshots to the page at most this often (a burst of events is one push)
+RESYNC_S = 30.0  # read each journal's tail this often anyway: a lost last event has no later one to show the hole
+JOURNAL_TIMEOUT_S = 5.0
+RETRY_S = 2.0  # after a journal read that failed
+MAX_EVENT_BYTES = 1 << 20
+
+log = logging.getLogger(NAME)
+
+
+@dataclass
+class Heard:
+    """What a Zenoh callback hands to the worker: an event sample, or a liveliness change."""
+
+    raw: bytes | None = None  # a packed event
+    live_key: str = ""
+    alive: bool = False
+
+
+class Dashboard:
+    def __init__(self, session: zenoh.Session, hub: web.Hub):
+        self.session = session
+        self.hub = hub
+        self.view = View()
+        self.order = Reorder()
+        self.inbox: queue.Queue[Heard] = queue.Queue()
+        self.stop = threading.Event()
+        self._declared: list[Any] = []  # subscribers and the token, undeclared on close
+        self._live_prefix = f"{keys.prefix()}/live/"
+        self._stale = set(STREAMS)  # streams whose journal tail to read next
+        self._retry_at: dict[str, float] = {}  # stream -> no journal read before (after a failed one)
+        self._dirty = True
+
+    def start(self) -> None:
+        """Subscribes before the first journal read, so that nothing published in between is missed."""
+        for stream in STREAMS:
+            self._declared.append(self.session.declare_subscriber(
+                keys.events_of(stream), lambda s: self.inbox.put(Heard(raw=s.payload.to_bytes()))))
+        live = f"{keys.prefix()}/live/**"
+        self._declared.append(self.session.liveliness().declare_subscriber(live, self._hear_live, history=True))
+        self._declared.append(self.session.liveliness().declare_token(keys.live("service", NAME)))
+        for r in self.session.liveliness().get(live, timeout=2):
+            if r.ok is not None:
+                self.inbox.put(Heard(live_key=str(r.ok.key_expr), alive=True))
+
+    def _hear_live(self, s: zenoh.Sample) -> None:
+        self.inbox.put(Heard(live_key=str(s.key_expr), alive=s.kind == zenoh.SampleKind.PUT))
+
+    def run(self) -> None:
+        """The worker loop; returns when `stop` is set."""
+        next_resync = time.monotonic() + RESYNC_S
+        last_push = 0.0
+        while not self.stop.is_set():
+            try:
+                item: Heard | None = self.inbox.get(timeout=0.1)
+            except queue.Empty:
+                item = None
+            while item is not None:
+                self._handle(item)
+                try:
+                    item = self.inbox.get_nowait()
+                except queue.Empty:
+                    item = None
+            self._stale |= set(self.order.holes(self.view))
+            if time.monotonic() >= next_resync:
+                next_resync = time.monotonic() + RESYNC_S
+                self._stale |= set(STREAMS)
+            now = time.monotonic()
+            for stream in sorted(self._stale):
+                if now >= self._retry_at.get(stream, 0.0):
+                    self._catch_up(stream)
+            if self._dirty and time.monotonic() - last_push >= PUSH_S:
+                self.hub.publish(json.dumps(snapshot(self.view), separators=(",", ":")).encode())
+                self._dirty = False
+                last_push = time.monotonic()
+
+    def _handle(self, item: Heard) -> None:
+        if item.raw is not None:
+            try:
+                ev = Event.from_dict(codec.unpack(item.raw, max_bytes=MAX_EVENT_BYTES))
+            except (FleetError, ValueError, TypeError) as e:
+                log.warning("dropped an event sample that does not decode: %s", e)
+                return
+            self._dirty |= self.order.offer(self.view, ev)
+            return
+        kind, _, ident = item.live_key.removeprefix(self._live_prefix).partition("/")
+        presence(self.view, kind, ident, item.alive, time.time_ns())
+        self._dirty = True
+        if kind == "service" and item.alive and ident in STREAMS:
+            self._stale.add(ident)  # a writer (re)appeared: it may have written while we could not hear it
+            self._retry_at.pop(ident, None)
+
+    def _catch_up(self, stream: str) -> None:
+        """Reads the stream's journal after the last applied seq, page by page, to its end."""
+        while not self.stop.is_set():
+            after = self.view.seq[stream]
+            try:
+                page = client.call(self.session, f"{keys.journal(stream)}?after={after}", timeout=JOURNAL_TIMEOUT_S)
+                events = [Event.from_dict(d) for d in page["events"]]
+            except (FleetError, KeyError, TypeError, ValueError) as e:
+                # Its writer is not up yet, or went away: its token's return brings us back here sooner.
+                log.info("cannot read the %s journal after seq %d yet: %s", stream, after, e)
+                self._retry_at[stream] = time.monotonic() + RETRY_S
+                return
+            for ev in events:
+                self._dirty |= self.order.offer(self.view, ev)
+            if not events or self.view.seq[stream] >= page["last_seq"] or self.view.seq[stream] == after:
+                break
+        self._stale.discard(stream)
+
+    def close(self) -> None:
+        self.stop.set()
+        for d in self._declared:
+            d.undeclare()
+
+
+def write_url(site: Site, url: str) -> None:
+    """<data>/run/dashboard.json: where the page is, for operators and tests (the port may have moved)."""
+    run = site.data / "run"
+    run.mkdir(parents=True, exist_ok=True)
+    (run / "dashboard.json").write_text(json.dumps({"url": url}))
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog=f"fleet service {NAME}")
+    parser.add_argument("--data", type=Path, default=default_data_dir(), help="the site's data folder")
+    parser.add_argument("--host", default="127.0.0.1",
+                        help="the address the page is served on (it has no login: keep it on loopback)")
+    parser.add_argument("--port", type=int, default=int(os.environ.get("FLEET_DASHBOARD_PORT", DEFAULT_PORT)),
+                        help="the page's TCP port (default $FLEET_DASHBOARD_PORT or %(default)s)")
+    args = parser.parse_args(argv)
+    setup_logging(NAME)
+    site = Site(args.data.resolve())
+    hub = web.Hub()
+    server = web.serve(hub, args.host, args.port)
+    host, port = server.server_address[:2]
+    url = f"http://{host}:{port}/"
+    write_url(site, url)
+    session = open_session(site.bus(NAME), persistent=True)
+    dash = Dashboard(session, hub)
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: dash.stop.set())
+    http = threading.Thread(target=server.serve_forever, name="http", daemon=True)
+    try:
+        dash.start()
+        http.start()
+        log.info("%s up: %s", NAME, url)
+        dash.run()
+    finally:
+        dash.close()
+        hub.close()
+        if http.is_alive():
+            server.shutdown()
+        server.server_close()
+        session.close()
+    return 0
