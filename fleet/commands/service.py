@@ -6,7 +6,7 @@ import argparse
 import importlib
 
 SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell",
-            "registry": "services.registry.shell"}
+            "registry": "services.registry.shell", "dashboard": "services.dashboard.shell"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
