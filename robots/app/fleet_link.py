@@ -113,9 +113,8 @@ class FleetLink:
 
     # ---- lifecycle ----
     def start(self) -> FleetLink:
-        """Returns at once; the session opens in the background. A Zenoh client cannot open without a
-        router (`open_session(persistent=True)` still fails then), so the link retries the open until
-        the router answers; from then on the session reconnects on its own."""
+        """Returns at once; the session opens in the background (`open_session` waits for the router,
+        retrying until it answers or the link closes); from then on it reconnects on its own."""
         for target in (self._connect_loop, self._upload_loop, self._renew_loop):
             t = threading.Thread(target=target, name=target.__name__, daemon=True)
             t.start()
@@ -126,15 +125,11 @@ class FleetLink:
         return self._ready.wait(timeout)
 
     def _connect_loop(self) -> None:
-        backoff = 0.2
         while not self._stop.is_set():
             try:
-                session = open_session(self.cfg, persistent=True)
-            except FleetError as e:
-                log.info("bus not reachable yet (%s); retrying in %.1f s", e.code, backoff)
-                self._stop.wait(backoff)
-                backoff = min(2.0, backoff * 2)
-                continue
+                session = open_session(self.cfg, persistent=True, stop=self._stop)
+            except FleetError:
+                return  # closed before the router ever answered
             self._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
             self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
             self.session = session
