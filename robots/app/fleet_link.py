@@ -125,17 +125,15 @@ class FleetLink:
         return self._ready.wait(timeout)
 
     def _connect_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                session = open_session(self.cfg, persistent=True, stop=self._stop)
-            except FleetError:
-                return  # closed before the router ever answered
-            self._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
-            self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
-            self.session = session
-            self._ready.set()
-            self._wake.set()
-            return
+        try:
+            session = open_session(self.cfg, persistent=True, stop=self._stop)
+        except FleetError:
+            return  # closed before the router ever answered
+        self._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
+        self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
+        self.session = session
+        self._ready.set()
+        self._wake.set()
 
     def close(self) -> None:
         self._stop.set()
