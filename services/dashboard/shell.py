@@ -52,13 +52,13 @@ class Heard:
 
 
 class Dashboard:
-    def __init__(self, session: zenoh.Session, hub: web.Hub):
+    def __init__(self, session: zenoh.Session, hub: web.Hub, stop: threading.Event):
         self.session = session
         self.hub = hub
         self.view = View()
         self.order = Reorder()
         self.inbox: queue.Queue[Heard] = queue.Queue()
-        self.stop = threading.Event()
+        self.stop = stop
         self._declared: list[Any] = []  # subscribers and the token, undeclared on close
         self._live_prefix = f"{keys.prefix()}/live/"
         self._stale = set(STREAMS)  # streams whose journal tail to read next
@@ -160,20 +160,31 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=default_data_dir(), help="the site's data folder")
     parser.add_argument("--host", default="127.0.0.1",
                         help="the address the page is served on (it has no login: keep it on loopback)")
-    parser.add_argument("--port", type=int, default=int(os.environ.get("FLEET_DASHBOARD_PORT", DEFAULT_PORT)),
+    # A string default goes through `type` too: a bad $FLEET_DASHBOARD_PORT is a usage error, not a traceback.
+    parser.add_argument("--port", type=int, default=os.environ.get("FLEET_DASHBOARD_PORT", str(DEFAULT_PORT)),
                         help="the page's TCP port (default $FLEET_DASHBOARD_PORT or %(default)s)")
     args = parser.parse_args(argv)
     setup_logging(NAME)
     site = Site(args.data.resolve())
+    try:
+        bus = site.bus(NAME)
+    except FleetError as e:
+        log.error("%s", e)
+        return 2
     hub = web.Hub()
     server = web.serve(hub, args.host, args.port)
     host, port = server.server_address[:2]
     url = f"http://{host}:{port}/"
     write_url(site, url)
-    session = open_session(site.bus(NAME), persistent=True)
-    dash = Dashboard(session, hub)
+    stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
-        signal.signal(sig, lambda *_: dash.stop.set())
+        signal.signal(sig, lambda *_: stop.set())
+    try:
+        session = open_session(bus, persistent=True, stop=stop)  # waits for the router
+    except FleetError:
+        server.server_close()
+        return 0 if stop.is_set() else 1
+    dash = Dashboard(session, hub, stop)
     http = threading.Thread(target=server.serve_forever, name="http", daemon=True)
     try:
         dash.start()
