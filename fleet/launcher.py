@@ -84,6 +84,11 @@ class Supervisor:
             if spec.name == "router":
                 self._wait_for_router(host, port)
 
+    def launch(self, spec: ProcessSpec) -> None:
+        """Starts one more process under supervision (e.g. once the users it needs exist)."""
+        self.specs.append(spec)
+        self._spawn(spec)
+
     def _spawn(self, spec: ProcessSpec, restarts: int = 0) -> None:
         log = open(self.site.log_path(spec.name), "ab")  # noqa: SIM115 - the child keeps it
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}

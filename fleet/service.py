@@ -42,6 +42,28 @@ BATCH = 256
 JOURNAL_PAGE = 5000
 
 
+class _LocalQuery:
+    """A command the service gives itself (from its own threads): it goes through the same parsing,
+    idempotency, decide and journal as a query from the bus; its answer resolves a Future."""
+
+    def __init__(self, key: str, payload: bytes):
+        self.key_expr = key
+        self.payload = zenoh.ZBytes(payload)
+        self.attachment = None
+        self.parameters: dict[str, str] = {}
+        self.answer: Future[Any] = Future()
+
+    def reply(self, key: str, payload: bytes) -> None:
+        self.answer.set_result(codec.unpack(payload, max_bytes=1 << 31))
+
+    def reply_err(self, payload: bytes) -> None:
+        self.answer.set_exception(FleetError.from_dict(codec.unpack(payload)))
+
+    def drop(self) -> None:
+        if not self.answer.done():
+            self.answer.set_exception(FleetError("internal", f"{self.key_expr} got no answer"))
+
+
 @dataclass
 class _Pending:
     query: zenoh.Query
@@ -94,6 +116,14 @@ class ServiceShell:
         """An extra queryable answered by the worker thread: handler(query, state)."""
         self.extra[kind] = handler
         self._declare(key, kind)
+
+    def submit(self, command: str, body: dict[str, Any], command_id: str | None = None) -> Future[Any]:
+        """Queues one of this service's own commands, as if it came over the bus; the Future
+        resolves to its answer once its events are durable (or raises its FleetError)."""
+        q = _LocalQuery(keys.command(self.name, command),
+                        codec.pack({"command_id": command_id or new_command_id(), "body": body}))
+        self.inbox.put(Inbound("service", q))  # type: ignore[arg-type]
+        return q.answer
 
     def serve_blobs(self, store: BlobStore) -> None:
         """Answers `<prefix>/blob/<sha>` for the blobs this service owns; silent on others, which
