@@ -6,6 +6,7 @@ mode with the learner's export contract.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,11 +50,14 @@ class PolicyDriver:
     (services.learner.observations), so robot and simulator cannot disagree: per step a frame
     [goal distance (clipped), goal angle, features...], the last `history` frames stacked, the first
     frame repeated at the start. On a robot the features are the perception backbone's output for
-    the camera image (`<version>.backbone.onnx`: an image [1, H, W, 3] in [0, 1] in, the features out)."""
+    the camera image (`<version>.backbone.onnx`: an image [1, H, W, 3] in [0, 1] in, the features out).
+    `features` replaces the backbone where the features are known without one: a simulated robot gives
+    the simulator's floor boundary, as the learner's own training does."""
 
     policy: PolicyRunner
     version: str
     backbone: PolicyRunner | None = None
+    features: Callable[[], np.ndarray] | None = None
 
     def __post_init__(self) -> None:
         name = self.policy.path.name
@@ -69,7 +73,7 @@ class PolicyDriver:
         width = self.policy.inputs["obs"].shape[-1]
         if isinstance(width, int) and width != self.spec.dim:
             raise ValueError(f"policy {name} takes {width} numbers but its metadata describes {self.spec.dim}")
-        if self.spec.features and self.backbone is None:
+        if self.spec.features and self.backbone is None and self.features is None:
             raise ValueError(f"policy {name} needs {self.spec.features} {self.spec.kind} features per frame from a "
                              f"perception backbone; put {self.version}.backbone.onnx beside it")
         self._history = History(self.spec)
@@ -81,7 +85,12 @@ class PolicyDriver:
 
     def observe(self, goal_distance: float, goal_angle: float, image: np.ndarray | None) -> np.ndarray:
         features = np.zeros(0, np.float32)
-        if self.spec.features:
+        if self.spec.features and self.features is not None:
+            features = np.ravel(self.features()).astype(np.float32)
+            if features.size != self.spec.features:
+                raise ValueError(f"the feature source gave {features.size} features, the policy takes "
+                                 f"{self.spec.features}")
+        elif self.spec.features:
             assert self.backbone is not None
             if image is None:
                 raise ValueError("this policy has a perception backbone and needs camera frames; start with --camera")
