@@ -1,0 +1,100 @@
+"""One simulated robot's episodes, off the bus: a ProceduralSim world, the app (RobotApp) on the sim's
+adapters, the simulated worker, and the review rule. The sim clock: a step is 100 ms of recording time
+from a wall-clock base taken at the start, however fast the process steps it."""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from robots.app import episode as E
+from robots.app.ekf import PoseEKF
+from robots.app.policy import PolicyDriver, PolicyRunner
+from robots.app.runner import RobotApp
+from robots.sim.adapters import SimBody, SimCamera, SimPose
+from robots.sim.worker import SimWorker
+from robots.sim.world import WorldPlan, episode_seed
+from sim.env import ProceduralSimEnv
+
+STEP_NS = 100_000_000  # the sim's 10 Hz control step
+
+
+class SimDrive:
+    def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
+                 camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5):
+        self.user, self.robot, self.index, self.seed = user, robot, index, seed
+        self.plan = plan or WorldPlan()
+        self.env = ProceduralSimEnv(self.plan.config(), render_mode="rgb_array" if camera else None)
+        self.body = SimBody(self.env)
+        self.pose = SimPose(self.body)
+        self.worker = SimWorker(self.body)
+        self.camera = SimCamera(self.env) if camera else None
+        self.max_duration_s, self.std_bound_m = max_duration_s, std_bound_m
+        self.episodes = 0  # started so far: the next episode's number
+        self.steps = 0  # sim steps driven, all episodes
+        self.app: RobotApp | None = None
+        self.now_ns = 0
+        self.world_seed = 0
+
+    def begin(self, request_id: str, claim_id: str, policy: str, task: str,
+              network_ok: Callable[[], bool], runner: PolicyRunner | None = None) -> list[str]:
+        """Place the robot in the episode's world, pass the checks, start toward the worker's goal.
+        Returns the failed checks (none: driving)."""
+        n = self.episodes
+        self.episodes += 1
+        s = episode_seed(self.seed, self.index, n)
+        obs, info = self.env.reset(seed=s)
+        spec = self.env.world_spec
+        self.world_seed = int(info["world_seed"])
+        self.body.reset(obs)
+        mode = "teleop" if policy == "teleop" else "policy"
+        self.worker.plan(spec, mode, np.random.default_rng(s + 1))
+        policies = {}
+        if runner is not None:
+            policies[policy] = PolicyDriver(runner, policy, features=self.body.boundary)
+        # A new app per episode: the robot is placed anew, so the pose filter starts from the tracker again.
+        self.app = app = RobotApp(self.user, self.robot, self.body, self.worker, self.pose, self.camera, policies,
+                                  PoseEKF(std_bound_m=self.std_bound_m),
+                                  episode=E.Episode(max_duration_s=self.max_duration_s))
+        self.now_ns = max(time.time_ns(), self.now_ns + STEP_NS)
+        app.tick(self.now_ns)
+        app.begin(request_id, claim_id, policy, task)
+        results = app.check(network_ok())
+        if app.ep.phase != E.Phase.ARMED:
+            return [r.name for r in results if not r.ok]
+        # The worker places the goal where the world's goal is, measured from the robot as it stands.
+        x0, y0, yaw0 = spec.start
+        dx, dy = spec.goal[0] - x0, spec.goal[1] - y0
+        c, si = math.cos(yaw0), math.sin(yaw0)
+        app.start((c * dx + si * dy, -si * dx + c * dy), self.now_ns)
+        return []
+
+    def step(self) -> bool:
+        """One control step; False once the episode has stopped or was discarded."""
+        assert self.app is not None
+        self.now_ns += STEP_NS
+        self.steps += 1
+        return self.app.tick(self.now_ns).phase == E.Phase.DRIVING
+
+    def review(self) -> bytes | None:
+        """The sim worker's review rule: keep every recording the app lets them keep; after an operator
+        release at the goal they name it goal_reached. None: discarded (the claim is to be released)."""
+        assert self.app is not None
+        app = self.app
+        if app.ep.phase != E.Phase.STOPPED or not app.ep.uploadable:
+            if app.ep.phase == E.Phase.STOPPED:
+                app.review(keep=False)
+            return None
+        reason = "goal_reached" if app.ep.stop_reason == "operator_release" and self.worker.stopped_at_goal else None
+        return app.review(keep=True, stop_reason=reason)
+
+    def abandon(self) -> None:
+        """The process stops mid-episode: the unfinished recording is thrown away."""
+        if self.app is not None and self.app.ep.phase == E.Phase.DRIVING:
+            self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=self.app.ep.claim_id, discard_reason="process stopped")
+
+    def close(self) -> None:
+        self.env.close()

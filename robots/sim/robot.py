@@ -1,0 +1,129 @@
+"""One simulated robot on the bus, as its worker's authenticated user: learn of requests, claim one, drive
+the episode (teleop by the sim worker, or the policy under the dead-man), review it by rule, submit it to
+the durable outbox, repeat. Claims, renewals and uploads run in real time on FleetLink's threads and this
+robot's own thread; the stepping of the sim runs on the process's Stepper."""
+
+from __future__ import annotations
+
+import logging
+import queue
+import random
+import threading
+from typing import Any
+
+from fleet.errors import FleetError
+from robots.app.fleet_link import FleetLink
+from robots.app.policy import PolicyRunner
+from robots.sim.drive import SimDrive
+from robots.sim.models import Models
+from robots.sim.stepper import Stepper
+
+log = logging.getLogger(__name__)
+
+POLL_S = 3.0  # look at the requests this often even without a notification (one may have been missed)
+
+
+class SimRobot:
+    def __init__(self, drive: SimDrive, link: FleetLink, models: Models, stepper: Stepper,
+                 max_episodes: int | None = None):
+        self.drive, self.link, self.models, self.stepper = drive, link, models, stepper
+        self.max_episodes = max_episodes
+        self.name = drive.robot
+        self.submitted: list[str] = []  # shas put into the outbox
+        self.failed_checks = 0
+        self._rng = random.Random(f"{drive.seed}/{drive.index}")
+        self._thread: threading.Thread | None = None
+
+    def start(self, stop: threading.Event) -> SimRobot:
+        self._thread = threading.Thread(target=self._run, args=(stop,), name=self.name, daemon=True)
+        self._thread.start()
+        return self
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._thread is not None:
+            self._thread.join(timeout)
+
+    @property
+    def done(self) -> bool:
+        return self.max_episodes is not None and len(self.submitted) >= self.max_episodes
+
+    def _run(self, stop: threading.Event) -> None:
+        try:
+            while not stop.is_set() and not self.done:
+                if not self.link.wait_ready(1.0):
+                    continue
+                assert self.link.session is not None
+                self.models.watch(self.link.session)
+                found = self._next_claim(stop)
+                if found is not None:
+                    self._episode(stop, *found)
+        except Exception:
+            log.exception("%s stopped on an error", self.name)
+
+    # ---- requests and claims ----
+    def _next_claim(self, stop: threading.Event) -> tuple[dict[str, Any], dict[str, Any], PolicyRunner | None] | None:
+        try:
+            requests = self.link.requests()
+        except FleetError as e:
+            log.debug("%s: requests: %s", self.name, e)
+            stop.wait(1.0)
+            return None
+        self._rng.shuffle(requests)  # robots of one user spread over the requests rather than all race for one
+        for req in requests:
+            runner = None
+            if req["policy"] != "teleop":
+                runner = self.models.runner(self.link.session, req["policy"])  # type: ignore[arg-type]
+                if runner is None:
+                    continue
+            try:
+                claim = self.link.claim(req["request_id"])
+            except FleetError as e:
+                log.debug("%s: claim %s: %s", self.name, req["request_id"], e)
+                continue
+            return req, claim, runner
+        self._wait_for_news(stop)
+        return None
+
+    def _wait_for_news(self, stop: threading.Event) -> None:
+        """Until a request notification arrives (or POLL_S passes), then drains the others."""
+        try:
+            self.link.notifications.get(timeout=POLL_S * (0.8 + 0.4 * self._rng.random()))
+        except queue.Empty:
+            return
+        while True:
+            try:
+                self.link.notifications.get_nowait()
+            except queue.Empty:
+                return
+            if stop.is_set():
+                return
+
+    # ---- one episode ----
+    def _episode(self, stop: threading.Event, req: dict[str, Any], claim: dict[str, Any],
+                 runner: PolicyRunner | None) -> None:
+        d, claim_id = self.drive, claim["claim_id"]
+        failed = d.begin(req["request_id"], claim_id, req["policy"], req["task"], self.link.network_ok, runner)
+        if failed:
+            self.failed_checks += 1
+            log.warning("%s: checks failed (%s); the claim goes back", self.name, ", ".join(failed))
+            self.link.release(claim_id)
+            stop.wait(1.0)
+            return
+        if not self.stepper.drive(d):
+            d.abandon()
+            log.info("%s: stopped mid-episode; the recording is discarded and the claim released", self.name)
+            self.link.release(claim_id)
+            return
+        ep = d.app.ep  # type: ignore[union-attr]
+        recording = d.review()
+        ep_after = d.app.ep  # type: ignore[union-attr]
+        if recording is None:
+            log.info("%s: episode %d discarded (%s); claim released", self.name, d.episodes,
+                     ep.discard_reason or ep.stop_reason)
+            self.link.release(claim_id)
+            return
+        sha = self.link.submit(claim_id, recording)
+        d.app.uploaded()  # type: ignore[union-attr]
+        self.submitted.append(sha)
+        log.info("%s: episode %d %s %s %.1f s (world %d) -> outbox %s", self.name, d.episodes, req["policy"],
+                 ep_after.stop_reason, (ep.ended_ns - ep.started_ns) / 1e9, d.world_seed, sha[:12])

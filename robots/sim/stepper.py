@@ -1,0 +1,65 @@
+"""Steps the episodes of all robots of a process round-robin in one thread: the sim is CPU-bound, and under
+the GIL more stepping threads would only add switches. Bus work stays on the robots' own threads."""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+from robots.sim.drive import SimDrive
+
+log = logging.getLogger(__name__)
+
+
+class Stepper:
+    def __init__(self, speed: float = 0.0):
+        """speed: sim seconds per real second (0: as fast as the CPU allows)."""
+        self.period_s = 0.1 / speed if speed > 0 else 0.0
+        self._active: dict[int, tuple[SimDrive, threading.Event]] = {}
+        self._cv = threading.Condition()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, name="stepper", daemon=True)
+        self._thread.start()
+
+    def drive(self, d: SimDrive) -> bool:
+        """Steps `d` until its episode ends (True) or the stepper stops (False); blocks the caller."""
+        done = threading.Event()
+        with self._cv:
+            self._active[id(d)] = (d, done)
+            self._cv.notify()
+        while not done.wait(0.5):
+            if self._stop.is_set():
+                self._thread.join()  # its last round may still be stepping `d`
+                break
+        with self._cv:
+            self._active.pop(id(d), None)
+        return done.is_set()
+
+    def _loop(self) -> None:
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            with self._cv:
+                while not self._active and not self._stop.is_set():
+                    self._cv.wait(0.5)
+                active = list(self._active.values())
+            for d, done in active:
+                if done.is_set():
+                    continue
+                try:
+                    driving = d.step()
+                except Exception:  # one robot's broken episode (a bad model) must not stop the others
+                    log.exception("%s: the episode failed; it is discarded", d.robot)
+                    d.abandon()
+                    driving = False
+                if not driving:
+                    done.set()
+            if self.period_s:
+                next_t = max(next_t + self.period_s, time.monotonic() - self.period_s)
+                self._stop.wait(max(0.0, next_t - time.monotonic()))
+
+    def close(self) -> None:
+        self._stop.set()
+        with self._cv:
+            self._cv.notify_all()
+        self._thread.join(timeout=5)
