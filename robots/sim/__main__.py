@@ -42,7 +42,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
     p.add_argument("--camera", action="store_true", help="record camera JPEGs (costs ~1-2 ms per frame)")
     p.add_argument("--speed", type=float, default=0.0,
-                   help="sim seconds per real second for all robots together; 0 (default): as fast as possible")
+                   help="sim seconds per real second, each robot (a cap); 0 (default): as fast as the CPU allows")
     p.add_argument("--max-duration", type=float, default=120.0, help="an episode's timeout, sim seconds")
     p.add_argument("--split", choices=("eval", "train"), default="eval", help="world seeds (default: unseen layouts)")
     p.add_argument("--no-gaps", action="store_true", help="an ideal robot: no actuation, tracking or sensor noise")

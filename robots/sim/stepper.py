@@ -14,7 +14,7 @@ log = logging.getLogger(__name__)
 
 class Stepper:
     def __init__(self, speed: float = 0.0):
-        """speed: sim seconds per real second (0: as fast as the CPU allows)."""
+        """speed: sim seconds per real second for each robot (0: as fast as the CPU allows)."""
         self.period_s = 0.1 / speed if speed > 0 else 0.0
         self._active: dict[int, tuple[SimDrive, threading.Event]] = {}
         self._cv = threading.Condition()

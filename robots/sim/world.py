@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from sim.env import SimConfig
-from sim.envspec import EVAL_SEED_OFFSET, Split
+from sim.envspec import EVAL_SEED_OFFSET, Ranges, Split
 from sim.gaps import Gaps
 
 #: The shifted distribution the fleet drives in (unseen layouts, noisy actuation and tracking): what a
@@ -21,13 +21,14 @@ FIELD_GAPS = Gaps(wheel_gain_spread=0.1, dead_band=0.04, delay_s=0.05, pose_nois
 class WorldPlan:
     split: Split = "eval"
     gaps: Gaps = FIELD_GAPS
+    ranges: Ranges = field(default_factory=Ranges)
 
     def config(self) -> SimConfig:
         # The floor boundary is the policy's features. The app decides the stops, so the env's own
         # episode end (goal radius, max steps) is not used. One world per episode (reset with the
         # episode's seed): ~3 ms, against hundreds of steps, and each episode is reproducible alone.
-        return SimConfig(split=self.split, observations=("goal", "boundary"), gaps=self.gaps, ticks_per_rev=40,
-                         max_steps=1 << 30)
+        return SimConfig(ranges=self.ranges, split=self.split, observations=("goal", "boundary"), gaps=self.gaps,
+                         ticks_per_rev=40, max_steps=1 << 30)
 
 
 def episode_seed(seed: int, robot_index: int, episode: int) -> int:

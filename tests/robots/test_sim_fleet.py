@@ -1,0 +1,169 @@
+"""Simulated robots on a real site (fleet up in a subprocess, `python -m robots.sim` in another): a request
+reaches them and the recordings are accepted; a published and promoted policy is what they run; a process
+killed mid-episode loses nothing acknowledged; a process started while the site is down uploads later."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from fleet import client, keys, recording
+from fleet.testing import LocalSite, free_port
+
+PASSWORD = "alice-password"
+POLICY = Path(__file__).resolve().parents[2] / "services" / "learner" / "pretrained" / "policy.onnx"
+POLICY_SPEC = {"inputs": {"obs": {"shape": ["N", 170], "dtype": "float32"}},
+               "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
+
+
+def wait(pred, timeout=40.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class SimProcess:
+    """`python -m robots.sim` as the demo starts it; its log goes to a file beside the data."""
+
+    def __init__(self, data: Path, *extra: str, robots: int = 2):
+        workers = data.parent / "workers.json"
+        workers.write_text(json.dumps({"alice": PASSWORD}))
+        self.log = data.parent / f"sim-{time.monotonic_ns()}.log"
+        argv = [sys.executable, "-m", "robots.sim", "--data", str(data), "--workers", str(workers),
+                "--robots-per-user", str(robots), "--max-duration", "20", *extra]
+        with open(self.log, "w") as log:  # the child keeps its own copy of the descriptor
+            self.proc = subprocess.Popen(argv, stderr=log, stdout=subprocess.DEVNULL)
+
+    def text(self) -> str:
+        return self.log.read_text()
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.proc.wait(timeout)
+
+
+def accepted(site: LocalSite) -> list[dict]:
+    return [e for e in site.gateway("episodes", {"user": "alice"}) if e["accepted"]]
+
+
+def outbox_items(data: Path) -> set[str]:
+    return {p.stem for p in (data / "robots" / "alice").glob("*/outbox/*.json")}
+
+
+def request(site: LocalSite, rid: str) -> dict:
+    return next(r for r in site.gateway("request.list", {}) if r["request_id"] == rid)
+
+
+def test_a_teleop_request_reaches_sim_robots_and_their_recordings_are_accepted(tmp_path):
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        site.add_user("alice", PASSWORD)
+        sim = SimProcess(data, "--max-episodes", "1")
+        try:
+            wait(lambda: len(list(site.admin().liveliness().get(keys.live("robot", "alice/**"), timeout=1))) == 2,
+                 what="both robots present")
+            rid = site.gateway("request.create", {"policy": "teleop", "task": "drive to the goal",
+                                                  "users": ["alice"], "episodes": 2})["request_id"]
+            assert sim.proc.wait(40) == 0, sim.text()
+        finally:
+            sim.stop()
+        eps = accepted(site)
+        assert sorted(e["robot"] for e in eps) == ["alice-r0", "alice-r1"]
+        assert {e["request_id"] for e in eps} == {rid} and {e["mode"] for e in eps} == {"teleop"}
+        assert request(site, rid)["status"] == "closed"
+        assert outbox_items(data) == set()
+        assert "done: 2 recordings" in sim.text()
+
+
+def test_the_robots_run_a_version_promoted_while_they_are_up(tmp_path):
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        alice = site.add_user("alice", PASSWORD)
+        sim = SimProcess(data, "--max-episodes", "1")
+        try:
+            wait(lambda: len(list(site.admin().liveliness().get(keys.live("robot", "alice/**"), timeout=1))) == 2,
+                 what="both robots present")
+            v = client.call(site.admin(), keys.command("registry", "publish"),
+                            {"kind": "control", "spec": POLICY_SPEC, "promote": True}, bulk=POLICY.read_bytes(),
+                            retry_s=10)
+            rid = site.gateway("request.create", {"policy": v["version"], "task": "drive to the goal",
+                                                  "users": ["alice"], "episodes": 2})["request_id"]
+            assert sim.proc.wait(50) == 0, sim.text()
+        finally:
+            sim.stop()
+        eps = accepted(site)
+        assert len(eps) == 2 and {e["request_id"] for e in eps} == {rid}
+        assert {e["policy_version"] for e in eps} == {v["version"]} and {e["mode"] for e in eps} == {"policy"}
+        data_ = client.fetch(alice, keys.user("alice", "recording", eps[0]["sha"]))
+        steps = [m for _, _, m in recording.messages(data_, ["/policy"])]
+        assert steps and {s["version"] for s in steps} == {v["version"]}
+        assert f"registry: {v['version']} is live" in sim.text()  # heard in real time (watch_live)
+        assert len(list((data / "robots" / "models").glob("*.onnx"))) == 1  # fetched once per process
+
+
+def test_a_robot_killed_mid_episode_loses_nothing_acknowledged(tmp_path):
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        site.add_user("alice", PASSWORD)
+        rid = site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["alice"], "episodes": 6,
+                                              "lease_s": 3.0})["request_id"]
+        sim = SimProcess(data, "--speed", "20")
+        try:
+            wait(lambda: accepted(site), what="a first accepted recording")
+            time.sleep(0.3)
+            assert request(site, rid)["claims"] >= 1  # a robot is mid-episode (or its upload in flight)
+            sim.stop(signal.SIGKILL)
+        finally:
+            sim.stop(signal.SIGKILL)
+        before = {e["sha"] for e in accepted(site)}
+        queued = outbox_items(data)
+        sim = SimProcess(data, "--speed", "20")
+        try:
+            wait(lambda: request(site, rid)["status"] == "closed", timeout=50, what="the request filled")
+            wait(lambda: not outbox_items(data), what="the outboxes drained")
+        finally:
+            assert sim.stop() == 0
+        after = [e["sha"] for e in accepted(site)]
+        assert len(after) == len(set(after)) == 6  # nothing twice
+        assert before <= set(after) and queued <= set(after)  # nothing lost
+        assert not list((data / "robots" / "alice").glob("*/outbox/failed/*"))
+
+
+def test_a_robot_started_while_the_site_is_down_uploads_later(tmp_path):
+    data, port = tmp_path / "site", free_port()
+    site = LocalSite(data, port=port)
+    site.start()
+    try:
+        site.add_user("alice", PASSWORD)
+        rid = site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["alice"], "episodes": 2,
+                                              "lease_s": 600.0})["request_id"]
+        sim = SimProcess(data, "--speed", "2", "--max-episodes", "1")
+        try:
+            wait(lambda: request(site, rid)["claims"] == 2, what="both robots driving")
+            site.stop()  # the bus goes down mid-episode: the recordings go to the outboxes
+            wait(lambda: len(outbox_items(data)) == 2, what="two recordings in the outboxes")
+        finally:
+            assert sim.stop() == 0
+        queued = outbox_items(data)
+        sim = SimProcess(data, "--max-episodes", "1")  # started with no router to reach
+        try:
+            time.sleep(2.0)
+            assert sim.proc.poll() is None and outbox_items(data) == queued
+            site.start()
+            wait(lambda: not outbox_items(data), what="the uploads from the outboxes")
+            eps = accepted(site)
+            assert sorted(e["sha"] for e in eps) == sorted(queued)  # each accepted once
+            assert request(site, rid)["status"] == "closed"
+        finally:
+            assert sim.stop() == 0
+    finally:
+        site.stop()
