@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "fleet.commands.replay",
     "fleet.commands.export",
     "fleet.commands.service",
+    "fleet.commands.certs",
     "sim.cli",
     "services.learner.cli",
 ]

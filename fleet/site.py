@@ -3,6 +3,7 @@
     <data>/site.json             site id, router endpoint, key prefix
     <data>/secrets/services.json the bus keys of the services and the admin (0600)
     <data>/router/users.json     users and their bus keys, written by the gateway (0600)
+    <data>/certs/...             the site CA and its certificates, with `fleet up --tls` (fleet/certs.py)
     <data>/logs/<process>.log
     <data>/<service>/...         each service's journal and blobs
 """
@@ -16,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from fleet.certs import CertStore
 from fleet.errors import FleetError
 from fleet.session import BusConfig
 
@@ -57,11 +59,13 @@ class Site:
     def service_dir(self, service: str) -> Path:
         return self.data / service
 
-    def init(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1") -> None:
-        """Creates the folder on first use; later runs keep the site id and secrets, and may move the port."""
+    def init(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", tls: bool = False) -> None:
+        """Creates the folder on first use; later runs keep the site id and secrets, and may move the port.
+
+        tls: the router listens on TLS (certificates under <data>/certs/, see fleet/certs.py) instead of TCP."""
         self.data.mkdir(parents=True, exist_ok=True)
         cfg = self.config() if self.config_path.exists() else {"site_id": secrets.token_hex(8)}
-        cfg["endpoint"] = f"tcp/{host}:{port}"
+        cfg["endpoint"] = f"{'tls' if tls else 'tcp'}/{host}:{port}"
         cfg.setdefault("prefix", "fleet")
         self.config_path.write_text(json.dumps(cfg, indent=2))
         secrets_path = self.data / "secrets" / "services.json"
@@ -101,4 +105,6 @@ class Site:
         key = self.service_keys().get(service)
         if key is None:
             raise FleetError("unknown_service", f"{service!r} has no credentials at {self.data}")
-        return BusConfig(endpoints=[self.config()["endpoint"]], user=service, password=key)
+        endpoint = self.config()["endpoint"]
+        tls = CertStore(self.data).client_tls("service", service) if endpoint.startswith("tls/") else None
+        return BusConfig(endpoints=[endpoint], user=service, password=key, tls=tls)

@@ -7,6 +7,7 @@ world is drawn, so a reset costs nothing unless the episode renders.
 
 from __future__ import annotations
 
+import contextlib
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,10 @@ class CameraRenderer:
 
     def __init__(self, width: int, height: int) -> None:
         self.width, self.height = width, height
+        # Mesa's llvmpipe and Triton (which PyTorch's wheels bring, imported by its optimisers)
+        # each carry an LLVM: Triton loaded after an EGL context segfaults, loaded before it is fine.
+        with contextlib.suppress(ImportError):
+            import triton  # noqa: F401
         self._gl = mujoco.GLContext(width, height)
         self._gl.make_current()
         self._ctx: mujoco.MjrContext | None = None

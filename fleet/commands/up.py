@@ -6,6 +6,7 @@ import argparse
 import signal
 import threading
 
+from fleet.certs import CertStore, is_ip
 from fleet.commands.common import add_data_arg
 from fleet.launcher import Supervisor, core_processes
 from fleet.site import DEFAULT_PORT, Site
@@ -16,13 +17,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_data_arg(p)
     p.add_argument("--port", type=int, default=DEFAULT_PORT, help="the router's TCP port on 127.0.0.1")
     p.add_argument("--host", default="127.0.0.1", help="the address the router listens on")
+    p.add_argument("--tls", action="store_true",
+                   help="TLS with mutual TLS on the router (makes the CA and certificates in <data>/certs/ if missing)")
+    p.add_argument("--dns", action="append", default=[], help="with --tls: a host name clients dial (repeatable)")
     p.add_argument("--restart", action="store_true", help="restart a service that dies (it is still reported)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     site = Site(args.data.resolve())
-    site.init(args.port, args.host)
+    site.init(args.port, args.host, tls=args.tls)
+    if args.tls:
+        # The router's certificate names the address clients dial: an IP address, or a host name.
+        ip = is_ip(args.host)
+        CertStore(site.data).ensure_site(hosts=[args.host] if ip else [],
+                                         dns=args.dns if ip else [args.host, *args.dns])
     sup = Supervisor(site, core_processes(site), restart=args.restart)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

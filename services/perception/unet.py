@@ -1,0 +1,192 @@
+"""The perception backbone: a light U-Net that segments the floor (paper, supplementary IV-A).
+
+The camera's 90 x 160 RGB image is scaled down to 32 x 64 (area interpolation, inside the model),
+the U-Net gives floor logits at 32 x 64, and those are scaled back up to 90 x 160 (bilinear) so
+that the mask and the boundary are measured where the policy reads them. Trained with the dice
+loss and Adam for 50 epochs; the checkpoint with the best validation loss is kept.
+
+    python -m services.perception.unet --train-worlds 72 --frames-per-world 20 --seed 0 --out runs/unet72
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from services.perception import metrics
+from services.perception.dataset import HEIGHT, WIDTH, FrameSet, cached
+
+INPUT_HW = (32, 64)
+
+
+@dataclass(frozen=True)
+class UNetConfig:
+    base: int = 8  # channels of the first level, doubled per level: ~1 ms per frame on one core (bench)
+    depth: int = 3  # 32x64 -> 16x32 -> 8x16 -> 4x8
+    epochs: int = 50
+    batch: int = 32
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    flip: bool = True  # horizontal flips (the floor is symmetric under them)
+    seed: int = 0
+
+
+def _block(cin: int, cout: int) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, padding=1, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True),
+    )
+
+
+def _area_matrix(n_in: int, n_out: int) -> torch.Tensor:
+    """[n_out, n_in]: row i averages the inputs of output i's bin (adaptive average pooling)."""
+    return F.adaptive_avg_pool1d(torch.eye(n_in).unsqueeze(0), n_out)[0].T.contiguous()
+
+
+class UNet(nn.Module):
+    """Image [n, 3, 90, 160] in [0, 1] -> floor logits [n, 1, 90, 160]."""
+
+    def __init__(self, cfg: UNetConfig = UNetConfig()):
+        super().__init__()
+        ch = [cfg.base * 2**i for i in range(cfg.depth + 1)]
+        self.down = nn.ModuleList([_block(3, ch[0])] + [_block(ch[i], ch[i + 1]) for i in range(cfg.depth)])
+        self.up = nn.ModuleList([nn.ConvTranspose2d(ch[i + 1], ch[i], 2, stride=2) for i in reversed(range(cfg.depth))])
+        self.merge = nn.ModuleList([_block(2 * ch[i], ch[i]) for i in reversed(range(cfg.depth))])
+        self.head = nn.Conv2d(ch[0], 1, 1)
+        # ImageNet-free normalisation: the camera's [0, 1] to roughly zero mean.
+        self.register_buffer("mean", torch.tensor([0.5, 0.5, 0.5]).view(1, 3, 1, 1))
+        # Area down-scaling 90 x 160 -> 32 x 64 as two matrices (rows, columns): the same numbers as
+        # F.interpolate(mode="area"), which ONNX cannot export for these non-integer factors.
+        self.register_buffer("shrink_rows", _area_matrix(HEIGHT, INPUT_HW[0]), persistent=False)
+        self.register_buffer("shrink_cols", _area_matrix(WIDTH, INPUT_HW[1]).T.contiguous(), persistent=False)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        x = self.shrink_rows @ image @ self.shrink_cols - self.mean
+        skips = []
+        for i, block in enumerate(self.down):
+            x = block(x if i == 0 else F.max_pool2d(x, 2))
+            skips.append(x)
+        for up, merge, skip in zip(self.up, self.merge, reversed(skips[:-1]), strict=True):
+            x = merge(torch.cat([up(x), skip], 1))
+        return F.interpolate(self.head(x), size=(HEIGHT, WIDTH), mode="bilinear", align_corners=False)
+
+
+def dice_loss(logits: torch.Tensor, target: torch.Tensor, eps: float = 1.0) -> torch.Tensor:
+    """1 - 2 |P * G| / (|P| + |G|) over the batch, P the floor probabilities (paper IV-A)."""
+    p = torch.sigmoid(logits).flatten()
+    g = target.flatten().to(p.dtype)
+    return 1 - (2 * (p * g).sum() + eps) / (p.sum() + g.sum() + eps)
+
+
+def to_tensor(rgb: np.ndarray) -> torch.Tensor:
+    """(n, h, w, 3) uint8 -> (n, 3, h, w) float32 in [0, 1]."""
+    return torch.from_numpy(rgb).permute(0, 3, 1, 2).float().div_(255)
+
+
+@torch.no_grad()
+def predict(model: nn.Module, rgb: np.ndarray, batch: int = 256) -> np.ndarray:
+    """Floor masks (n, 90, 160) uint8 of RGB frames (n, 90, 160, 3) uint8."""
+    model.eval()
+    out = [(model(to_tensor(rgb[i:i + batch])) > 0).squeeze(1).to(torch.uint8).numpy()
+           for i in range(0, len(rgb), batch)]
+    return np.concatenate(out) if out else np.zeros((0, HEIGHT, WIDTH), np.uint8)
+
+
+@torch.no_grad()
+def validation_loss(model: nn.Module, data: FrameSet, batch: int = 256) -> float:
+    model.eval()
+    total = 0.0
+    for i in range(0, len(data), batch):
+        x, y = to_tensor(data.rgb[i:i + batch]), torch.from_numpy(data.floor[i:i + batch]).unsqueeze(1)
+        total += float(dice_loss(model(x), y)) * len(x)
+    return total / max(len(data), 1)
+
+
+def train(train_set: FrameSet, val_set: FrameSet, cfg: UNetConfig = UNetConfig(), log=print) -> tuple[UNet, dict]:
+    """Adam on the dice loss; returns the model at its best validation loss and the history."""
+    torch.manual_seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    model = UNet(cfg)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    x_all, y_all = to_tensor(train_set.rgb), torch.from_numpy(train_set.floor).unsqueeze(1)
+    best, best_state, history = float("inf"), copy.deepcopy(model.state_dict()), []
+    started = time.perf_counter()
+    for epoch in range(cfg.epochs):
+        model.train()
+        order = torch.from_numpy(rng.permutation(len(train_set)))
+        losses = []
+        for i in range(0, len(order), cfg.batch):
+            idx = order[i:i + cfg.batch]
+            x, y = x_all[idx], y_all[idx]
+            if cfg.flip:
+                flip = torch.from_numpy(rng.random(len(idx)) < 0.5)
+                x[flip], y[flip] = x[flip].flip(-1), y[flip].flip(-1)
+            loss = dice_loss(model(x), y)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+        val = validation_loss(model, val_set)
+        if val < best:
+            best, best_state = val, copy.deepcopy(model.state_dict())
+        history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val,
+                        "wall_s": time.perf_counter() - started})
+        log(json.dumps(history[-1]))
+    model.load_state_dict(best_state)
+    model.eval()
+    best_epoch = int(np.argmin([h["val_loss"] for h in history])) + 1
+    return model, {"best_val_loss": best, "history": history, "best_epoch": best_epoch}
+
+
+def evaluate(model: nn.Module, test_set: FrameSet) -> dict[str, float]:
+    """mIoU and boundary MAE against the simulator's ground truth."""
+    return metrics.figures(predict(model, test_set.rgb), test_set.gt)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--train-worlds", type=int, default=72)
+    p.add_argument("--val-worlds", type=int, default=12)
+    p.add_argument("--test-worlds", type=int, default=50)
+    p.add_argument("--frames-per-world", type=int, default=20)
+    p.add_argument("--labels", choices=("gt", "auto"), default="auto", help="train on auto labels or the sim's GT")
+    p.add_argument("--epochs", type=int, default=UNetConfig.epochs)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--data", type=Path, default=Path("data/perception"), help="rendered sets are cached here")
+    p.add_argument("--out", type=Path, required=True)
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    cfg = UNetConfig(epochs=a.epochs, seed=a.seed)
+    fpw = a.frames_per_world
+    train_set = cached(a.data, "train", a.train_worlds, fpw, a.seed, a.labels)
+    val_set = cached(a.data, "val", a.val_worlds, fpw, a.seed, a.labels)
+    test_set = cached(a.data, "eval", a.test_worlds, fpw, a.seed, "gt")
+    a.out.mkdir(parents=True, exist_ok=True)
+    with open(a.out / "progress.jsonl", "w") as log:
+        def emit(line: str) -> None:
+            print(line, flush=True)
+            log.write(line + "\n")
+        model, info = train(train_set, val_set, cfg, emit)
+    figs = evaluate(model, test_set)
+    meta = {"command": "python -m services.perception.unet " + " ".join(argv or __import__("sys").argv[1:]),
+            "config": asdict(cfg), "train_worlds": a.train_worlds, "frames_per_world": fpw, "labels": a.labels,
+            "train_frames": len(train_set), "val_frames": len(val_set), "test_frames": len(test_set),
+            "test_worlds": a.test_worlds, "best_epoch": info["best_epoch"], "best_val_loss": info["best_val_loss"],
+            "test": figs}
+    torch.save(model.state_dict(), a.out / "best.pt")
+    (a.out / "meta.json").write_text(json.dumps(meta, indent=2))
+    print(json.dumps(meta["test"]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
