@@ -1,0 +1,103 @@
+"""Data sets of camera frames with floor masks: rendered in ProceduralSim, or from the labeler.
+
+A rendered set is deterministic in (world seeds, frames per world, seed): each world is built from
+its seed (sim.envspec), and the frames are taken at start poses drawn as the simulator draws them
+(free cells of the largest connected region, uniform yaw) by an RNG seeded with (seed, world seed).
+Train, validation and test worlds come from sim.envspec's splits, so they never overlap:
+training worlds are the first n train-split seeds, validation worlds train-split seeds from
+VALIDATION_FIRST, test worlds the eval split.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from sim.envspec import Split, split_seeds
+
+VALIDATION_FIRST = 900_000  # train-split seeds from here are validation worlds (never trained on)
+HEIGHT, WIDTH = 90, 160  # the phone camera (sim.camera.CameraIntrinsics)
+
+
+@dataclass
+class FrameSet:
+    rgb: np.ndarray  # (n, 90, 160, 3) uint8
+    floor: np.ndarray  # (n, 90, 160) uint8, the training target (ground truth or auto label)
+    gt: np.ndarray  # (n, 90, 160) uint8, the simulator's ground truth (labeler sets: the auto label)
+    world: np.ndarray  # (n,) int64, the world seed of each frame
+
+    def __len__(self) -> int:
+        return len(self.rgb)
+
+    def save(self, path: Path) -> None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, rgb=self.rgb, floor=self.floor, gt=self.gt, world=self.world)
+
+    @staticmethod
+    def load(path: Path) -> FrameSet:
+        with np.load(path) as z:
+            return FrameSet(z["rgb"], z["floor"], z["gt"], z["world"])
+
+    @staticmethod
+    def concat(sets: list[FrameSet]) -> FrameSet:
+        return FrameSet(*(np.concatenate([getattr(s, k) for s in sets]) for k in ("rgb", "floor", "gt", "world")))
+
+
+def world_seeds(split: Split | str, n: int) -> list[int]:
+    """Training worlds ("train"), validation worlds ("val", train split from VALIDATION_FIRST) or
+    test worlds ("eval")."""
+    if split == "val":
+        return split_seeds("train", n, first=VALIDATION_FIRST)
+    return split_seeds(split, n)  # type: ignore[arg-type]
+
+
+def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str = "gt") -> FrameSet:
+    """Renders `frames_per_world` frames in each world; `labels` "gt" trains on the simulator's
+    segmentation, "auto" on the labeler's pipeline run on the rendered RGB and depth (the fleet's
+    case: no ground truth)."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.labeler.autolabel import label_frame
+    from sim.envspec import generate_with_cells, new_start_goal
+    from sim.render import CameraRenderer
+    from sim.world import build
+
+    if labels not in ("gt", "auto"):
+        raise ValueError(f"labels {labels!r}: use 'gt' or 'auto'")
+    n = len(seeds) * frames_per_world
+    rgb = np.empty((n, HEIGHT, WIDTH, 3), np.uint8)
+    floor = np.empty((n, HEIGHT, WIDTH), np.uint8)
+    gt = np.empty((n, HEIGHT, WIDTH), np.uint8)
+    world = np.repeat(np.asarray(seeds, np.int64), frames_per_world)
+    renderer = CameraRenderer(WIDTH, HEIGHT)
+    try:
+        k = 0
+        for s in seeds:
+            rng = np.random.default_rng([seed, s])
+            spec, cells = generate_with_cells(s)
+            w = build(spec)
+            for _ in range(frames_per_world):
+                w.spec = new_start_goal(w.spec, rng, cells)
+                w.reset()
+                f = renderer.frames(w)
+                rgb[k], gt[k] = f.rgb, f.floor
+                floor[k] = label_frame(f.rgb, f.depth).mask if labels == "auto" else f.floor
+                k += 1
+    finally:
+        renderer.close()
+    return FrameSet(rgb, floor, gt, world)
+
+
+def cached(path: Path | None, split: str, worlds: int, frames_per_world: int, seed: int = 0,
+           labels: str = "gt") -> FrameSet:
+    """`render`, kept as an .npz under `path` (a folder) so that repeated runs render once."""
+    if path is None:
+        return render(world_seeds(split, worlds), frames_per_world, seed, labels)
+    f = path / f"{split}-w{worlds}-f{frames_per_world}-s{seed}-{labels}.npz"
+    if f.exists():
+        return FrameSet.load(f)
+    fs = render(world_seeds(split, worlds), frames_per_world, seed, labels)
+    fs.save(f)
+    return fs
