@@ -42,17 +42,22 @@ def test_metrics():
 
 
 def _small_sets() -> tuple[FrameSet, FrameSet]:
-    return render(world_seeds("train", 4), 6, seed=0), render(world_seeds("val", 2), 4, seed=0)
+    return render(world_seeds("train", 4), 12, seed=0), render(world_seeds("val", 2), 4, seed=0)
 
 
 def test_training_learns_the_floor():
+    # 48 frames in batches of 4: 12 Adam steps per epoch. (With one step per epoch the batch norm
+    # running statistics, which evaluation uses, are still far from the data's after a few epochs.)
     torch.set_num_threads(1)
     tr, va = _small_sets()
-    model, info = train(tr, va, UNetConfig(epochs=6, seed=0), log=lambda line: None)
+    untrained = evaluate(UNet(UNetConfig(seed=0)), va)["miou"]
+    model, info = train(tr, va, UNetConfig(epochs=4, seed=0, batch=4, lr=3e-3), log=lambda line: None)
     hist = info["history"]
     assert hist[-1]["train_loss"] < hist[0]["train_loss"]
     assert info["best_val_loss"] == min(h["val_loss"] for h in hist)
-    assert evaluate(model, va)["miou"] > 0.6
+    figs = evaluate(model, va)  # validation worlds: never trained on
+    assert figs["miou"] > 0.85 > untrained
+    assert figs["boundary_mae_px"] < 6.0
 
 
 def test_onnx_equals_torch(tmp_path):
