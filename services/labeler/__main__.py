@@ -1,0 +1,5 @@
+import sys
+
+from services.labeler.shell import main
+
+sys.exit(main())

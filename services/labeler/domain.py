@@ -1,0 +1,200 @@
+"""The labeler's functional core: labelled episodes, the gateway seq they follow, and data sets.
+
+Events of stream `labeler`:
+
+  episode.labeled   {sha, user, robot, request_id, gateway_seq, labels, frames, depth, floor_fraction,
+                     boundary_mean}   an accepted episode's frames were labelled; `labels` is the
+                                      label blob (services/labeler/labels.py), served on fleet/blob/<sha>
+  episode.skipped   {sha, user, robot, request_id, gateway_seq, reason}   not labelled, and why
+                                      (no camera frames, no depth and no monocular model, ...)
+  dataset.created   {name, episodes: [sha...], frames, note}   a frozen, named set of labelled episodes
+
+The labeler follows the gateway's stream: `gateway_seq` is the seq of the `episode.accepted` event
+each episode came from, so the state knows how far it has followed (the largest one), and a
+restart re-reads the gateway's journal from there. An episode is labelled once: a second
+`label.record` for it answers the first.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.schema import Field, in_range, list_of
+
+STREAM = "labeler"
+FOLLOWS = "gateway"
+SHA = Field(str, check=lambda v: None if len(v) == 64 and all(c in "0123456789abcdef" for c in v) else
+            "must be a sha256 (64 lowercase hex digits)")
+
+
+@dataclass
+class LabeledEpisode:
+    sha: str  # the recording's blob (the gateway's)
+    user: str
+    robot: str
+    request_id: str
+    gateway_seq: int
+    status: str  # labeled | skipped
+    labels: str = ""  # the label blob's sha ("" when skipped)
+    frames: int = 0
+    depth: str = ""  # recorded | monocular
+    floor_fraction: float = 0.0  # mean fraction of floor pixels per frame
+    boundary_mean: float = 0.0  # mean boundary row, px
+    reason: str = ""
+    time_ns: int = 0
+
+
+@dataclass
+class Dataset:
+    name: str
+    episodes: list[str]
+    frames: int
+    note: str
+    created_ns: int
+
+
+@dataclass
+class LabelerState:
+    episodes: dict[str, LabeledEpisode] = field(default_factory=dict)
+    gateway_seq: int = 0  # the last gateway event handled
+    datasets: dict[str, Dataset] = field(default_factory=dict)
+
+    def labeled(self) -> list[LabeledEpisode]:
+        return [e for e in self.episodes.values() if e.status == "labeled"]
+
+
+def apply(s: LabelerState, ev: Event) -> LabelerState:
+    b = ev.body
+    if ev.type in ("episode.labeled", "episode.skipped"):
+        status = ev.type.split(".")[1]
+        s.episodes[b["sha"]] = LabeledEpisode(
+            **{k: b[k] for k in LabeledEpisode.__dataclass_fields__ if k in b}, status=status, time_ns=ev.time_ns)
+        s.gateway_seq = max(s.gateway_seq, b["gateway_seq"])
+    elif ev.type == "dataset.created":
+        s.datasets[b["name"]] = Dataset(b["name"], list(b["episodes"]), b["frames"], b["note"], ev.time_ns)
+    else:
+        raise ValueError(f"labeler cannot apply unknown event type {ev.type!r}")
+    return s
+
+
+def episode_json(e: LabeledEpisode) -> dict[str, Any]:
+    return asdict(e)
+
+
+def dataset_json(s: LabelerState, d: Dataset, with_episodes: bool = False) -> dict[str, Any]:
+    out: dict[str, Any] = {"name": d.name, "episodes": len(d.episodes), "frames": d.frames, "note": d.note,
+                           "created_ns": d.created_ns,
+                           "users": sorted({s.episodes[e].user for e in d.episodes})}
+    if with_episodes:
+        out["items"] = [{"recording": e, "labels": s.episodes[e].labels, "frames": s.episodes[e].frames,
+                         "user": s.episodes[e].user} for e in d.episodes]
+    return out
+
+
+def _all(s: LabelerState) -> Dataset:
+    """The live set: every labelled episode so far, in the order they were labelled."""
+    eps = s.labeled()
+    return Dataset("all", [e.sha for e in eps], sum(e.frames for e in eps), "every labelled episode (live)",
+                   max((e.time_ns for e in eps), default=0))
+
+
+def answer(s: LabelerState, ev: Event) -> Any:
+    if ev.type == "dataset.created":
+        return dataset_json(s, s.datasets[ev.body["name"]])
+    return episode_json(s.episodes[ev.body["sha"]])
+
+
+def _record(s: LabelerState, c: Command) -> Decision:
+    b = c.body
+    known = s.episodes.get(b["sha"])
+    if known is not None:
+        return Answer(episode_json(known))
+    if c.name == "label.record":
+        return [Draft("episode.labeled", b)]
+    return [Draft("episode.skipped", b)]
+
+
+def _dataset_create(s: LabelerState, c: Command) -> Decision:
+    b = c.body
+    name = b["name"] or f"labels-v{len(s.datasets) + 1}"
+    if name in s.datasets or name == "all":
+        raise FleetError("exists", f"a data set {name!r} exists; pick another name")
+    eps = [e for e in s.labeled() if not b["users"] or e.user in b["users"]]
+    if not eps:
+        raise FleetError("empty", "no labelled episodes to put in a data set yet"
+                         + (f" from users {b['users']}" if b["users"] else ""))
+    return [Draft("dataset.created", {"name": name, "episodes": [e.sha for e in eps],
+                                      "frames": sum(e.frames for e in eps), "note": b["note"]})]
+
+
+def _datasets(s: LabelerState, c: Command) -> Decision:
+    return Answer([dataset_json(s, d) for d in [_all(s), *s.datasets.values()]])
+
+
+def _dataset_show(s: LabelerState, c: Command) -> Decision:
+    name = c.body["name"]
+    d = _all(s) if name == "all" else s.datasets.get(name)
+    if d is None:
+        raise FleetError("not_found", f"no data set {name!r}; `datasets` lists them")
+    return Answer(dataset_json(s, d, with_episodes=True))
+
+
+def _episodes(s: LabelerState, c: Command) -> Decision:
+    u = c.body["user"]
+    return Answer([episode_json(e) for e in s.episodes.values() if u in ("", e.user)])
+
+
+def _status(s: LabelerState, c: Command) -> Decision:
+    eps = s.labeled()
+    return Answer({"gateway_seq": s.gateway_seq, "labeled": len(eps), "skipped": len(s.episodes) - len(eps),
+                   "frames": sum(e.frames for e in eps), "datasets": len(s.datasets)})
+
+
+_HANDLERS: dict[str, Callable[[LabelerState, Command], Decision]] = {
+    "label.record": _record, "label.skip": _record, "dataset.create": _dataset_create, "datasets": _datasets,
+    "dataset.show": _dataset_show, "episodes": _episodes, "status": _status,
+}
+
+
+def decide(s: LabelerState, c: Command) -> Decision:
+    return _HANDLERS[c.name](s, c)
+
+
+_EPISODE = {"sha": SHA, "user": Field(str, max_len=64), "robot": Field(str, max_len=64),
+            "request_id": Field(str, max_len=64), "gateway_seq": Field(int, check=in_range(1, 2**62))}
+COMMANDS: dict[str, CommandSpec] = {
+    # The labeler's own commands (its follower thread submits them once a label blob is durable).
+    "label.record": CommandSpec({**_EPISODE, "labels": SHA, "frames": Field(int, check=in_range(1, 10**7)),
+                                 "depth": Field(str, max_len=32), "floor_fraction": Field(float),
+                                 "boundary_mean": Field(float)}),
+    "label.skip": CommandSpec({**_EPISODE, "reason": Field(str, max_len=2000)}),
+    "dataset.create": CommandSpec({
+        "name": Field(str, required=False, default="", max_len=64),
+        "users": Field(list, required=False, default=[], check=list_of(str, 10_000)),
+        "note": Field(str, required=False, default="", max_len=2000)}),
+    "datasets": CommandSpec({}),
+    "dataset.show": CommandSpec({"name": Field(str, max_len=64)}),
+    "episodes": CommandSpec({"user": Field(str, required=False, default="", max_len=64)}),
+    "status": CommandSpec({}),
+}
+
+
+class Labeler:
+    """The Domain the shell runs (fleet.domain.Domain); takes no arguments (fleet replay)."""
+
+    stream = STREAM
+    service_commands = COMMANDS
+    user_commands: dict[str, CommandSpec] = {}
+    secret_fields: tuple[str, ...] = ()
+
+    def initial(self) -> LabelerState:
+        return LabelerState()
+
+    apply = staticmethod(apply)
+    decide = staticmethod(decide)
+    answer = staticmethod(answer)

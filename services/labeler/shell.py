@@ -1,0 +1,151 @@
+"""The labeler process: follows the gateway's accepted episodes, labels their frames, serves labels.
+
+A follower thread reads the gateway's journal after the last gateway seq the labeler has handled
+(at start, whenever an `episode.accepted` is heard live, and every RESYNC_S anyway: a lost live
+sample has no later one to reveal it), and for each accepted episode not yet labelled: fetches the
+recording (`fleet/blob/<sha>`, the gateway answers), labels its frames (services/labeler/labels.py),
+stores the label blob durably, and only then submits `label.record` (or `label.skip` with the
+reason), which the shell's worker journals as `episode.labeled` / `episode.skipped`. A SIGKILL at
+any point loses nothing: an episode whose event was not journalled is labelled again after the
+restart, and the label blob, content-addressed, is the same one.
+
+Commands (`fleet/cmd/labeler/...`): `datasets`, `dataset.show {name}`, `dataset.create {name?,
+users?, note?}`, `episodes {user?}`, `status`. Label blobs: `fleet/blob/<sha>`.
+
+    python -m services.labeler --data DATA [--depth-model midas.onnx] [--stride N]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import zenoh
+
+from fleet import client, keys
+from fleet.blobs import BlobStore, sha256
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.journal import Journal
+from fleet.runner import service_main
+from fleet.service import ServiceShell
+from fleet.site import Site
+from services.labeler.autolabel import LabelConfig, MonocularDepth
+from services.labeler.domain import FOLLOWS, Labeler, LabelerState
+from services.labeler.labels import DEFAULT_CONFIG, NoDepth, label_recording
+
+NAME = "labeler"
+RESYNC_S = 10.0
+RETRY_S = 2.0
+FETCH_TIMEOUT_S = 60.0
+
+log = logging.getLogger(NAME)
+
+
+def label_body(ev: Event) -> dict[str, Any]:
+    b = ev.body
+    return {"sha": b["sha"], "user": b["user"], "robot": b["robot"], "request_id": b["request_id"],
+            "gateway_seq": ev.seq}
+
+
+class LabelerShell(ServiceShell):
+    def __init__(self, site: Site, session: zenoh.Session, depth_model: Path | None = None, stride: int = 1,
+                 cfg: LabelConfig = DEFAULT_CONFIG):
+        self.blobs = BlobStore(site.service_dir(NAME) / "blobs")
+        domain = Labeler()
+        super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream))
+        self.cfg = cfg
+        self.stride = stride
+        self.monocular = MonocularDepth(depth_model) if depth_model else None
+        self.wake = threading.Event()
+        self.after = self.state.gateway_seq  # the follower's own cursor (the worker owns the state)
+        self._follower = threading.Thread(target=self._follow, name=f"{NAME}-follow", daemon=True)
+
+    def start(self) -> None:
+        super().start()
+        self.serve_blobs(self.blobs)
+        self._declared.append(self.session.declare_subscriber(
+            keys.event(FOLLOWS, "episode.accepted"), lambda s: self.wake.set()))
+        self._follower.start()
+
+    # ---- the follower thread ----------------------------------------------------------------
+
+    def _follow(self) -> None:
+        self.wake.set()  # catch up at once
+        while not self.stop.is_set():
+            if not self.wake.wait(RESYNC_S):
+                pass  # resync: read the tail anyway
+            self.wake.clear()
+            try:
+                self._catch_up()
+            except FleetError as e:
+                log.info("cannot follow the %s journal after seq %d yet: %s", FOLLOWS, self.after, e)
+                self.stop.wait(RETRY_S)
+                self.wake.set()
+            except Exception:
+                log.exception("the follower failed; retrying in %.0f s", RETRY_S)
+                self.stop.wait(RETRY_S)
+                self.wake.set()
+
+    def _catch_up(self) -> None:
+        while not self.stop.is_set():
+            page = client.call(self.session, f"{keys.journal(FOLLOWS)}?after={self.after}", timeout=10.0)
+            events = [Event.from_dict(d) for d in page["events"]]
+            for ev in events:
+                if self.stop.is_set():
+                    return
+                if ev.seq <= self.after:
+                    continue
+                if ev.type == "episode.accepted":
+                    self._handle(ev)
+                self.after = ev.seq
+            if not events or self.after >= page["last_seq"]:
+                return
+
+    def _handle(self, ev: Event) -> None:
+        body = label_body(ev)
+        state: LabelerState = self.state
+        if body["sha"] in state.episodes:  # labelled before a restart, or a journal page read twice
+            return
+        started = time.perf_counter()
+        recording = client.fetch(self.session, keys.blob(body["sha"]), timeout=FETCH_TIMEOUT_S)
+        if sha256(recording) != body["sha"]:
+            raise FleetError("corrupt", f"recording {body['sha']} fetched with another hash; will retry")
+        try:
+            labels = label_recording(recording, body["sha"], self.cfg, self.monocular, self.stride)
+        except (NoDepth, ValueError) as e:
+            self._submit("label.skip", {**body, "reason": str(e)})
+            log.info("skipped episode %s of %s: %s", body["sha"][:12], body["user"], e)
+            return
+        blob = labels.to_bytes()
+        label_sha = self.blobs.put(blob)  # durable before the event that names it
+        floor = labels.mask.reshape(len(labels), -1).mean(axis=1)
+        self._submit("label.record", {
+            **body, "labels": label_sha, "frames": len(labels), "depth": labels.meta["depth"],
+            "floor_fraction": float(floor.mean()), "boundary_mean": float(np.mean(labels.boundary))})
+        log.info("labelled episode %s of %s: %d frames in %.2f s, label blob %s (%d bytes)", body["sha"][:12],
+                 body["user"], len(labels), time.perf_counter() - started, label_sha[:12], len(blob))
+
+    def _submit(self, command: str, body: dict[str, Any]) -> Any:
+        return self.submit(command, body, command_id=f"{command}.{body['sha'][:40]}").result(timeout=60)
+
+
+def main(argv: list[str] | None = None) -> int:
+    cv2.setNumThreads(1)  # GrabCut and decoding on one core: the site's machine runs much else
+
+    def add_args(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--depth-model", type=Path, default=None,
+                       help="a monocular depth model (ONNX, e.g. MiDaS) on local disk, for recordings "
+                            "without depth; never downloaded")
+        p.add_argument("--stride", type=int, default=1, help="label every N-th camera frame")
+
+    def build(site: Site, session: zenoh.Session, args: argparse.Namespace) -> ServiceShell:
+        return LabelerShell(site, session, args.depth_model, max(1, args.stride))
+
+    return service_main(NAME, build, add_args=add_args, argv=argv)
