@@ -54,10 +54,11 @@ def world_seeds(split: Split | str, n: int) -> list[int]:
     return split_seeds(split, n)  # type: ignore[arg-type]
 
 
-def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str = "gt") -> FrameSet:
+def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str = "gt",
+           depth_noise: float = 0.0) -> FrameSet:
     """Renders `frames_per_world` frames in each world; `labels` "gt" trains on the simulator's
     segmentation, "auto" on the labeler's pipeline run on the rendered RGB and depth (the fleet's
-    case: no ground truth)."""
+    case: no ground truth), the depth first multiplied by 1 + N(0, depth_noise) per pixel."""
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.labeler.autolabel import label_frame
     from sim.envspec import generate_with_cells, new_start_goal
@@ -76,6 +77,7 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
         k = 0
         for s in seeds:
             rng = np.random.default_rng([seed, s])
+            noise = np.random.default_rng([seed, s, 1])
             spec, cells = generate_with_cells(s)
             w = build(spec)
             for _ in range(frames_per_world):
@@ -83,7 +85,13 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
                 w.reset()
                 f = renderer.frames(w)
                 rgb[k], gt[k] = f.rgb, f.floor
-                floor[k] = label_frame(f.rgb, f.depth).mask if labels == "auto" else f.floor
+                if labels == "auto":
+                    d = f.depth
+                    if depth_noise > 0:
+                        d = d * (1 + depth_noise * noise.standard_normal(d.shape)).astype(np.float32)
+                    floor[k] = label_frame(f.rgb, d).mask
+                else:
+                    floor[k] = f.floor
                 k += 1
     finally:
         renderer.close()
@@ -91,13 +99,15 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
 
 
 def cached(path: Path | None, split: str, worlds: int, frames_per_world: int, seed: int = 0,
-           labels: str = "gt") -> FrameSet:
+           labels: str = "gt", depth_noise: float = 0.0) -> FrameSet:
     """`render`, kept as an .npz under `path` (a folder) so that repeated runs render once."""
+    depth_noise = depth_noise if labels == "auto" else 0.0
     if path is None:
-        return render(world_seeds(split, worlds), frames_per_world, seed, labels)
-    f = path / f"{split}-w{worlds}-f{frames_per_world}-s{seed}-{labels}.npz"
+        return render(world_seeds(split, worlds), frames_per_world, seed, labels, depth_noise)
+    tag = f"-n{depth_noise:g}" if depth_noise > 0 else ""
+    f = path / f"{split}-w{worlds}-f{frames_per_world}-s{seed}-{labels}{tag}.npz"
     if f.exists():
         return FrameSet.load(f)
-    fs = render(world_seeds(split, worlds), frames_per_world, seed, labels)
+    fs = render(world_seeds(split, worlds), frames_per_world, seed, labels, depth_noise)
     fs.save(f)
     return fs

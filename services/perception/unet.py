@@ -5,17 +5,15 @@ the U-Net gives floor logits at 32 x 64, and those are scaled back up to 90 x 16
 that the mask and the boundary are measured where the policy reads them. Trained with the dice
 loss and Adam for 50 epochs; the checkpoint with the best validation loss is kept.
 
-    python -m services.perception.unet --train-worlds 72 --frames-per-world 20 --seed 0 --out runs/unet72
+Training on rendered worlds, with figures on held-out ones: services/perception/train.py.
 """
 
 from __future__ import annotations
 
-import argparse
 import copy
 import json
 import time
-from dataclasses import asdict, dataclass
-from pathlib import Path
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -23,7 +21,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from services.perception import metrics
-from services.perception.dataset import HEIGHT, WIDTH, FrameSet, cached
+from services.perception.dataset import HEIGHT, WIDTH, FrameSet
 
 INPUT_HW = (32, 64)
 
@@ -150,43 +148,3 @@ def train(train_set: FrameSet, val_set: FrameSet, cfg: UNetConfig = UNetConfig()
 def evaluate(model: nn.Module, test_set: FrameSet) -> dict[str, float]:
     """mIoU and boundary MAE against the simulator's ground truth."""
     return metrics.figures(predict(model, test_set.rgb), test_set.gt)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--train-worlds", type=int, default=72)
-    p.add_argument("--val-worlds", type=int, default=12)
-    p.add_argument("--test-worlds", type=int, default=50)
-    p.add_argument("--frames-per-world", type=int, default=20)
-    p.add_argument("--labels", choices=("gt", "auto"), default="auto", help="train on auto labels or the sim's GT")
-    p.add_argument("--epochs", type=int, default=UNetConfig.epochs)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--data", type=Path, default=Path("data/perception"), help="rendered sets are cached here")
-    p.add_argument("--out", type=Path, required=True)
-    a = p.parse_args(argv)
-    torch.set_num_threads(1)
-    cfg = UNetConfig(epochs=a.epochs, seed=a.seed)
-    fpw = a.frames_per_world
-    train_set = cached(a.data, "train", a.train_worlds, fpw, a.seed, a.labels)
-    val_set = cached(a.data, "val", a.val_worlds, fpw, a.seed, a.labels)
-    test_set = cached(a.data, "eval", a.test_worlds, fpw, a.seed, "gt")
-    a.out.mkdir(parents=True, exist_ok=True)
-    with open(a.out / "progress.jsonl", "w") as log:
-        def emit(line: str) -> None:
-            print(line, flush=True)
-            log.write(line + "\n")
-        model, info = train(train_set, val_set, cfg, emit)
-    figs = evaluate(model, test_set)
-    meta = {"command": "python -m services.perception.unet " + " ".join(argv or __import__("sys").argv[1:]),
-            "config": asdict(cfg), "train_worlds": a.train_worlds, "frames_per_world": fpw, "labels": a.labels,
-            "train_frames": len(train_set), "val_frames": len(val_set), "test_frames": len(test_set),
-            "test_worlds": a.test_worlds, "best_epoch": info["best_epoch"], "best_val_loss": info["best_val_loss"],
-            "test": figs}
-    torch.save(model.state_dict(), a.out / "best.pt")
-    (a.out / "meta.json").write_text(json.dumps(meta, indent=2))
-    print(json.dumps(meta["test"]))
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
