@@ -22,7 +22,8 @@ def dictionary(service_keys: dict[str, str], user_keys: dict[str, str]) -> str:
     return "".join(f"{u}:{k}\n" for u, k in sorted(merged.items()))
 
 
-def access_control(prefix: str, services: list[str], users: list[str]) -> dict[str, Any]:
+def access_control(prefix: str, services: list[str], users: list[str],
+                   router_cns: list[str] | None = None) -> dict[str, Any]:
     rules: list[dict[str, Any]] = [
         {"id": "services", "messages": ALL_MESSAGES, "flows": BOTH, "permission": "allow",
          "key_exprs": [f"{prefix}/**"]},
@@ -34,6 +35,11 @@ def access_control(prefix: str, services: list[str], users: list[str]) -> dict[s
     ]
     subjects: list[dict[str, Any]] = [{"id": "services", "usernames": sorted(services)}]
     policies: list[dict[str, Any]] = [{"rules": ["services"], "subjects": ["services"]}]
+    if router_cns:
+        # The other routers of the site, by the common name of their certificate: a router that dials
+        # another learns no user name for it (user/password is checked by the side that accepts only).
+        subjects.append({"id": "routers", "cert_common_names": sorted(router_cns)})
+        policies.append({"rules": ["services"], "subjects": ["routers"]})
     for u in sorted(users):
         rules.append({"id": f"own-{u}", "messages": ALL_MESSAGES, "flows": BOTH, "permission": "allow",
                       "key_exprs": [f"{prefix}/user/{u}/**", f"{prefix}/live/robot/{u}",

@@ -40,7 +40,8 @@ def open_router(site: Site, name: str = "router", listen: str | None = None,
     write_private(dictionary, acl.dictionary(service_keys, users))
     tls = CertStore(site.data).router_tls() if any(e.startswith("tls/") for e in [endpoint, *connect]) else None
     cfg = acl.router_config(endpoint, str(dictionary), service_keys["router"],
-                            acl.access_control(keys.prefix(), list(SERVICES), list(users)), tls=tls)
+                            acl.access_control(keys.prefix(), list(SERVICES), list(users),
+                                               router_cns=["router"] if tls else None), tls=tls)
     if connect:
         # Another router comes and goes (a link cut, a restart): keep dialling it, soon after it is back.
         cfg["connect"] = {"endpoints": connect, "timeout_ms": -1, "exit_on_failure": False,

@@ -41,7 +41,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))  # run as a script from a checkout: `fleet` is the repository's
 
-from fleet import client  # noqa: E402
+from fleet import client, codec, keys  # noqa: E402
 from fleet.certs import CertStore  # noqa: E402
 from fleet.errors import FleetError  # noqa: E402
 from fleet.session import BusConfig, bus_key, open_session  # noqa: E402
@@ -301,17 +301,19 @@ def worker(args: argparse.Namespace) -> int:
         nonlocal attempts
         # One command_id per episode and step: a retry after a lost answer gets the first answer back.
         command_id = f"{ROBOT}-{key_command}-{i}"
+        key = keys.user_command(USER, key_command)
+        envelope = codec.pack({"command_id": command_id, "body": body})
+        payload, attachment = (envelope, None) if bulk is None else (bulk, envelope)
         deadline = time.monotonic() + args.give_up_s
         while True:
             attempts += 1
             try:
-                if bulk is None:
-                    return client.as_user(session, USER, key_command, body, command_id=command_id, timeout=4.0)
-                return client.upload(session, USER, body["claim_id"], bulk, command_id=command_id, timeout=4.0)
+                return _ask(session, key, payload, attachment)
             except FleetError as e:
-                if e.code != "unavailable" or time.monotonic() > deadline:
+                if e.code not in TRANSIENT or time.monotonic() > deadline:
                     raise
-                print(f"worker: {key_command} {i}: {e.code}; retrying with the same command_id", flush=True)
+                print(f"worker: {key_command} {i}: {e}; retrying with the same command_id", flush=True)
+                time.sleep(0.5)
 
     try:
         with open(args.out, "a") as out:
@@ -329,6 +331,24 @@ def worker(args: argparse.Namespace) -> int:
     finally:
         session.close()
     return 0
+
+
+TRANSIENT = ("unavailable", "bus")
+
+
+def _ask(session: Any, key: str, payload: bytes, attachment: bytes | None, timeout: float = 4.0) -> Any:
+    """One try of a command. An error reply that is not the gateway's msgpack is the bus's own (a router
+    whose route to the gateway went away while the query was out, e.g. "Timeout"): transient, like silence."""
+    for reply in session.get(key, payload=payload, attachment=attachment, timeout=timeout):
+        if reply.ok is not None:
+            return codec.unpack(reply.ok.payload.to_bytes(), max_bytes=1 << 31)
+        raw = reply.err.payload.to_bytes()
+        try:
+            err = codec.unpack(raw)
+        except FleetError:
+            raise FleetError("bus", f"the bus answered {key} with an error: {raw[:200]!r}") from None
+        raise FleetError.from_dict(err)
+    raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s")
 
 
 def audit(args: argparse.Namespace) -> int:
