@@ -1,9 +1,13 @@
 """python -m robots.sim: many simulated robots in one process, each its worker's robot on the bus.
 
     python -m robots.sim --data DATA --workers FILE --robots-per-user K [--seed S] [--max-episodes N] [--camera]
+        [--only u1,u2] [--max-driving M] [--report FILE]
 
 FILE is JSON {user: password}; robot k of user u is `u-r<k>`, its outbox DATA/robots/u/u-r<k>/outbox.
 The site (site id, router endpoint) is read from DATA/site.json unless --site-id/--endpoint say otherwise.
+The robots of one worker share one session (robots/sim/link.py). SIGTERM stops at once (episodes being
+driven are discarded, recordings not yet uploaded stay in the outboxes); SIGUSR1 finishes: no new claims,
+the episodes being driven are finished and uploaded, then the process exits.
 """
 
 from __future__ import annotations
@@ -22,11 +26,11 @@ from pathlib import Path
 from fleet.errors import FleetError
 from fleet.session import BusConfig, bus_key
 from fleet.site import Site
-from robots.app.fleet_link import FleetLink
-from robots.sim.drive import SimDrive
+from robots.sim.drive import RigPool, SimDrive
+from robots.sim.link import UserBus
 from robots.sim.models import Models
 from robots.sim.robot import SimRobot
-from robots.sim.stepper import Stepper
+from robots.sim.stepper import Slots, Stepper
 from robots.sim.world import FIELD_GAPS, WorldPlan
 from sim.gaps import Gaps
 
@@ -38,6 +42,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--data", required=True, type=Path, help="the site's data folder (site.json; outboxes go here)")
     p.add_argument("--workers", required=True, type=Path, help="JSON {user: password}")
     p.add_argument("--robots-per-user", type=int, default=1)
+    p.add_argument("--only", help="comma-separated users of FILE to run here (default: all of them)")
+    p.add_argument("--max-driving", type=int, default=0,
+                   help="robots of this process driving at once (0, default: no bound); the others wait their turn")
+    p.add_argument("--report", type=Path, help="at exit, write a JSON report: each robot's recordings and answers")
     p.add_argument("--seed", type=int, default=0, help="episodes are deterministic by (seed, robot, episode)")
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
     p.add_argument("--camera", action="store_true", help="record camera JPEGs (costs ~1-2 ms per frame)")
@@ -60,6 +68,17 @@ def bus_of(args: argparse.Namespace) -> tuple[str, list[str]]:
     return args.site_id or str(cfg["site_id"]), args.endpoint or [str(cfg["endpoint"])]
 
 
+def write_report(path: Path, robots: list[SimRobot], process: dict) -> None:
+    """What each robot put in its outbox, what the gateway answered, what is still queued, which models it had."""
+    out = {"process": process, "robots": [{
+        "user": r.drive.user, "robot": r.name, "submitted": r.submitted, "results": r.link.results,
+        "pending": [i.sha for i in r.link.outbox.pending()], "models_loaded": r.models_loaded,
+        "episodes_started": r.drive.episodes, "failed_checks": r.failed_checks} for r in robots]}
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(out))
+    tmp.replace(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level, stream=sys.stderr,
@@ -68,31 +87,46 @@ def main(argv: list[str] | None = None) -> int:
         workers = json.loads(args.workers.read_text())
         if not isinstance(workers, dict) or not all(isinstance(v, str) for v in workers.values()):
             raise ValueError("expected {user: password}")
+        if args.only:
+            only = [u for u in args.only.split(",") if u]
+            missing = sorted(set(only) - set(workers))
+            if missing:
+                raise ValueError(f"--only names users that {args.workers} lacks: {', '.join(missing)}")
+            workers = {u: workers[u] for u in only}
         site_id, endpoints = bus_of(args)
     except (OSError, ValueError, FleetError) as e:
         log.error("%s", e)
         return 2
-    stop = threading.Event()
+    stop, finishing = threading.Event(), threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: finishing.set())
     plan = WorldPlan(split=args.split, gaps=Gaps() if args.no_gaps else FIELD_GAPS)
     models = Models(args.data / "robots" / "models")
     stepper = Stepper(args.speed)
+    pool = RigPool()
+    slots = Slots(args.max_driving) if args.max_driving > 0 else None
     robots: list[SimRobot] = []
+    buses: list[UserBus] = []
     for user, password in sorted(workers.items()):
         cfg = BusConfig(endpoints=endpoints, user=user, password=bus_key(site_id, user, password))
+        bus = UserBus(cfg, user)
         for k in range(args.robots_per_user):
             name = f"{user}-r{k}"
-            link = FleetLink(cfg, user, name, args.data / "robots" / user / name / "outbox").start()
-            drive = SimDrive(user, name, len(robots), args.seed, plan, args.camera, args.max_duration, args.std_bound)
-            robots.append(SimRobot(drive, link, models, stepper, args.max_episodes))
+            link = bus.add(name, args.data / "robots" / user / name / "outbox")
+            drive = SimDrive(user, name, len(robots), args.seed, plan, args.camera, args.max_duration, args.std_bound,
+                             pool=pool)
+            robot = SimRobot(drive, link, models, stepper, args.max_episodes, slots)
+            robot.finishing = finishing
+            robots.append(robot)
+        buses.append(bus.start())
     log.info("%d robots of %d users on %s; pid %d", len(robots), len(workers), ", ".join(endpoints), os.getpid())
     t0, cpu0 = time.monotonic(), time.process_time()
     for r in robots:
         r.start(stop)
     try:
         while not stop.is_set():
-            if all(r.done and not r.link.outbox.pending() for r in robots):
+            if all(not r.running for r in robots) and not any(b.pending() for b in buses):
                 break
             stop.wait(1.0)
     finally:
@@ -101,17 +135,20 @@ def main(argv: list[str] | None = None) -> int:
         for r in robots:
             r.join(10)
         models.close()
-        for r in robots:
-            r.link.close()
-            r.drive.close()
+        for b in buses:
+            b.close()
+        pool.close()
     wall, cpu = time.monotonic() - t0, time.process_time() - cpu0
     episodes = sum(len(r.submitted) for r in robots)
     steps = sum(r.drive.steps for r in robots)
-    pending = sum(len(r.link.outbox.pending()) for r in robots)
+    pending = sum(b.pending() for b in buses)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     log.info("done: %d recordings (%d steps, %.0f sim s) in %.1f s wall, %.1f s CPU, %.0f steps/s; "
-             "%d still in outboxes; max RSS %.0f MB, %d threads", episodes, steps, steps / 10, wall, cpu,
-             steps / max(wall, 1e-9), pending, rss_mb, threading.active_count())
+             "%d still in outboxes; max RSS %.0f MB, %d threads, %d worlds", episodes, steps, steps / 10, wall, cpu,
+             steps / max(wall, 1e-9), pending, rss_mb, threading.active_count(), pool.made)
+    if args.report:
+        write_report(args.report, robots, {"pid": os.getpid(), "wall_s": wall, "cpu_s": cpu, "max_rss_mb": rss_mb,
+                                           "worlds": pool.made, "steps": steps})
     return 0
 
 

@@ -1,10 +1,14 @@
 """One simulated robot's episodes, off the bus: a ProceduralSim world, the app (RobotApp) on the sim's
 adapters, the simulated worker, and the review rule. The sim clock: a step is 100 ms of recording time
-from a wall-clock base taken at the start, however fast the process steps it."""
+from a wall-clock base taken at the start, however fast the process steps it.
+
+The world (env, adapters, sim worker) is a `Rig`, lent by the process's `RigPool` for one episode only: an
+idle robot holds no simulator, so a process of a thousand robots has only as many worlds as drive at once."""
 
 from __future__ import annotations
 
 import math
+import threading
 import time
 from collections.abc import Callable
 
@@ -14,7 +18,7 @@ from robots.app import episode as E
 from robots.app.ekf import PoseEKF
 from robots.app.policy import PolicyDriver, PolicyRunner
 from robots.app.runner import RobotApp
-from robots.sim.adapters import SimBody, SimCamera, SimPose
+from robots.sim.adapters import BATTERY_FULL_V, SimBody, SimCamera, SimPose
 from robots.sim.worker import SimWorker
 from robots.sim.world import WorldPlan, episode_seed
 from sim.env import ProceduralSimEnv
@@ -22,22 +26,81 @@ from sim.env import ProceduralSimEnv
 STEP_NS = 100_000_000  # the sim's 10 Hz control step
 
 
-class SimDrive:
-    def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
-                 camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5):
-        self.user, self.robot, self.index, self.seed = user, robot, index, seed
-        self.plan = plan or WorldPlan()
-        self.env = ProceduralSimEnv(self.plan.config(), render_mode="rgb_array" if camera else None)
+class Rig:
+    """One simulated world and the robot's adapters in it, with the sim worker who drives it."""
+
+    def __init__(self, plan: WorldPlan, camera: bool):
+        self.plan, self.has_camera = plan, camera
+        self.env = ProceduralSimEnv(plan.config(), render_mode="rgb_array" if camera else None)
         self.body = SimBody(self.env)
         self.pose = SimPose(self.body)
         self.worker = SimWorker(self.body)
         self.camera = SimCamera(self.env) if camera else None
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class RigPool:
+    """The rigs of a process, made when first needed and reused by whichever robot drives next."""
+
+    def __init__(self) -> None:
+        self._free: list[Rig] = []
+        self._lock = threading.Lock()
+        self.made = 0
+
+    def take(self, plan: WorldPlan, camera: bool) -> Rig:
+        with self._lock:
+            for i, rig in enumerate(self._free):
+                if rig.plan == plan and rig.has_camera == camera:
+                    return self._free.pop(i)
+            self.made += 1
+        return Rig(plan, camera)
+
+    def give(self, rig: Rig) -> None:
+        with self._lock:
+            self._free.append(rig)
+
+    def close(self) -> None:
+        with self._lock:
+            rigs, self._free = self._free, []
+        for rig in rigs:
+            rig.close()
+
+
+class SimDrive:
+    def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
+                 camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5,
+                 pool: RigPool | None = None):
+        self.user, self.robot, self.index, self.seed = user, robot, index, seed
+        self.plan = plan or WorldPlan()
+        self.camera = camera
+        self.pool = pool or RigPool()
+        self.rig: Rig | None = None  # lent for the episode in progress
+        self.volts = BATTERY_FULL_V  # this robot's battery, whichever rig it is driven in
         self.max_duration_s, self.std_bound_m = max_duration_s, std_bound_m
         self.episodes = 0  # started so far: the next episode's number
         self.steps = 0  # sim steps driven, all episodes
         self.app: RobotApp | None = None
         self.now_ns = 0
         self.world_seed = 0
+
+    @property
+    def env(self) -> ProceduralSimEnv | None:
+        return self.rig.env if self.rig else None
+
+    def _take_rig(self) -> Rig:
+        if self.rig is None:
+            self.rig = self.pool.take(self.plan, self.camera)
+            self.rig.body.volts = self.volts
+        return self.rig
+
+    def _give_rig(self) -> None:
+        """The episode is over: the world goes back to the pool (the app keeps its recording)."""
+        if self.rig is not None:
+            self.volts = self.rig.body.volts
+            self.pool.give(self.rig)
+            self.rig = None
 
     def begin(self, request_id: str, claim_id: str, policy: str, task: str,
               network_ok: Callable[[], bool], runner: PolicyRunner | None = None) -> list[str]:
@@ -46,17 +109,18 @@ class SimDrive:
         n = self.episodes
         self.episodes += 1
         s = episode_seed(self.seed, self.index, n)
-        obs, info = self.env.reset(seed=s)
-        spec = self.env.world_spec
+        rig = self._take_rig()
+        obs, info = rig.env.reset(seed=s)
+        spec = rig.env.world_spec
         self.world_seed = int(info["world_seed"])
-        self.body.reset(obs)
+        rig.body.reset(obs)
         mode = "teleop" if policy == "teleop" else "policy"
-        self.worker.plan(spec, mode, np.random.default_rng(s + 1))
+        rig.worker.plan(spec, mode, np.random.default_rng(s + 1))
         policies = {}
         if runner is not None:
-            policies[policy] = PolicyDriver(runner, policy, features=self.body.boundary)
+            policies[policy] = PolicyDriver(runner, policy, features=rig.body.boundary)
         # A new app per episode: the robot is placed anew, so the pose filter starts from the tracker again.
-        self.app = app = RobotApp(self.user, self.robot, self.body, self.worker, self.pose, self.camera, policies,
+        self.app = app = RobotApp(self.user, self.robot, rig.body, rig.worker, rig.pose, rig.camera, policies,
                                   PoseEKF(std_bound_m=self.std_bound_m),
                                   episode=E.Episode(max_duration_s=self.max_duration_s))
         self.now_ns = max(time.time_ns(), self.now_ns + STEP_NS)
@@ -64,6 +128,7 @@ class SimDrive:
         app.begin(request_id, claim_id, policy, task)
         results = app.check(network_ok())
         if app.ep.phase != E.Phase.ARMED:
+            self._give_rig()
             return [r.name for r in results if not r.ok]
         # The worker places the goal where the world's goal is, measured from the robot as it stands.
         x0, y0, yaw0 = spec.start
@@ -81,20 +146,26 @@ class SimDrive:
 
     def review(self) -> bytes | None:
         """The sim worker's review rule: keep every recording the app lets them keep; after an operator
-        release at the goal they name it goal_reached. None: discarded (the claim is to be released)."""
+        release at the goal they name it goal_reached. None: discarded (the claim is to be released).
+        The rig goes back to the pool."""
         assert self.app is not None
         app = self.app
+        at_goal = self.rig is not None and self.rig.worker.stopped_at_goal
+        self._give_rig()
         if app.ep.phase != E.Phase.STOPPED or not app.ep.uploadable:
             if app.ep.phase == E.Phase.STOPPED:
                 app.review(keep=False)
             return None
-        reason = "goal_reached" if app.ep.stop_reason == "operator_release" and self.worker.stopped_at_goal else None
+        reason = "goal_reached" if app.ep.stop_reason == "operator_release" and at_goal else None
         return app.review(keep=True, stop_reason=reason)
 
     def abandon(self) -> None:
         """The process stops mid-episode: the unfinished recording is thrown away."""
         if self.app is not None and self.app.ep.phase == E.Phase.DRIVING:
             self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=self.app.ep.claim_id, discard_reason="process stopped")
+        self._give_rig()
 
     def close(self) -> None:
-        self.env.close()
+        if self.rig is not None:
+            self.rig.close()
+            self.rig = None

@@ -1,11 +1,18 @@
 """The control policies a sim process can run: fetched by hash from the registry's public keys, once per
-process, kept on disk by hash, and shared by all its robots (each robot has its own PolicyDriver)."""
+process, kept on disk by hash, and shared by all its robots (each robot has its own PolicyDriver).
+
+A promotion heard on the live key is fetched and loaded at once, on this object's own thread (never in the
+Zenoh callback), before any request names it; `on_loaded` callbacks then hear (version, sha, wall time):
+from that moment every robot of the process has the model loaded."""
 
 from __future__ import annotations
 
 import logging
 import os
+import queue
 import threading
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,8 +26,15 @@ log = logging.getLogger(__name__)
 
 
 class Models:
-    def __init__(self, folder: Path, kind: str = "control"):
+    def __init__(self, folder: Path, kind: str = "control", prefetch: bool = True):
         self.folder = Path(folder)
+        self.prefetch = prefetch
+        self.on_loaded: list[Callable[[str, str, float], None]] = []
+        self.loaded_at: dict[str, float] = {}  # sha -> wall time its runner was ready
+        self._fetch_lock = threading.Lock()  # one fetch at a time: robots asking together fetch once
+        self._todo: queue.Queue[dict[str, Any] | None] = queue.Queue()
+        self._thread: threading.Thread | None = None
+        self._session: zenoh.Session | None = None
         self.folder.mkdir(parents=True, exist_ok=True)
         self.kind = kind
         self.runners: dict[str, PolicyRunner] = {}
@@ -31,16 +45,36 @@ class Models:
 
     def watch(self, session: zenoh.Session) -> None:
         """Hear promotions in real time (once per process). The callback runs on a Zenoh thread, so it only
-        notes the version; a robot fetches it from its own thread when a request names it."""
+        notes the version; the prefetch thread (or a robot, when a request names a version) fetches it."""
         with self._lock:
             if self._watch is None:
+                self._session = session
                 self._watch = policies.watch_live(session, self.kind, self._on_live)
+                if self.prefetch:
+                    self._thread = threading.Thread(target=self._prefetch_loop, name="models", daemon=True)
+                    self._thread.start()
+                    self._todo.put({})  # the version live now, if any
 
     def _on_live(self, description: dict[str, Any]) -> None:
         if isinstance(description, dict) and "version" in description and "sha" in description:
             log.info("registry: %s is live", description["version"])
             with self._lock:
                 self._heard[description["version"]] = description
+            if self.prefetch:
+                self._todo.put(description)
+
+    def _prefetch_loop(self) -> None:
+        while (desc := self._todo.get()) is not None:
+            assert self._session is not None
+            try:
+                version = desc.get("version") or policies.live(self._session, self.kind)["version"]
+            except FleetError as e:
+                log.info("no live %s policy yet (%s)", self.kind, e)
+                continue
+            try:
+                self.runner(self._session, version)
+            except Exception:  # a closed session at shutdown; a broken model is logged in runner()
+                log.exception("prefetch of %s", version)
 
     def runner(self, session: zenoh.Session, version: str) -> PolicyRunner | None:
         """The model of `version`, fetching it if needed; None when this process cannot get or run it.
@@ -61,27 +95,39 @@ class Models:
                 self._heard[desc["version"]] = desc
             if desc["version"] != version:
                 return None
-        path = self.folder / f"{desc['sha']}.onnx"
-        try:
-            if not path.exists():
-                data = policies.fetch_model(session, desc["sha"])
-                tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
-                tmp.write_bytes(data)
-                tmp.replace(path)
-            runner = PolicyRunner(path)
-        except FleetError as e:
-            log.info("fetching %s: %s; trying again later", version, e)
-            return None
-        except ValueError as e:
-            log.warning("policy %s cannot run here: %s", version, e)
+        with self._fetch_lock:
             with self._lock:
-                self._refused.add(version)
-            return None
-        with self._lock:
-            self.runners.setdefault(version, runner)
-            log.info("policy %s loaded (%s)", version, desc["sha"][:12])
-            return self.runners[version]
+                if version in self.runners or version in self._refused:
+                    return self.runners.get(version)
+            path = self.folder / f"{desc['sha']}.onnx"
+            try:
+                if not path.exists():
+                    data = policies.fetch_model(session, desc["sha"])
+                    tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
+                    tmp.write_bytes(data)
+                    tmp.replace(path)
+                runner = PolicyRunner(path)
+            except FleetError as e:
+                log.info("fetching %s: %s; trying again later", version, e)
+                return None
+            except ValueError as e:
+                log.warning("policy %s cannot run here: %s", version, e)
+                with self._lock:
+                    self._refused.add(version)
+                return None
+            t = time.time()
+            with self._lock:
+                self.runners.setdefault(version, runner)
+                self.loaded_at.setdefault(desc["sha"], t)
+                log.info("policy %s loaded (%s)", version, desc["sha"][:12])
+                listeners = list(self.on_loaded)
+            for f in listeners:
+                f(version, desc["sha"], t)
+            return runner
 
     def close(self) -> None:
         if self._watch is not None:
             self._watch.undeclare()
+        if self._thread is not None:
+            self._todo.put(None)
+            self._thread.join(timeout=35)

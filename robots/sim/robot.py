@@ -1,7 +1,11 @@
 """One simulated robot on the bus, as its worker's authenticated user: learn of requests, claim one, drive
 the episode (teleop by the sim worker, or the policy under the dead-man), review it by rule, submit it to
 the durable outbox, repeat. Claims, renewals and uploads run in real time on FleetLink's threads and this
-robot's own thread; the stepping of the sim runs on the process's Stepper."""
+robot's own thread; the stepping of the sim runs on the process's Stepper.
+
+`slots` (a semaphore shared by the process's robots) bounds how many drive at once: a robot takes a slot
+before it looks for a claim and gives it back after its recording is in the outbox, so a process of many
+robots finishes episodes at the rate its CPU steps them instead of stepping all of them slowly."""
 
 from __future__ import annotations
 
@@ -15,8 +19,9 @@ from fleet.errors import FleetError
 from robots.app.fleet_link import FleetLink
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
+from robots.sim.link import RobotLink
 from robots.sim.models import Models
-from robots.sim.stepper import Stepper
+from robots.sim.stepper import Slots, Stepper
 
 log = logging.getLogger(__name__)
 
@@ -24,20 +29,32 @@ POLL_S = 3.0  # look at the requests this often even without a notification (one
 
 
 class SimRobot:
-    def __init__(self, drive: SimDrive, link: FleetLink, models: Models, stepper: Stepper,
-                 max_episodes: int | None = None):
+    def __init__(self, drive: SimDrive, link: FleetLink | RobotLink, models: Models, stepper: Stepper,
+                 max_episodes: int | None = None, slots: Slots | None = None):
         self.drive, self.link, self.models, self.stepper = drive, link, models, stepper
         self.max_episodes = max_episodes
+        self.slots = slots
         self.name = drive.robot
         self.submitted: list[str] = []  # shas put into the outbox
+        self.models_loaded: dict[str, float] = {}  # model sha -> wall time this robot had it loaded
+        self.finishing: threading.Event | None = None  # set: take no new claim, finish what is started
         self.failed_checks = 0
         self._rng = random.Random(f"{drive.seed}/{drive.index}")
         self._thread: threading.Thread | None = None
 
     def start(self, stop: threading.Event) -> SimRobot:
+        self.models.on_loaded.append(self._on_model)
         self._thread = threading.Thread(target=self._run, args=(stop,), name=self.name, daemon=True)
         self._thread.start()
         return self
+
+    def _on_model(self, version: str, sha: str, t: float) -> None:
+        """The process loaded a model: this robot has it (the runner is shared) from now on."""
+        self.models_loaded.setdefault(sha, t)
+
+    @property
+    def running(self) -> bool:
+        return self._thread is not None and self._thread.is_alive()
 
     def join(self, timeout: float | None = None) -> None:
         if self._thread is not None:
@@ -49,24 +66,31 @@ class SimRobot:
 
     def _run(self, stop: threading.Event) -> None:
         try:
-            while not stop.is_set() and not self.done:
+            while not stop.is_set() and not self.done and not (self.finishing and self.finishing.is_set()):
                 if not self.link.wait_ready(1.0):
                     continue
                 assert self.link.session is not None
                 self.models.watch(self.link.session)
-                found = self._next_claim(stop)
-                if found is not None:
-                    self._episode(stop, *found)
+                if self.slots is not None and not self.slots.acquire(stop):
+                    continue
+                try:
+                    found = self._next_claim()
+                    if found is not None:
+                        self._episode(stop, *found)
+                finally:
+                    if self.slots is not None:
+                        self.slots.release()
+                if found is None:
+                    self._wait_for_news(stop)  # without the slot: another robot may drive meanwhile
         except Exception:
             log.exception("%s stopped on an error", self.name)
 
     # ---- requests and claims ----
-    def _next_claim(self, stop: threading.Event) -> tuple[dict[str, Any], dict[str, Any], PolicyRunner | None] | None:
+    def _next_claim(self) -> tuple[dict[str, Any], dict[str, Any], PolicyRunner | None] | None:
         try:
             requests = self.link.requests()
         except FleetError as e:
             log.debug("%s: requests: %s", self.name, e)
-            stop.wait(1.0)
             return None
         self._rng.shuffle(requests)  # robots of one user spread over the requests rather than all race for one
         for req in requests:
@@ -81,7 +105,6 @@ class SimRobot:
                 log.debug("%s: claim %s: %s", self.name, req["request_id"], e)
                 continue
             return req, claim, runner
-        self._wait_for_news(stop)
         return None
 
     def _wait_for_news(self, stop: threading.Event) -> None:

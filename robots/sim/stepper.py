@@ -6,6 +6,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
 
 from robots.sim.drive import SimDrive
 
@@ -63,3 +64,38 @@ class Stepper:
         with self._cv:
             self._cv.notify_all()
         self._thread.join(timeout=5)
+
+
+class Slots:
+    """How many robots of a process drive at once: a semaphore that hands a freed slot to the robot that
+    has waited longest (threading.Semaphore lets the robot that just gave one back take it again)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self._free = n
+        self._waiting: deque[threading.Event] = deque()
+        self._lock = threading.Lock()
+
+    def acquire(self, stop: threading.Event) -> bool:
+        """Waits for a slot, in turn; False once `stop` is set."""
+        with self._lock:
+            if self._free > 0 and not self._waiting:
+                self._free -= 1
+                return True
+            mine = threading.Event()
+            self._waiting.append(mine)
+        while not mine.wait(0.5):
+            if stop.is_set():
+                with self._lock:
+                    if mine.is_set():  # handed over just now
+                        break
+                    self._waiting.remove(mine)
+                return False
+        return True
+
+    def release(self) -> None:
+        with self._lock:
+            if self._waiting:
+                self._waiting.popleft().set()
+            else:
+                self._free += 1

@@ -1,0 +1,205 @@
+"""Many sim robots of one worker on one session: the bus side of robots/app/fleet_link.py, shared.
+
+A process hosting hundreds of robots cannot give each its own Zenoh session (a transport to the router, its
+own threads, some MB) and three threads. The router's ACL authenticates a session as one user, so the unit
+of sharing is the worker: `UserBus` is one worker's session in this process, with one notification
+subscriber, one thread that renews every held claim and one that uploads every robot's outbox; `RobotLink`
+is what `SimRobot` sees of it, the same calls as `FleetLink` (requests, claim, release, submit, results)
+with the robot's own liveliness token, notification queue and durable outbox (fleet_link.Outbox).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import queue
+import threading
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from fleet import client, codec, keys
+from fleet.errors import FleetError
+from fleet.session import BusConfig, open_session
+from robots.app.fleet_link import RETRYABLE, Outbox, OutboxItem
+
+log = logging.getLogger(__name__)
+
+
+class RobotLink:
+    def __init__(self, bus: UserBus, robot: str, outbox: Path):
+        self.bus, self.user, self.robot = bus, bus.user, keys.check_name(robot, "robot")
+        self.outbox = Outbox(outbox)
+        self.notifications: queue.Queue[dict[str, Any]] = queue.Queue()
+        self.results: dict[str, dict[str, Any]] = {}  # sha -> the gateway's answer (or {"error": ...})
+        self._token: Any = None
+
+    @property
+    def session(self) -> zenoh.Session | None:
+        return self.bus.session
+
+    def wait_ready(self, timeout: float) -> bool:
+        return self.bus.wait_ready(timeout)
+
+    def _call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
+        return self.bus.call(command, body, timeout)
+
+    def requests(self) -> list[dict[str, Any]]:
+        return self._call("requests")
+
+    def network_ok(self) -> bool:
+        try:
+            self._call("stats", timeout=2.0)
+            return True
+        except FleetError:
+            return False
+
+    def claim(self, request_id: str) -> dict[str, Any]:
+        answer = self._call("claim", {"request_id": request_id, "robot": self.robot})
+        self.bus.hold(answer["claim_id"])
+        return answer
+
+    def release(self, claim_id: str) -> None:
+        self.bus.unhold(claim_id)
+        try:
+            self._call("release", {"claim_id": claim_id})
+        except FleetError as e:
+            log.info("release of %s: %s (the lease runs out on its own)", claim_id, e)
+
+    def submit(self, claim_id: str, recording: bytes) -> str:
+        """Durably queues a recording for upload; returns its sha (see `results`)."""
+        sha = self.outbox.put(claim_id, recording)
+        self.bus.hold(claim_id)
+        self.bus.wake()
+        return sha
+
+    def close(self) -> None:
+        """Undeclares the presence token; the session is the UserBus's to close."""
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+
+
+class UserBus:
+    def __init__(self, cfg: BusConfig, user: str, renew_s: float = 10.0, retry_s: float = 2.0):
+        self.cfg, self.user = cfg, keys.check_name(user, "user")
+        self.renew_s, self.retry_s = renew_s, retry_s
+        self.session: zenoh.Session | None = None
+        self.robots: list[RobotLink] = []
+        self._held: set[str] = set()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._sub: Any = None
+
+    def add(self, robot: str, outbox: Path) -> RobotLink:
+        link = RobotLink(self, robot, outbox)
+        self.robots.append(link)
+        return link
+
+    def start(self) -> UserBus:
+        for target in (self._connect, self._upload_loop, self._renew_loop):
+            t = threading.Thread(target=target, name=f"{self.user}-{target.__name__.strip('_')}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def wait_ready(self, timeout: float) -> bool:
+        return self._ready.wait(timeout)
+
+    def _connect(self) -> None:
+        try:
+            session = open_session(self.cfg, persistent=True, stop=self._stop)
+        except FleetError:
+            return  # closed before the router ever answered
+        for r in self.robots:
+            r._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{r.robot}"))
+        self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
+        self.session = session
+        self._ready.set()
+        self._wake.set()
+
+    def _on_notify(self, sample: zenoh.Sample) -> None:
+        with contextlib.suppress(FleetError):
+            note = codec.unpack(sample.payload.to_bytes())
+            for r in self.robots:
+                r.notifications.put(note)
+
+    def call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
+        if self.session is None:
+            raise FleetError("unavailable", "the bus is not reachable yet; the robot keeps trying")
+        return client.as_user(self.session, self.user, command, body, timeout=timeout)
+
+    def hold(self, claim_id: str) -> None:
+        with self._lock:
+            self._held.add(claim_id)
+
+    def unhold(self, claim_id: str) -> None:
+        with self._lock:
+            self._held.discard(claim_id)
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def pending(self) -> int:
+        return sum(len(r.outbox.pending()) for r in self.robots)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout=65)  # an upload in flight finishes or times out (60 s)
+        for r in self.robots:
+            r.close()
+        if self._sub is not None:
+            with contextlib.suppress(Exception):
+                self._sub.undeclare()
+        if self.session is not None:
+            self.session.close()
+
+    # ---- background work, for all of this worker's robots here ----
+    def _upload_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._ready.wait(0.5):
+                continue
+            self._wake.clear()
+            for r in self.robots:
+                for item in r.outbox.pending():
+                    if self._stop.is_set():
+                        return
+                    self._upload(r, item)
+            self._wake.wait(self.retry_s)
+
+    def _upload(self, r: RobotLink, item: OutboxItem) -> None:
+        assert self.session is not None  # set before _ready
+        try:
+            answer = client.upload(self.session, self.user, item.claim_id, item.path.read_bytes(), timeout=60.0)
+        except FleetError as e:
+            if e.code in RETRYABLE:
+                log.info("upload of %s not answered (%s); it stays in the outbox", item.sha[:12], e.code)
+                return
+            log.warning("the gateway refused upload %s: %s; moved to %s/failed", item.sha[:12], e, r.outbox.folder)
+            r.outbox.fail(item.sha, str(e))
+            r.results[item.sha] = {"error": e.to_dict()}
+        else:
+            r.outbox.done(item.sha)
+            r.results[item.sha] = answer
+        self.unhold(item.claim_id)
+
+    def _renew_loop(self) -> None:
+        while not self._stop.wait(self.renew_s):
+            with self._lock:
+                held = sorted(self._held)
+            for claim_id in held:
+                if self._stop.is_set():
+                    return
+                try:
+                    self.call("renew", {"claim_id": claim_id})
+                except FleetError as e:
+                    if e.code == "no_claim":
+                        self.unhold(claim_id)
+                    log.info("renew of %s: %s", claim_id, e)
