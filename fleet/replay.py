@@ -34,6 +34,7 @@ from fleet.service import redact_fields
 DOMAINS = {
     "gateway": "services.fleet_gateway.domain:Gateway",
     "registry": "services.registry.domain:Registry",
+    "learner": "services.learner.domain:Learner",
 }
 
 

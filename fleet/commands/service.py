@@ -6,7 +6,8 @@ import argparse
 import importlib
 
 SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell",
-            "registry": "services.registry.shell", "dashboard": "services.dashboard.shell"}
+            "registry": "services.registry.shell", "dashboard": "services.dashboard.shell",
+            "learner": "services.learner.online"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:

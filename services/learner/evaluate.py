@@ -82,8 +82,10 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     }
 
 
-def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES) -> dict[str, float]:
-    env = ProceduralSimEnv(sim_config(spec, ranges))
+def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
+             **overrides: object) -> dict[str, float]:
+    """The metrics over one episode per world seed; `overrides`: SimConfig fields (e.g. gaps)."""
+    env = ProceduralSimEnv(sim_config(spec, ranges, **overrides))
     try:
         eps = [run_episode(env, policy, spec, s) for s in seeds]
     finally:

@@ -99,8 +99,9 @@ class OnnxPolicy:
 
 
 def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -> dict:
-    """The shipped form of a pretrain checkpoint in `out`: policy.onnx, actor.pt (the actor's
-    weights) and meta.json (the command and seed that trained it, its steps and wall time, and its
+    """The shipped form of a pretrain checkpoint in `out`: policy.onnx, sac.pt (actor, critics and
+    temperature, without optimiser state: online fine-tuning starts from a trained critic) and
+    meta.json (the command and seed that trained it, its steps and wall time, and its
     figures on `episodes` eval-split worlds, measured here on the exported ONNX model)."""
     from services.learner import evaluate as E
     from services.learner.pretrain import PretrainConfig, command_of
@@ -122,7 +123,8 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     out.mkdir(parents=True, exist_ok=True)
     version = f"{name}-pretrain-seed{cfg.seed}-step{ckpt['step']}"
     onnx_path = export_onnx(actor, spec, out / "policy.onnx", name, version)
-    torch.save(actor.state_dict(), out / "actor.pt")
+    torch.save({"sac": {k: ckpt["sac"][k] for k in ("config", "obs_dim", "model")}, "obs": spec.__dict__,
+                "step": ckpt["step"]}, out / "sac.pt")
     seeds = split_seeds("eval", episodes)
     figures = E.evaluate(OnnxPolicy(onnx_path), spec, seeds)
     meta = {

@@ -129,9 +129,11 @@ class SAC(nn.Module):
         self._online = list(self.critic.parameters())
         self._targets = list(self.target.parameters())
 
-    def update(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, done: Tensor) -> dict[str, Tensor]:
+    def update(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, done: Tensor,
+               train_actor: bool = True) -> dict[str, Tensor]:
         """One gradient step on a batch; returns the losses (detached tensors: reading them as
-        floats every step would cost a sync the loop does not need)."""
+        floats every step would cost a sync the loop does not need). `train_actor=False` steps
+        the critics alone (fitting a pretrained critic to new dynamics before the actor follows it)."""
         cfg = self.config
         alpha = self.log_alpha.exp().detach()
         with torch.autocast("cpu", torch.bfloat16, enabled=cfg.bf16):
@@ -147,7 +149,7 @@ class SAC(nn.Module):
         actor_loss = (alpha * logp - q_pi).mean()
         alpha_loss = -(self.log_alpha * (logp.detach() + cfg.target_entropy)).mean()
         self.optimizer.zero_grad(set_to_none=True)
-        (q_loss + actor_loss + alpha_loss).backward()
+        (q_loss + actor_loss + alpha_loss if train_actor else q_loss).backward()
         self.optimizer.step()
         with torch.no_grad():
             torch._foreach_lerp_(self._targets, self._online, cfg.tau)

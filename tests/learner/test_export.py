@@ -46,4 +46,4 @@ def test_the_shipped_policies_load_and_say_how_they_were_made() -> None:
         assert meta["command"].startswith("python -m services.learner.pretrain ")
         assert {"seed", "steps", "wall_s", "eval"} <= set(meta)
         assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(meta["eval"])
-    assert (PRETRAINED / "actor.pt").exists()
+    assert (PRETRAINED / "sac.pt").exists()

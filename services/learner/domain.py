@@ -1,0 +1,136 @@
+"""The online learner's functional core: what it has learned from, and what it has made.
+
+Events (stream `learner`):
+  episode.learned   {sha, gateway_seq, user, robot, policy_version, stop_reason, steps, transitions}
+                    an accepted fleet episode is in the replay buffer (transitions 0: nothing to learn,
+                    e.g. teleop); `gateway_seq` is where the learner's reading of the gateway stands
+  version.trained   {version, parent, episodes, transitions, updates, figures, promoted}
+                    a fine-tuned policy published to the registry, with its held-out figures
+  request.opened    {request_id, policy_version}   the request it keeps open for the fleet
+
+The shell follows the gateway's journal from the last `gateway_seq`, so a restarted learner
+continues where its journal ends and never learns an episode twice (`learn` of a known sha
+answers `duplicate`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.schema import Field, in_range
+
+STREAM = "learner"
+
+
+@dataclass
+class LearnerState:
+    gateway_seq: int = 0
+    learned: dict[str, dict[str, Any]] = field(default_factory=dict)  # sha -> episode.learned body
+    versions: list[dict[str, Any]] = field(default_factory=list)  # version.trained bodies, in order
+    request: dict[str, Any] | None = None  # the last request.opened body
+
+    @property
+    def transitions(self) -> int:
+        return sum(e["transitions"] for e in self.learned.values())
+
+    def since_last_version(self) -> int:
+        """Episodes with transitions learned since the last version (what `publish_every` counts)."""
+        last = self.versions[-1]["episodes"] if self.versions else 0
+        return sum(1 for e in self.learned.values() if e["transitions"]) - last
+
+
+def apply(s: LearnerState, ev: Event) -> LearnerState:
+    b = ev.body
+    if ev.type == "episode.learned":
+        s.learned[b["sha"]] = dict(b)
+        s.gateway_seq = max(s.gateway_seq, b["gateway_seq"])
+    elif ev.type == "version.trained":
+        s.versions.append(dict(b))
+    elif ev.type == "request.opened":
+        s.request = dict(b)
+    else:
+        raise ValueError(f"learner cannot apply unknown event type {ev.type!r}")
+    return s
+
+
+def status(s: LearnerState) -> dict[str, Any]:
+    live = next((v["version"] for v in reversed(s.versions) if v["promoted"]), None)
+    return {"episodes": len(s.learned),
+            "episodes_with_transitions": sum(1 for e in s.learned.values() if e["transitions"]),
+            "transitions": s.transitions, "gateway_seq": s.gateway_seq, "versions": s.versions,
+            "live": live, "request": s.request}
+
+
+def _learn(s: LearnerState, c: Command) -> Decision:
+    if c.body["sha"] in s.learned:
+        return Answer({"duplicate": True, **s.learned[c.body["sha"]]})
+    return [Draft("episode.learned", dict(c.body))]
+
+
+def _trained(s: LearnerState, c: Command) -> Decision:
+    if any(v["version"] == c.body["version"] for v in s.versions):
+        raise FleetError("conflict", f"version {c.body['version']!r} is recorded already")
+    return [Draft("version.trained", dict(c.body))]
+
+
+def _opened(s: LearnerState, c: Command) -> Decision:
+    if s.request == c.body:
+        return Answer(s.request)
+    return [Draft("request.opened", dict(c.body))]
+
+
+def _status(s: LearnerState, c: Command) -> Decision:
+    return Answer(status(s))
+
+
+_HANDLERS: dict[str, Callable[[LearnerState, Command], Decision]] = {
+    "learn": _learn, "trained": _trained, "opened": _opened, "status": _status,
+}
+
+
+def decide(s: LearnerState, c: Command) -> Decision:
+    return _HANDLERS[c.name](s, c)
+
+
+def answer(s: LearnerState, ev: Event) -> Any:
+    return ev.body
+
+
+def _figures(v: dict) -> str | None:
+    ok = all(isinstance(k, str) and isinstance(x, int | float) and not isinstance(x, bool) for k, x in v.items())
+    return None if ok else "must be {name: number}"
+
+
+SHA = Field(str, max_len=64, check=lambda v: None if len(v) == 64 else "must be a sha256 (64 hex digits)")
+COUNT = Field(int, check=in_range(0, 10**12))
+NAME = Field(str, max_len=128)
+COMMANDS: dict[str, CommandSpec] = {
+    "learn": CommandSpec({"sha": SHA, "gateway_seq": COUNT, "user": NAME, "robot": NAME, "policy_version": NAME,
+                          "stop_reason": NAME, "steps": COUNT, "transitions": COUNT}),
+    "trained": CommandSpec({"version": NAME, "parent": Field(str, max_len=128, required=False, default=""),
+                            "episodes": COUNT, "transitions": COUNT, "updates": COUNT,
+                            "figures": Field(dict, check=_figures), "promoted": Field(bool)}),
+    "opened": CommandSpec({"request_id": NAME, "policy_version": NAME}),
+    "status": CommandSpec({}),
+}
+
+
+class Learner:
+    """The Domain the shell runs (fleet.domain.Domain)."""
+
+    stream = STREAM
+    service_commands = COMMANDS
+    user_commands: dict[str, CommandSpec] = {}
+    secret_fields: tuple[str, ...] = ()
+
+    def initial(self) -> LearnerState:
+        return LearnerState()
+
+    apply = staticmethod(apply)
+    decide = staticmethod(decide)
+    answer = staticmethod(answer)

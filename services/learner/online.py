@@ -1,0 +1,324 @@
+"""The learner online: fine-tunes the live policy on the fleet's accepted episodes while it drives.
+
+    python -m services.learner.online --data DATA [--publish-every K] [--seed S]
+
+Three threads around the pure core of services/learner/domain.py:
+  follow   reads the gateway's journal from where the learner's own journal stands (woken by each
+           `episode.accepted`), fetches each accepted recording, turns it into transitions with the
+           same code as pretraining (services.learner.transitions), records `episode.learned`
+           (durable) and adds them to the replay buffer. A restarted learner refills the buffer from
+           the recordings it had learned, so nothing acknowledged is lost.
+  train    SAC updates on the buffer, at most `updates_per_transition` per fleet transition (so
+           collection and learning run side by side without the learner starving the robots). It
+           starts from the shipped pretrained networks (critic included), the critic alone for
+           `critic_warmup` updates (the fleet's dynamics are not the pretraining's). Every
+           `publish_every` learned episodes: export to ONNX, evaluate on held-out worlds of the
+           fleet's distribution, publish to the registry with those figures, promote it when it is
+           not worse than the live version on the same worlds, and open a request for it.
+  worker   the ServiceShell's: the journal, `fleet/cmd/learner/status`, the journal queryable.
+
+On a site with no live control policy it first publishes the shipped pretrained one (version 0 of
+the learning curve: the zero-shot figures).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+from concurrent.futures import Future
+from concurrent.futures import TimeoutError as FutureTimeout
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+import torch
+import zenoh
+
+from fleet import client, keys, policies
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from fleet.journal import Journal
+from fleet.runner import service_main
+from fleet.service import ServiceShell
+from fleet.site import Site
+from robots.sim.world import WorldPlan
+from services.learner import evaluate as E
+from services.learner.domain import STREAM, Learner
+from services.learner.export import OnnxPolicy, export_onnx
+from services.learner.observations import ObsSpec
+from services.learner.replay import ReplayBuffer
+from services.learner.sac import SAC, SACConfig
+from services.learner.transitions import from_recording, transitions
+from sim.envspec import split_seeds
+
+NAME = "learner"
+PRETRAINED = Path(__file__).parent / "pretrained"
+log = logging.getLogger(NAME)
+
+
+@dataclass
+class OnlineConfig:
+    publish_every: int = 20  # K: learned episodes between versions
+    updates_per_transition: float = 1.0  # gradient updates per fleet transition, at most
+    critic_warmup: int = 1000  # updates of the critics alone, starting from pretraining
+    min_transitions: int = 1000  # in the buffer before any update
+    buffer_size: int = 200_000
+    eval_episodes: int = 50  # held-out worlds per version
+    eval_first: int = 900_000_000  # offset in the eval split: the fleet draws its worlds at random from all of it
+    request_episodes: int = 10_000  # per request; a new version opens a new one
+    promote: str = "better"  # better: when not worse than the live version on the held-out worlds; always
+    seed: int = 0
+    threads: int = 1
+
+
+class Stopped(Exception):
+    """The learner is stopping: a thread waiting for its own command's answer gives up."""
+
+
+def load_sac(path: Path) -> tuple[SAC, ObsSpec]:
+    """A SAC from a shipped sac.pt (networks only) or the learner's own checkpoint (with its optimiser)."""
+    ckpt = torch.load(path, weights_only=False)
+    sac = SAC(ckpt["sac"]["obs_dim"], SACConfig(**ckpt["sac"]["config"]))
+    sac.load_state_dict(ckpt["sac"]["model"])
+    if "optimizer" in ckpt["sac"]:
+        sac.optimizer.load_state_dict(ckpt["sac"]["optimizer"])
+    return sac, ObsSpec(**ckpt["obs"])
+
+
+def heldout_seeds(cfg: OnlineConfig) -> list[int]:
+    return split_seeds("eval", cfg.eval_episodes, first=cfg.eval_first)
+
+
+def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> dict[str, float]:
+    """Figures on held-out worlds of the fleet's distribution (robots.sim.world: unseen layouts,
+    noisy actuation and tracking)."""
+    plan = WorldPlan()
+    return E.evaluate(policy, spec, heldout_seeds(cfg), plan.ranges, gaps=plan.gaps)
+
+
+def better(new: dict[str, float], live: dict[str, float]) -> bool:
+    return (new["success_rate"], new["spl"]) >= (live["success_rate"], live["spl"])
+
+
+class LearnerShell(ServiceShell):
+    def __init__(self, site: Site, session: zenoh.Session, cfg: OnlineConfig):
+        folder = site.service_dir(NAME)
+        super().__init__(NAME, Learner(), session, Journal.open(folder / "journal", STREAM))
+        torch.set_num_threads(cfg.threads)
+        torch.manual_seed(cfg.seed)
+        self.cfg, self.folder = cfg, folder
+        own = folder / "sac.pt"
+        self.sac, self.spec = load_sac(own if own.exists() else PRETRAINED / "sac.pt")
+        self.critic_only = 0 if own.exists() else cfg.critic_warmup
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.spec.dim, seed=cfg.seed)
+        self.lock = threading.Lock()  # the buffer and the counters, between follow and train
+        self.wake = threading.Event()
+        s = self.state  # read before the worker thread runs
+        self.known = set(s.learned)
+        self.cursor = s.gateway_seq
+        self.episodes = sum(1 for e in s.learned.values() if e["transitions"])
+        self.transitions = s.transitions
+        last = s.versions[-1] if s.versions else None
+        self.updates = last["updates"] if last else 0
+        self.last_version_episodes = last["episodes"] if last else 0
+        self.live: tuple[str, dict[str, float]] | None = None
+        self.request = s.request
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> None:
+        super().start()
+        self._declared.append(self.session.declare_subscriber(
+            keys.event("gateway", "episode.accepted"), lambda _: self.wake.set()))
+        for target in (self.follow, self.train):
+            t = threading.Thread(target=self._guard, args=(target,), name=f"{NAME}-{target.__name__}", daemon=True)
+            t.start()
+            self._threads.append(t)
+
+    def _guard(self, target: Any) -> None:
+        try:
+            target()
+        except Stopped:
+            pass
+        except Exception:
+            log.exception("%s failed; the learner stops", target.__name__)
+            self.stop.set()
+
+    def _answer(self, future: Future[Any]) -> Any:
+        """The answer of one of our own commands; the worker thread ends on stop, leaving it unanswered."""
+        while True:
+            try:
+                return future.result(timeout=0.5)
+            except FutureTimeout:
+                if self.stop.is_set():
+                    raise Stopped from None
+
+    # ---- follow: accepted episodes -> transitions ----
+    def follow(self) -> None:
+        self._refill()
+        while not self.stop.is_set():
+            try:
+                page = client.call(self.session, f"{keys.journal('gateway')}?after={self.cursor}", timeout=10)
+            except FleetError as e:
+                log.info("cannot read the gateway journal yet: %s", e)
+                self.stop.wait(2.0)
+                continue
+            for d in page["events"]:
+                ev = Event.from_dict(d)
+                if ev.type == "episode.accepted" and ev.body["sha"] not in self.known:
+                    self._learn(ev)
+                self.cursor = ev.seq
+            if not page["events"] or self.cursor >= page["last_seq"]:
+                self.wake.wait(2.0)
+                self.wake.clear()
+
+    def _transitions_of(self, sha: str) -> Any:
+        log_ = from_recording(client.fetch(self.session, keys.blob(sha)))
+        if log_ is None or log_.observations.shape[1:] != (self.spec.dim,):
+            return None  # teleop, or another policy's observations
+        return transitions(log_, self.spec, self.sac.config.residual_scale)
+
+    def _learn(self, ev: Event) -> None:
+        b = ev.body
+        tr = self._transitions_of(b["sha"])
+        n = len(tr) if tr is not None else 0
+        body = {"sha": b["sha"], "gateway_seq": ev.seq, "user": b["user"], "robot": b["robot"],
+                "policy_version": b["policy_version"], "stop_reason": b["stop_reason"], "steps": b["steps"],
+                "transitions": n}
+        self._answer(self.submit("learn", body, command_id=f"learn-{b['sha'][:32]}"))
+        self.known.add(b["sha"])
+        if n:
+            with self.lock:
+                self.buffer.add(tr)
+                self.episodes += 1
+                self.transitions += n
+
+    def _refill(self) -> None:
+        learned = [e for e in self.state.learned.values() if e["transitions"]]
+        for e in learned[-(self.cfg.buffer_size // 200):]:  # about what the ring can hold
+            tr = self._transitions_of(e["sha"])
+            if tr is not None:
+                with self.lock:
+                    self.buffer.add(tr)
+        if learned:
+            log.info("replay buffer refilled from %d learned episodes: %d transitions", len(learned), len(self.buffer))
+
+    # ---- train: SAC updates, versions ----
+    def train(self) -> None:
+        self._bootstrap()
+        losses: dict[str, torch.Tensor] = {}
+        while not self.stop.is_set():
+            with self.lock:
+                owed = int(self.cfg.updates_per_transition * self.transitions) - self.updates
+                ready = len(self.buffer) >= self.cfg.min_transitions
+            if ready and owed > 0:
+                for _ in range(min(owed, 64)):
+                    with self.lock:
+                        batch = self.buffer.sample(self.sac.config.batch_size)
+                    losses = self.sac.update(*batch, train_actor=self.critic_only <= 0)
+                    self.critic_only -= 1
+                    self.updates += 1
+            else:
+                self.stop.wait(0.2)
+            if self.episodes - self.last_version_episodes >= self.cfg.publish_every and self.critic_only <= 0:
+                self._publish(losses)
+
+    def _bootstrap(self) -> None:
+        """The live version and its held-out figures; on an empty site, the shipped policy made live."""
+        mine = {v["version"]: v for v in self.state.versions}
+        try:
+            live = policies.live(self.session, "control", timeout=10)
+        except FleetError:
+            live = None
+        if live is None:
+            model = (PRETRAINED / "policy.onnx").read_bytes()
+            figures = heldout(OnnxPolicy(PRETRAINED / "policy.onnx"), self.spec, self.cfg)
+            v = self._publish_model(model, figures, parent="", note="the shipped pretrained policy", promote=True)
+            live = {"version": v}
+        elif live["version"] in mine:
+            figures = mine[live["version"]]["figures"]
+        else:
+            path = self.folder / "live.onnx"
+            path.write_bytes(policies.fetch_model(self.session, live["sha"]))
+            figures = heldout(OnnxPolicy(path), self.spec, self.cfg)
+        self.live = (live["version"], figures)
+        log.info("live %s: held-out success %.2f", live["version"], figures["success_rate"])
+        self._open_request(live["version"])
+
+    def _publish(self, losses: dict[str, torch.Tensor]) -> None:
+        path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours")
+        self.sac.actor.train()
+        figures = heldout(OnnxPolicy(path), self.spec, self.cfg)
+        assert self.live is not None
+        promote = self.cfg.promote == "always" or better(figures, self.live[1])
+        note = f"fine-tuned online on {self.episodes} fleet episodes, {self.updates} updates" + (
+            f"; q_loss {float(losses['q_loss']):.3f}" if losses else "")
+        v = self._publish_model(path.read_bytes(), figures, parent=self.live[0], note=note, promote=promote)
+        torch.save({"sac": self.sac.checkpoint(), "obs": self.spec.__dict__}, self.folder / "sac.pt")
+        self.last_version_episodes = self.episodes
+        log.info("%s: held-out success %.2f (live %s %.2f) -> %s", v, figures["success_rate"], self.live[0],
+                 self.live[1]["success_rate"], "promoted" if promote else "kept unpromoted")
+        if promote:
+            self.live = (v, figures)
+            self._open_request(v)
+
+    def _publish_model(self, model: bytes, figures: dict[str, float], parent: str, note: str, promote: bool) -> str:
+        spec = {"inputs": {"obs": {"shape": ["N", self.spec.dim], "dtype": "float32"}},
+                "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
+        with self.lock:
+            episodes, steps = self.episodes, self.transitions
+        body = {"kind": "control", "spec": spec, "parent": parent, "episodes": episodes, "steps": steps,
+                "figures": {k: figures[k] for k in (*E.METRICS, "episodes")}, "note": note, "promote": promote}
+        v = client.call(self.session, keys.command("registry", "publish"), body, bulk=model, timeout=30, retry_s=30)
+        self._answer(self.submit("trained", {"version": v["version"], "parent": parent, "episodes": episodes,
+                                "transitions": steps, "updates": self.updates, "figures": body["figures"],
+                                "promoted": promote}))
+        return str(v["version"])
+
+    def _open_request(self, version: str) -> None:
+        """One open request for the live version, for every user; the previous one is cancelled."""
+        rid = f"learner-{version}"
+        if self.request and self.request["request_id"] == rid:
+            return
+        try:
+            client.gateway(self.session, "request.create", {
+                "request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
+                "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}, retry_s=30)
+        except FleetError as e:
+            if e.code != "exists":
+                raise
+        if self.request:
+            try:
+                client.gateway(self.session, "request.cancel", {"request_id": self.request["request_id"]}, retry_s=30)
+            except FleetError as e:
+                log.info("previous request %s: %s", self.request["request_id"], e)
+        self.request = {"request_id": rid, "policy_version": version}
+        self._answer(self.submit("opened", self.request))
+
+    def close(self) -> None:
+        self.stop.set()
+        self.wake.set()
+        for t in self._threads:
+            t.join(30)
+        super().close()
+
+
+def config_of(args: argparse.Namespace) -> OnlineConfig:
+    return OnlineConfig(**{f.name: getattr(args, f.name) for f in fields(OnlineConfig)})
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    for f in fields(OnlineConfig):
+        choices = ("better", "always") if f.name == "promote" else None
+        p.add_argument(f"--{f.name.replace('_', '-')}", type=type(f.default), default=f.default, choices=choices)
+
+
+def main(argv: list[str] | None = None) -> int:
+    def build(site: Site, session: zenoh.Session, args: argparse.Namespace) -> ServiceShell:
+        return LearnerShell(site, session, config_of(args))
+
+    return service_main(NAME, build, add_arguments, argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

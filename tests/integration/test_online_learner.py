@@ -1,0 +1,113 @@
+"""The online loop across real processes: a site (`fleet up`), the learner (`python -m
+services.learner.online`) and sim robots (`python -m robots.sim`). The learner opens a request, the
+robots drive it, the learner learns their recordings and publishes a version, the robots run it;
+a learner killed with SIGKILL and started again learns every accepted episode exactly once."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from fleet import client, keys
+from fleet.journal import Journal
+from fleet.testing import LocalSite
+
+PASSWORD = "alice-password"
+# Small and fast: a version every 2 episodes, a short critic warm-up, 2 held-out worlds, always promoted.
+LEARNER_ARGS = ("--publish-every", "2", "--min-transitions", "50", "--critic-warmup", "10", "--eval-episodes", "2",
+                "--promote", "always", "--updates-per-transition", "0.2")
+
+
+def wait(pred, timeout=60.0, what="condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(0.3)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+class Process:
+    def __init__(self, log: Path, *argv: str):
+        self.log = log
+        with open(log, "a") as f:
+            self.proc = subprocess.Popen([sys.executable, "-m", *argv], stderr=f, stdout=f)
+
+    def stop(self, sig: int = signal.SIGTERM) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.proc.wait(30)
+
+
+def learner(data: Path) -> Process:
+    return Process(data.parent / "learner.log", "services.learner.online", "--data", str(data), *LEARNER_ARGS)
+
+
+def robots(data: Path, n: int = 2, *extra: str) -> Process:
+    workers = data.parent / "workers.json"
+    workers.write_text(json.dumps({"alice": PASSWORD}))
+    return Process(data.parent / "robots.log", "robots.sim", "--data", str(data), "--workers", str(workers),
+                   "--robots-per-user", str(n), "--max-duration", "15", *extra)
+
+
+def status(site: LocalSite) -> dict | None:
+    try:
+        return client.call(site.admin(), keys.command("learner", "status"), timeout=3)
+    except Exception:
+        return None
+
+
+def accepted(site: LocalSite) -> dict[str, dict]:
+    return {e["sha"]: e for e in site.gateway("episodes", {}) if e["accepted"]}
+
+
+def test_the_learner_learns_the_fleets_episodes_and_the_fleet_runs_its_versions(tmp_path):
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        site.add_user("alice", PASSWORD)
+        ln, rb = learner(data), robots(data)
+        try:
+            # version 1: the shipped policy, published by the learner on an empty site, with a request for it
+            st = wait(lambda: (s := status(site)) and s["request"] and s, what="the learner's first request")
+            assert st["versions"][0]["episodes"] == 0 and st["request"]["policy_version"] == st["versions"][0]["version"]
+            st = wait(lambda: (s := status(site)) and len(s["versions"]) >= 2 and s, timeout=120,
+                      what="a fine-tuned version")
+            v2 = st["versions"][1]
+            assert v2["parent"] == st["versions"][0]["version"] and v2["episodes"] >= 2 and v2["promoted"]
+            assert set(v2["figures"]) >= {"success_rate", "collision_rate", "spl", "goal_distance_m"}
+            wait(lambda: any(e["policy_version"] == v2["version"] for e in accepted(site).values()), timeout=120,
+                 what="an accepted episode driven by the fine-tuned version")
+            listed = {v["version"]: v for v in client.call(site.admin(), keys.command("registry", "list"), {})}
+            assert listed[v2["version"]]["parent"] == v2["parent"]
+        finally:
+            rb.stop()
+            ln.stop()
+        assert "Traceback" not in (data.parent / "learner.log").read_text()
+
+
+def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(tmp_path):
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        site.add_user("alice", PASSWORD)
+        ln, rb = learner(data), robots(data, 2, "--max-episodes", "6")
+        try:
+            wait(lambda: (s := status(site)) and s["episodes"] >= 2, timeout=120, what="two episodes learned")
+            ln.stop(signal.SIGKILL)
+            assert rb.proc.wait(180) == 0  # the robots finish their episodes (and outboxes) meanwhile
+            gateway = accepted(site)
+            assert len(gateway) == 12
+            ln = learner(data)
+            st = wait(lambda: (s := status(site)) and s["episodes"] >= len(gateway) and s, timeout=90,
+                      what="the restarted learner catching up")
+            assert st["episodes"] == len(gateway)
+        finally:
+            rb.stop()
+            ln.stop()
+        learned = [ev.body["sha"] for ev in Journal(data / "learner" / "journal", "learner").read()
+                   if ev.type == "episode.learned"]
+        assert sorted(learned) == sorted(gateway)  # each once, none missing

@@ -1,0 +1,72 @@
+"""The online learner's pure core: episodes learned once, versions recorded once, the gateway cursor."""
+
+import pytest
+
+from fleet.domain import Answer, Command, Draft
+from fleet.envelope import Event
+from fleet.errors import FleetError
+from services.learner.domain import Learner, LearnerState, apply, decide, status
+
+SHA = "a" * 64
+
+
+def cmd(name: str, body: dict) -> Command:
+    return Command(name, "c1", body, None, 0)
+
+
+def learned(sha: str = SHA, seq: int = 7, transitions: int = 50) -> dict:
+    return {"sha": sha, "gateway_seq": seq, "user": "alice", "robot": "alice-r0", "policy_version": "control-v1",
+            "stop_reason": "goal_reached", "steps": 51, "transitions": transitions}
+
+
+def event(type_: str, body: dict, seq: int = 1) -> Event:
+    return Event(stream="learner", seq=seq, type=type_, time_ns=0, source="learner", causation="c", body=body)
+
+
+def trained(version: str, episodes: int) -> dict:
+    return {"version": version, "parent": "", "episodes": episodes, "transitions": 10, "updates": 5,
+            "figures": {"success_rate": 0.5, "spl": 0.4}, "promoted": True}
+
+
+def test_an_episode_is_learned_once_and_moves_the_gateway_cursor():
+    s = LearnerState()
+    drafts = decide(s, cmd("learn", learned()))
+    assert drafts == [Draft("episode.learned", learned())]
+    s = apply(s, event("episode.learned", learned()))
+    assert s.gateway_seq == 7 and s.transitions == 50
+    again = decide(s, cmd("learn", learned(seq=9)))
+    assert isinstance(again, Answer) and again.result["duplicate"] and again.result["gateway_seq"] == 7
+    # an older episode learned later (a refetch) never moves the cursor back
+    s = apply(s, event("episode.learned", learned("b" * 64, seq=3, transitions=0), seq=2))
+    assert s.gateway_seq == 7 and s.transitions == 50
+
+
+def test_versions_count_the_episodes_with_transitions_since_the_last_one():
+    s = LearnerState()
+    for i, n in enumerate((40, 0, 30)):
+        s = apply(s, event("episode.learned", learned(f"{i}" * 64, seq=i, transitions=n), seq=i + 1))
+    assert s.since_last_version() == 2  # the teleop one (0 transitions) does not count
+    s = apply(s, event("version.trained", trained("control-v2", 2), seq=4))
+    assert s.since_last_version() == 0
+    with pytest.raises(FleetError) as e:
+        decide(s, cmd("trained", trained("control-v2", 3)))
+    assert e.value.code == "conflict"
+    st = status(s)
+    assert st["live"] == "control-v2" and st["episodes"] == 3 and st["episodes_with_transitions"] == 2
+
+
+def test_request_opened_is_idempotent_and_unknown_events_are_refused():
+    opened = {"request_id": "learner-control-v1", "policy_version": "control-v1"}
+    s = apply(LearnerState(), event("request.opened", opened))
+    assert isinstance(decide(s, cmd("opened", dict(s.request))), Answer)
+    with pytest.raises(ValueError):
+        apply(s, event("version.deleted", {}))
+
+
+def test_the_commands_validate_their_fields():
+    spec = Learner().service_commands["learn"].schema
+    from fleet.schema import validate
+
+    with pytest.raises(FleetError) as e:
+        validate(spec, {**learned(), "sha": "short", "steps": -1}, "learn")
+    assert {"sha", "steps"} <= set(e.value.fields)
