@@ -35,7 +35,7 @@ from services.perception.export import OnnxBackbone, export_onnx
 from services.perception.unet import UNetConfig, evaluate, train
 
 
-def onnx_figures(path: Path, rgb: np.ndarray, gt: np.ndarray, batch: int = 256) -> dict[str, float]:
+def onnx_figures(path: Path | bytes, rgb: np.ndarray, gt: np.ndarray, batch: int = 256) -> dict[str, float]:
     """The exported file's figures on a test set (its floor output > 0.5), as a robot runs it."""
     b = OnnxBackbone(path)
     masks = np.concatenate([(b(rgb[i:i + batch])[1] > 0.5).astype(np.uint8) for i in range(0, len(rgb), batch)])
