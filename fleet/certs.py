@@ -3,6 +3,8 @@
     <data>/certs/ca.pem, ca.key                 the site CA (self-signed; the key is 0600)
     <data>/certs/router.pem, router.key         the router's certificate: its addresses as SANs,
                                                 server and client auth (a router also connects to others)
+    <data>/certs/routers/<name>.pem, .key       more routers of the site (`fleet certs router --name`),
+                                                each with its own key and addresses
     <data>/certs/services/<name>.pem, .key      each service's client certificate (mutual TLS)
     <data>/certs/robots/<name>.pem, .key        one client certificate per robot, CN=<name>
 
@@ -10,6 +12,10 @@ The router (`fleet up --tls`) listens on TLS with mutual TLS: a peer that shows 
 signed by this CA is refused before user/password is even asked. Zenoh has no revocation list, so
 a stolen robot is shut out by disabling its user (`fleet users disable`), which is why the router
 keeps user/password and the ACL on top of the certificates.
+
+Every router certificate has the common name `router` (ROUTER_CN), whatever the router's name: the
+routers of a site admit each other by it (fleet/acl.py), since a router that dials another learns
+no user name for it. So `router` (and `ca`) are refused as names of robots and services.
 """
 
 from __future__ import annotations
@@ -32,6 +38,8 @@ from fleet.errors import FleetError
 from fleet.session import TlsConfig
 
 NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+ROUTER_CN = "router"
+RESERVED = {ROUTER_CN, "ca"}  # never the name of a robot's or service's certificate
 CA_DAYS = 3650
 LEAF_DAYS = 825  # the most that public CAs allow for a leaf; robots are re-issued well before
 # A certificate is valid from a little before it is made: clocks of robots drift.
@@ -74,7 +82,7 @@ class CertStore:
     def leaf(self, kind: str, name: str) -> tuple[Path, Path]:
         """The (certificate, key) paths of a router, service or robot."""
         if kind == "router":
-            base = self.dir / name
+            base = self.dir / "router" if name == "router" else self.dir / "routers" / name
         elif kind in ("service", "robot"):
             base = self.dir / f"{kind}s" / name
         else:
@@ -120,6 +128,9 @@ class CertStore:
         if not NAME_RE.match(name):
             raise FleetError("invalid", f"certificate name {name!r}: use 1-64 of A-Za-z0-9_.- (starting with a "
                              "letter or digit)")
+        if kind != "router" and name.lower() in RESERVED:
+            raise FleetError("invalid", f"{name!r} is reserved: the routers of a site admit each other by the "
+                             f"common name {ROUTER_CN!r}, so no {kind} may carry it")
         cert_path, key_path = self.leaf(kind, name)
         if cert_path.exists() and not force:
             raise FleetError("exists", f"{cert_path} already exists; pass --force to issue a new one")
@@ -132,7 +143,7 @@ class CertStore:
         now = dt.datetime.now(dt.UTC)
         not_after = min(now + dt.timedelta(days=days), ca_cert.not_valid_after_utc)
         usages = [ExtendedKeyUsageOID.CLIENT_AUTH] + ([ExtendedKeyUsageOID.SERVER_AUTH] if kind == "router" else [])
-        subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, name),
+        subject = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, ROUTER_CN if kind == "router" else name),
                              x509.NameAttribute(NameOID.ORGANIZATIONAL_UNIT_NAME, kind)])
         builder = (
             x509.CertificateBuilder()
@@ -185,10 +196,13 @@ class CertStore:
             return TlsConfig(root_ca=str(self.ca_cert))
         return TlsConfig(root_ca=str(self.ca_cert), cert=str(cert), key=str(key))
 
-    def router_tls(self) -> dict[str, Any]:
+    def router_tls(self, name: str = "router") -> dict[str, Any]:
         """The router's `transport.link.tls`: its certificate for listening and for connecting to other
-        routers, and mutual TLS (every peer shows a certificate that the site CA signed)."""
-        cert, key = self.leaf("router", "router")
+        routers, and mutual TLS (every peer shows a certificate that the site CA signed). A router with
+        a certificate of its own (certs/routers/<name>.pem) uses it, the others the site's router.pem."""
+        cert, key = self.leaf("router", name)
+        if not cert.exists():
+            cert, key = self.leaf("router", "router")
         if not (self.ca_cert.exists() and cert.exists()):
             raise FleetError("no_certs", f"the router needs {self.ca_cert} and {cert}: run `fleet up --tls "
                              f"--data {self.dir.parent}`, or `fleet certs init` and `fleet certs router`")
@@ -206,8 +220,8 @@ class CertStore:
         except x509.ExtensionNotFound:
             sans = []
         cn = cert.subject.get_attributes_for_oid(NameOID.COMMON_NAME)
-        return CertInfo(path, kind, str(cn[0].value) if cn else "", cert.not_valid_after_utc, sans,
-                        self._signed_by_ca(cert))
+        name = path.stem if kind == "router" else str(cn[0].value) if cn else ""  # routers: all CN=router
+        return CertInfo(path, kind, name, cert.not_valid_after_utc, sans, self._signed_by_ca(cert))
 
     def list(self) -> list[CertInfo]:
         found: list[CertInfo] = []
@@ -216,6 +230,8 @@ class CertStore:
         router, _ = self.leaf("router", "router")
         if router.exists():
             found.append(self.info(router, "router"))
+        for p in sorted((self.dir / "routers").glob("*.pem")):
+            found.append(self.info(p, "router"))
         for kind in ("service", "robot"):
             for p in sorted((self.dir / f"{kind}s").glob("*.pem")):
                 found.append(self.info(p, kind))

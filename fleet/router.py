@@ -22,34 +22,58 @@ from pathlib import Path
 import zenoh
 
 from fleet import acl, keys
-from fleet.certs import NAME_RE, CertStore
+from fleet.certs import NAME_RE, ROUTER_CN, CertStore
+from fleet.errors import FleetError
 from fleet.runner import setup_logging
 from fleet.site import SERVICES, Site, default_data_dir, write_private
 
 log = logging.getLogger("router")
 
 
-def open_router(site: Site, name: str = "router", listen: str | None = None,
-                connect: list[str] | None = None) -> zenoh.Session:
+def router_config(site: Site, name: str = "router", listen: str | None = None,
+                  connect: list[str] | None = None, write: bool = True) -> dict:
+    """The Zenoh config this router opens with, generated from the site: listener, user/password
+    dictionary, ACL from the users, TLS from the site's certificates, the other routers to dial.
+
+    write: (re)writes the dictionary file it names (0600); `--print-config` passes False."""
     users = site.user_keys()
     service_keys = site.service_keys()
     endpoint = listen or site.config()["endpoint"]
     connect = connect or []
+    plain = [e for e in connect if not e.startswith("tls/")]
+    if plain:
+        raise FleetError("invalid", f"--connect {plain[0]}: routers of a site dial each other over tls/ only. "
+                         "The router that dials learns no user name for the other (user/password is checked by "
+                         "the side that accepts), so it can admit it only by its certificate (CN=router)")
     # One dictionary file per router: routers sharing a data folder must not race on one file.
     dictionary = site.data / "router" / ("dictionary.txt" if name == "router" else f"dictionary-{name}.txt")
-    write_private(dictionary, acl.dictionary(service_keys, users))
-    tls = CertStore(site.data).router_tls() if any(e.startswith("tls/") for e in [endpoint, *connect]) else None
+    if write:
+        write_private(dictionary, acl.dictionary(service_keys, users))
+    tls = CertStore(site.data).router_tls(name) if any(e.startswith("tls/") for e in [endpoint, *connect]) else None
     cfg = acl.router_config(endpoint, str(dictionary), service_keys["router"],
                             acl.access_control(keys.prefix(), list(SERVICES), list(users),
-                                               router_cns=["router"] if tls else None), tls=tls)
+                                               router_cns=[ROUTER_CN] if tls else None), tls=tls)
     if connect:
         # Another router comes and goes (a link cut, a restart): keep dialling it, soon after it is back.
         cfg["connect"] = {"endpoints": connect, "timeout_ms": -1, "exit_on_failure": False,
                           "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}}
+    return cfg
+
+
+def open_router(site: Site, name: str = "router", listen: str | None = None,
+                connect: list[str] | None = None) -> zenoh.Session:
+    cfg = router_config(site, name, listen, connect)
     session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
-    log.info("router %s (%s) listening on %s%s with %d users", session.zid(), name, endpoint,
-             f", connecting to {', '.join(connect)}" if connect else "", len(users))
+    log.info("router %s (%s) listening on %s%s with %d users", session.zid(), name, cfg["listen"]["endpoints"][0],
+             f", connecting to {', '.join(connect)}" if connect else "", len(site.user_keys()))
     return session
+
+
+def redacted(cfg: dict) -> dict:
+    """The config without the router's own password (the dictionary file stays where it is, 0600)."""
+    out = json.loads(json.dumps(cfg))
+    out["transport"]["auth"]["usrpwd"]["password"] = "<secrets/services.json: router>"
+    return out
 
 
 def run(site: Site, stop: threading.Event, poll_s: float = 0.3, name: str = "router", listen: str | None = None,
@@ -75,15 +99,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--data", type=Path, default=default_data_dir())
     parser.add_argument("--name", default="router", help="this router's name, for a site with several")
     parser.add_argument("--listen", help="the endpoint to listen on (default: the site's, in site.json)")
-    parser.add_argument("--connect", action="append", default=[], help="another router of the site (repeatable)")
+    parser.add_argument("--connect", action="append", default=[],
+                        help="another router of the site, tls/HOST:PORT (repeatable)")
+    parser.add_argument("--print-config", action="store_true",
+                        help="print the Zenoh config this router would open with (its password redacted) and exit")
     args = parser.parse_args(argv)
     if not NAME_RE.match(args.name):
         parser.error(f"--name {args.name!r}: use 1-64 of A-Za-z0-9_.-")
+    site = Site(args.data.resolve())
+    try:
+        cfg = router_config(site, args.name, args.listen, args.connect, write=not args.print_config)
+    except FleetError as e:
+        print(f"fleet service router: {e}", file=sys.stderr)
+        return 2
+    if args.print_config:
+        print(json.dumps(redacted(cfg), indent=2))
+        return 0
     setup_logging("router")
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    run(Site(args.data.resolve()), stop, name=args.name, listen=args.listen, connect=args.connect)
+    run(site, stop, name=args.name, listen=args.listen, connect=args.connect)
     return 0
 
 

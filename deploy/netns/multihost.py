@@ -1,23 +1,34 @@
 #!/usr/bin/env python3
 """Several hosts on one machine: Linux network namespaces joined by veth pairs, a router per site.
 
-    fleet-site-a-<tag>   10.200.1.1   router A (the site's, TLS + mTLS + user/password + ACL) and the gateway
+    fleet-site-a-<tag>   10.200.1.1   router A (the site's: TLS + mTLS + user/password + ACL),
+          |                           the gateway and the registry ("the services' host")
           | veth "trunk" 10.200.1.0/24
-    fleet-site-b-<tag>   10.200.1.2, 10.200.2.1   router B, which connects to router A
+    fleet-site-b-<tag>   10.200.1.2, 10.200.2.1   router B, which dials router A
           | veth "robots" 10.200.2.0/24
-    fleet-robots-<tag>   10.200.2.2   a robot-side worker (user alice, robot r1's certificate) via router B
+    fleet-robots-<tag>   10.200.2.2   a robot (user alice, robot r1's own certificate) via router B
 
-The worker claims a slot of a recording request and uploads a synthetic recording, in a loop. While
-it runs, one link is cut (`ip link set ... down` inside a namespace) for --cut-s seconds and restored.
-The worker retries each command with the same command_id; the gateway answers a repeat with its
-first answer. At the end the episodes the worker saw accepted are compared with the gateway's: none
-may be missing, none may be there twice. Everything is torn down at the end, also on Ctrl-C.
+The loop across the hosts: the operator publishes policy control-v1 (live) with `fleet policy
+publish` and asks for recordings with it (`fleet requests create`); the robot hears the live
+version on the public policy keys, fetches the model by hash through both routers, and for each
+episode claims a slot, runs the model, records (a synthetic drive in policy mode, tagged with the
+version) and uploads. While it runs, one link is cut (`ip link set ... down` inside a namespace)
+for --cut-s seconds and restored. After the cut the operator publishes control-v2 and a second
+request for it: the robot switches to it (it heard the promotion live) and records the rest with it.
+
+Every command is retried with its own command_id, and the gateway answers a repeat with its first
+answer. At the end the episodes the robot saw accepted are compared with the gateway's: none may
+be missing, none may be there twice, and each request must be exactly filled.
 
 Addresses exist only inside the namespaces (nothing is added to the host's own network), and every
-process binds to a namespace address or loopback (checked with `ss`). Needs root and `ip netns`.
+listener binds to a namespace address or loopback (checked with `ss`). Teardown: on a normal end,
+Ctrl-C or SIGTERM, run's `finally`; on SIGKILL of the run, its guard (a process of its own that
+waits on the run's pidfd) kills what runs in the namespaces and deletes them. A later run also
+deletes namespaces of runs whose owner is gone. Needs root and `ip netns`.
 
-    python deploy/netns/multihost.py run --cut-s 20            # deploy/netns/run.sh does this
-    python deploy/netns/multihost.py run --cut-s 3 --json      # what tests/deploy runs
+    python deploy/netns/multihost.py run --cut-s 20 --json     # the issue's check
+    python deploy/netns/multihost.py run --cut-s 3 --episodes 6 --json   # what tests/deploy runs
+    python deploy/netns/multihost.py clean                     # delete namespaces left by dead runs
 """
 
 from __future__ import annotations
@@ -27,12 +38,15 @@ import contextlib
 import ipaddress
 import json
 import os
+import re
 import secrets
+import select
 import shutil
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -41,18 +55,21 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))  # run as a script from a checkout: `fleet` is the repository's
 
-from fleet import client, codec, keys  # noqa: E402
+from fleet import codec, keys, policies  # noqa: E402
 from fleet.certs import CertStore  # noqa: E402
 from fleet.errors import FleetError  # noqa: E402
 from fleet.session import BusConfig, bus_key, open_session  # noqa: E402
 from fleet.site import Site  # noqa: E402
-from fleet.testing import synthetic_recording  # noqa: E402
+from fleet.testing import synthetic_recording, tiny_policy_onnx  # noqa: E402
 
 USER, PASSWORD, ROBOT = "alice", "alice-password", "r1"
 PORT = 7447
 A_TRUNK, B_TRUNK, B_ROBOTS, R_ROBOTS = "10.200.1.1", "10.200.1.2", "10.200.2.1", "10.200.2.2"
 ALLOWED_NETS = [ipaddress.ip_network("10.200.0.0/16"), ipaddress.ip_network("127.0.0.0/8"),
                 ipaddress.ip_network("::1/128")]
+STATE_DIR = Path("/run/fleet-netns")  # <tag>.json: the owner pid of each run's namespaces
+NS_RE = re.compile(r"^fleet-(site-a|site-b|robots)-([0-9a-f]{4,16})$")
+TRANSIENT = ("unavailable", "bus")
 
 
 class NetnsError(RuntimeError):
@@ -72,6 +89,8 @@ def netns_unavailable() -> str | None:
         return "needs root (network namespaces)"
     if shutil.which("ip") is None:
         return "needs iproute2 (`ip`)"
+    if shutil.which("ss") is None:
+        return "needs `ss` (iproute2)"
     probe = f"fleet-probe-{secrets.token_hex(3)}"
     made = sh("ip", "netns", "add", probe, check=False)
     if made.returncode != 0:
@@ -80,20 +99,119 @@ def netns_unavailable() -> str | None:
     return None
 
 
+# --- namespaces, and their teardown --------------------------------------------------------------
+
+
+def namespaces_of(tag: str) -> list[str]:
+    return [f"fleet-{n}-{tag}" for n in ("site-a", "site-b", "robots")]
+
+
+def existing_namespaces() -> list[str]:
+    out = sh("ip", "netns", "list", check=False).stdout
+    return [line.split()[0] for line in out.splitlines() if line.strip()]
+
+
+def teardown(tag: str, workdir: Path | None = None) -> None:
+    """Kills whatever still runs in the tag's namespaces and deletes them (idempotent)."""
+    names = [ns for ns in namespaces_of(tag) if ns in existing_namespaces()]
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        pids = [int(p) for ns in names for p in sh("ip", "netns", "pids", ns, check=False).stdout.split()]
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, sig)
+        deadline = time.monotonic() + 5
+        while pids and time.monotonic() < deadline and any(_alive(p) for p in pids):
+            time.sleep(0.1)
+    for ns in names:  # deleting a namespace deletes its veth ends, and so their peers
+        sh("ip", "netns", "del", ns, check=False)
+    with contextlib.suppress(FileNotFoundError):
+        (STATE_DIR / f"{tag}.json").unlink()
+    if workdir is not None:
+        shutil.rmtree(workdir, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie is as good as gone (its parent, killed, may not reap it soon).
+    with contextlib.suppress(OSError):
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    return False
+
+
+def reap_stale() -> list[str]:
+    """Deletes the namespaces of runs whose owner is gone; returns the tags it cleaned."""
+    tags = sorted({m.group(2) for ns in existing_namespaces() if (m := NS_RE.match(ns))})
+    cleaned = []
+    for tag in tags:
+        try:
+            owner = json.loads((STATE_DIR / f"{tag}.json").read_text())
+        except (FileNotFoundError, ValueError):
+            owner = None  # no owner at all: a run killed before it wrote one, or from an older version
+        if owner and _alive(int(owner["pid"])) and owner.get("started") == _start_time(int(owner["pid"])):
+            continue
+        teardown(tag, Path(owner["workdir"]) if owner and not owner.get("keep") else None)
+        cleaned.append(tag)
+    return cleaned
+
+
+def _start_time(pid: int) -> str | None:
+    """The kernel's start time of a process: a pid and this identify it (pids are reused)."""
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19]
+    except (OSError, IndexError):
+        return None
+
+
+def start_guard(tag: str, workdir: Path, keep: bool) -> subprocess.Popen[bytes]:
+    """A process of its own (its own session: a kill of the run's group spares it) that tears the
+    namespaces down once the run is gone, however it went (SIGKILL included)."""
+    STATE_DIR.mkdir(parents=True, exist_ok=True)
+    (STATE_DIR / f"{tag}.json").write_text(json.dumps({"pid": os.getpid(), "started": _start_time(os.getpid()),
+                                                       "workdir": str(workdir), "keep": keep}))
+    argv = [sys.executable, str(Path(__file__).resolve()), "guard", "--tag", tag, "--owner", str(os.getpid()),
+            "--workdir", str(workdir)] + (["--keep"] if keep else [])
+    return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True, env={**os.environ, "PYTHONPATH": str(REPO)})
+
+
+def guard(args: argparse.Namespace) -> int:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C in the terminal is for the run, which cleans up itself
+    try:
+        fd = os.pidfd_open(args.owner)
+    except ProcessLookupError:
+        fd = None
+    if fd is not None:
+        select.select([fd], [], [])  # readable once the owner has exited
+        os.close(fd)
+    teardown(args.tag, None if args.keep else Path(args.workdir))
+    return 0
+
+
 @dataclass
 class Topology:
     tag: str
-    site_a: str = ""
-    site_b: str = ""
-    robots: str = ""
     links: dict[str, tuple[str, str]] = field(default_factory=dict)  # name -> (namespace, interface) of one end
-
-    def __post_init__(self) -> None:
-        self.site_a, self.site_b, self.robots = (f"fleet-{n}-{self.tag}" for n in ("site-a", "site-b", "robots"))
 
     @property
     def namespaces(self) -> list[str]:
-        return [self.site_a, self.site_b, self.robots]
+        return namespaces_of(self.tag)
+
+    @property
+    def site_a(self) -> str:
+        return self.namespaces[0]
+
+    @property
+    def site_b(self) -> str:
+        return self.namespaces[1]
+
+    @property
+    def robots(self) -> str:
+        return self.namespaces[2]
 
     def up(self) -> None:
         for ns in self.namespaces:
@@ -113,10 +231,6 @@ class Topology:
     def set_link(self, name: str, up: bool) -> None:
         ns, dev = self.links[name]
         sh("ip", "-n", ns, "link", "set", dev, "up" if up else "down")
-
-    def down(self) -> None:
-        for ns in self.namespaces:  # deleting a namespace deletes its veth ends, and so their peers
-            sh("ip", "netns", "del", ns, check=False)
 
     def listening(self) -> dict[str, list[str]]:
         """The local addresses of the listening TCP sockets in each namespace."""
@@ -148,6 +262,8 @@ class Processes:
         for name, p in self.procs.items():
             if p.poll() is not None and name != "worker":
                 raise NetnsError(f"{name} died ({p.returncode}); its log: {self.logs / f'{name}.log'}")
+            if name == "worker" and p.poll() not in (None, 0):
+                raise NetnsError(f"the worker failed ({p.returncode}); its log: {self.logs / 'worker.log'}")
 
     def stop_all(self) -> None:
         for p in reversed(list(self.procs.values())):
@@ -180,7 +296,7 @@ def wait_for(what: str, probe: Any, timeout: float, procs: Processes) -> Any:
                 return got
         if time.monotonic() > deadline:
             raise NetnsError(f"timed out after {timeout:g} s waiting for {what}")
-        time.sleep(0.5)
+        time.sleep(0.3)
 
 
 def read_progress(path: Path) -> list[dict[str, Any]]:
@@ -190,21 +306,34 @@ def read_progress(path: Path) -> list[dict[str, Any]]:
         return []
 
 
+def publish_policy(ns: str, data: Path, work: Path, scale: float, parent: str = "") -> dict[str, Any]:
+    """`fleet policy publish --promote` of a small ONNX policy, as the operator (or the learner) would."""
+    model, spec = tiny_policy_onnx(scale=scale)
+    onnx, spec_path = work / f"policy-{scale:g}.onnx", work / "spec.json"
+    onnx.write_bytes(model)
+    spec_path.write_text(json.dumps(spec))
+    return fleet_cli(ns, data, "policy", "publish", str(onnx), "--spec", str(spec_path), "--promote",
+                     *(["--parent", parent] if parent else []), "--note", f"tanh({scale:g} obs)")
+
+
 @dataclass
 class Result:
     link: str
     cut_s: float
     episodes: int
-    uploaded: int = 0  # episodes the worker saw accepted
+    uploaded: int = 0  # episodes the robot saw accepted
     accepted_at_gateway: int = 0
-    lost: int = 0  # accepted by the worker's account, missing at the gateway
-    doubled: int = 0  # at the gateway more than once, or beyond the worker's uploads
+    lost: int = 0  # accepted by the robot's account, missing at the gateway
+    duplicated: int = 0  # at the gateway more than once, or there without the robot's upload
     retries: int = 0  # command sends beyond the first, over the whole run
     done_during_cut: int = 0
     stalled_s: float = 0.0  # the longest wait of one episode (the cut shows here)
-    request_filled: int = 0
+    requests_filled: dict[str, str] = field(default_factory=dict)  # request -> "filled/asked"
+    policies: dict[str, int] = field(default_factory=dict)  # policy version -> episodes recorded with it
+    heard_live: list[str] = field(default_factory=list)  # promotions the robot heard in real time
     listening: dict[str, list[str]] = field(default_factory=dict)
     stray_listeners: list[str] = field(default_factory=list)
+    wall_s: float = 0.0
     ok: bool = False
 
 
@@ -212,9 +341,14 @@ def run(args: argparse.Namespace) -> Result:
     why = netns_unavailable()
     if why:
         raise NetnsError(why)
+    reap_stale()
+    t0 = time.monotonic()
     work = Path(args.workdir or tempfile.mkdtemp(prefix="fleet-netns-"))
     data, logs = work / "site", work / "logs"
-    topo = Topology(secrets.token_hex(2))
+    topo = Topology(args.tag or secrets.token_hex(3))
+    if any(ns in existing_namespaces() for ns in topo.namespaces):
+        raise NetnsError(f"namespaces of tag {topo.tag} exist already")
+    guard_proc = start_guard(topo.tag, work, args.keep)
     procs = Processes(logs)
     result = Result(args.link, args.cut_s, args.episodes)
     try:
@@ -222,21 +356,25 @@ def run(args: argparse.Namespace) -> Result:
         site = Site(data)
         site.init(PORT, A_TRUNK, tls=True)
         store = CertStore(data)
-        store.ensure_site(hosts=[A_TRUNK, B_ROBOTS], dns=[])  # one router certificate names both routers
+        store.ensure_site(hosts=[A_TRUNK], dns=[])
+        store.issue("router", "site-b", hosts=[B_TRUNK, B_ROBOTS])  # router B's own certificate and key
         store.issue("robot", ROBOT)
         endpoint_a, endpoint_b = f"tls/{A_TRUNK}:{PORT}", f"tls/{B_ROBOTS}:{PORT}"
         procs.start("router-a", topo.site_a, "-m", "fleet.router", "--data", str(data))
         procs.start("gateway", topo.site_a, "-m", "services.fleet_gateway", "--data", str(data))
+        procs.start("registry", topo.site_a, "-m", "services.registry", "--data", str(data))
         procs.start("router-b", topo.site_b, "-m", "fleet.router", "--data", str(data), "--name", "site-b",
                     "--listen", endpoint_b, "--connect", endpoint_a)
-        wait_for("the gateway", lambda: "gateway" in fleet_cli(topo.site_a, data, "status").get("services", []),
-                 60, procs)
+        wait_for("the gateway and the registry", lambda: {"gateway", "registry"} <= set(
+            fleet_cli(topo.site_a, data, "status").get("services", [])), 60, procs)
         fleet_cli(topo.site_a, data, "users", "add", USER, "--password-stdin", stdin=PASSWORD + "\n")
-        req = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
-                        "--episodes", str(args.episodes), "--lease-s", "600")
+        v1 = publish_policy(topo.site_a, data, work, 0.5)
+        first = max(args.cut_after + 1, args.episodes // 2)  # episodes with v1; the cut falls among them
+        r1 = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
+                       "--episodes", str(first), "--lease-s", "600", "--policy", v1["version"])
         progress = work / "worker.jsonl"
         procs.start("worker", topo.robots, str(Path(__file__).resolve()), "worker", "--data", str(data),
-                    "--endpoint", endpoint_b, "--request", req["request_id"], "--episodes", str(args.episodes),
+                    "--endpoint", endpoint_b, "--episodes", str(args.episodes),
                     "--interval-s", str(args.interval_s), "--out", str(progress))
         wait_for(f"{args.cut_after} episodes before the cut", lambda: len(read_progress(progress)) >= args.cut_after,
                  90, procs)
@@ -247,39 +385,65 @@ def run(args: argparse.Namespace) -> Result:
         result.done_during_cut = len(read_progress(progress)) - before
         topo.set_link(args.link, up=True)
         print("netns: link restored", file=sys.stderr)
+        # The next policy goes out after the cut: the robot must hear of it through the healed links.
+        v2 = publish_policy(topo.site_a, data, work, 2.0, parent=v1["version"])
+        r2 = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
+                       "--episodes", str(args.episodes - first), "--lease-s", "600", "--policy", v2["version"])
         worker = procs.procs["worker"]
         try:
             worker.wait(args.cut_s + 120)
         except subprocess.TimeoutExpired:
-            raise NetnsError(f"the worker did not finish; its log: {logs / 'worker.log'}") from None
+            raise NetnsError(f"the robot did not finish; its log: {logs / 'worker.log'}") from None
         if worker.returncode != 0:
-            raise NetnsError(f"the worker failed ({worker.returncode}); its log: {logs / 'worker.log'}")
-        done = read_progress(progress)
-        audit = json.loads(sh("ip", "netns", "exec", topo.site_a, sys.executable, str(Path(__file__).resolve()),
-                              "audit", "--data", str(data), "--request", req["request_id"],
-                              cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}).stdout)
+            raise NetnsError(f"the robot failed ({worker.returncode}); its log: {logs / 'worker.log'}")
+        done = [d for d in read_progress(progress) if "sha" in d]
+        heard = [d for d in read_progress(progress) if "heard" in d]
+        audit = json.loads(sh("ip", "netns", "exec", topo.site_a, sys.executable, "-m", "fleet.cli", "requests",
+                              "list", "--data", str(data), "--json", cwd=REPO,
+                              env={**os.environ, "PYTHONPATH": str(REPO)}).stdout)
+        episodes = fleet_episodes(topo.site_a, data)
         mine = [d["sha"] for d in done]
-        theirs = [e["sha"] for e in audit["episodes"] if e["user"] == USER and e.get("accepted", True)]
+        theirs = [e["sha"] for e in episodes if e["user"] == USER and e.get("accepted", True)]
         result.uploaded = len(set(mine))
         result.accepted_at_gateway = len(theirs)
         result.lost = len(set(mine) - set(theirs))
-        result.doubled = (len(theirs) - len(set(theirs))) + len(set(theirs) - set(mine))
-        result.retries = sum(d["attempts"] - 2 for d in done)  # one claim + one upload each without retries
+        result.duplicated = (len(theirs) - len(set(theirs))) + len(set(theirs) - set(mine)) + (
+            len(mine) - len(set(mine)))
+        # Each episode without retries: one `requests`, one claim, one upload.
+        result.retries = sum(d["attempts"] - 3 for d in done)
         result.stalled_s = round(max((d["seconds"] for d in done), default=0.0), 1)
-        result.request_filled = audit["request"]["episodes"] - audit["request"]["free"]
+        asked = {r1["request_id"]: first, r2["request_id"]: args.episodes - first}
+        by_id = {r["request_id"]: r for r in audit}
+        result.requests_filled = {rid: f"{by_id[rid]['done']}/{n}" for rid, n in asked.items()}
+        for d in done:
+            result.policies[d["policy"]] = result.policies.get(d["policy"], 0) + 1
+        result.heard_live = [d["heard"] for d in heard]
         result.listening = topo.listening()
         result.stray_listeners = [f"{ns} {a}" for ns, addrs in result.listening.items() for a in addrs
                                   if not _allowed(a)]
-        result.ok = (result.uploaded == args.episodes == result.accepted_at_gateway == result.request_filled
-                     and not result.lost and not result.doubled and not result.stray_listeners)
+        result.ok = (result.uploaded == args.episodes == result.accepted_at_gateway
+                     and all(v.split("/")[0] == v.split("/")[1] for v in result.requests_filled.values())
+                     and result.policies == {v1["version"]: first, v2["version"]: args.episodes - first}
+                     and v2["version"] in result.heard_live
+                     and not result.lost and not result.duplicated and not result.stray_listeners)
         return result
     finally:
         procs.stop_all()
-        topo.down()
+        teardown(topo.tag, None)
+        result.wall_s = round(time.monotonic() - t0, 1)
+        guard_proc.terminate()
+        guard_proc.wait()
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
         else:
             print(f"netns: kept {work} (logs in {logs})", file=sys.stderr)
+
+
+def fleet_episodes(ns: str, data: Path) -> list[dict[str, Any]]:
+    """The gateway's account of every episode, asked as the operator inside site A."""
+    out = sh("ip", "netns", "exec", ns, sys.executable, str(Path(__file__).resolve()), "episodes", "--data",
+             str(data), cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}).stdout
+    return json.loads(out)
 
 
 def _allowed(addr: str) -> bool:
@@ -289,56 +453,9 @@ def _allowed(addr: str) -> bool:
     return any(ipaddress.ip_address(host) in net for net in ALLOWED_NETS)
 
 
-def worker(args: argparse.Namespace) -> int:
-    """The robot side: claim, record (synthetic), upload, in a loop; each command retried with its own id."""
-    site = Site(args.data)
-    tls = CertStore(args.data).client_tls("robot", ROBOT)  # on a real robot: the three files copied there
-    cfg = BusConfig(endpoints=[args.endpoint], user=USER, password=bus_key(site.site_id, USER, PASSWORD), tls=tls)
-    session = open_session(cfg, persistent=True)
-    attempts = 0
-
-    def counted(key_command: str, i: int, body: dict[str, Any], bulk: bytes | None = None) -> Any:
-        nonlocal attempts
-        # One command_id per episode and step: a retry after a lost answer gets the first answer back.
-        command_id = f"{ROBOT}-{key_command}-{i}"
-        key = keys.user_command(USER, key_command)
-        envelope = codec.pack({"command_id": command_id, "body": body})
-        payload, attachment = (envelope, None) if bulk is None else (bulk, envelope)
-        deadline = time.monotonic() + args.give_up_s
-        while True:
-            attempts += 1
-            try:
-                return _ask(session, key, payload, attachment)
-            except FleetError as e:
-                if e.code not in TRANSIENT or time.monotonic() > deadline:
-                    raise
-                print(f"worker: {key_command} {i}: {e}; retrying with the same command_id", flush=True)
-                time.sleep(0.5)
-
-    try:
-        with open(args.out, "a") as out:
-            for i in range(args.episodes):
-                attempts, t0 = 0, time.monotonic()
-                claim = counted("claim", i, {"request_id": args.request, "robot": ROBOT})
-                rec = synthetic_recording(USER, claim["claim_id"], args.request, robot=ROBOT, steps=20, seed=i)
-                res = counted("upload", i, {"claim_id": claim["claim_id"]}, bulk=rec)
-                if not res.get("accepted"):
-                    raise FleetError("rejected", f"episode {i} was rejected: {res.get('reason')}")
-                out.write(json.dumps({"i": i, "sha": res["sha"], "attempts": attempts,
-                                      "seconds": time.monotonic() - t0}) + "\n")
-                out.flush()
-                time.sleep(args.interval_s)
-    finally:
-        session.close()
-    return 0
-
-
-TRANSIENT = ("unavailable", "bus")
-
-
-def _ask(session: Any, key: str, payload: bytes, attachment: bytes | None, timeout: float = 4.0) -> Any:
+def _ask(session: Any, key: str, payload: bytes, attachment: bytes | None = None, timeout: float = 4.0) -> Any:
     """One try of a command. An error reply that is not the gateway's msgpack is the bus's own (a router
-    whose route to the gateway went away while the query was out, e.g. "Timeout"): transient, like silence."""
+    whose route to the gateway went away while the query was out answers b"Timeout"): transient, like silence."""
     for reply in session.get(key, payload=payload, attachment=attachment, timeout=timeout):
         if reply.ok is not None:
             return codec.unpack(reply.ok.payload.to_bytes(), max_bytes=1 << 31)
@@ -351,17 +468,112 @@ def _ask(session: Any, key: str, payload: bytes, attachment: bytes | None, timeo
     raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s")
 
 
-def audit(args: argparse.Namespace) -> int:
-    """The gateway's account, as the operator sees it: every episode, and the request."""
+def worker(args: argparse.Namespace) -> int:
+    """The robot: hear the live policy, fetch it, claim, drive with it (synthetic), upload, in a loop."""
+    import numpy as np
+    import onnxruntime as ort
+
     site = Site(args.data)
-    session = open_session(site.bus("admin"))
+    tls = CertStore(args.data).client_tls("robot", ROBOT)  # on a real robot: the three files copied there
+    cfg = BusConfig(endpoints=[args.endpoint], user=USER, password=bus_key(site.site_id, USER, PASSWORD), tls=tls)
+    session = open_session(cfg, persistent=True)
+    out = open(args.out, "a")  # noqa: SIM115 - closed in finally; written from two threads under `lock`
+    lock = threading.Lock()
+    attempts = 0
+
+    def note(d: dict[str, Any]) -> None:
+        with lock:
+            out.write(json.dumps(d) + "\n")
+            out.flush()
+
+    def command(name: str, command_id: str, body: dict[str, Any], bulk: bytes | None = None,
+                give_up_s: float = args.give_up_s) -> Any:
+        nonlocal attempts
+        # A retry after a lost answer carries the same command_id: the gateway answers with the first answer.
+        envelope = codec.pack({"command_id": command_id, "body": body})
+        payload, attachment = (envelope, None) if bulk is None else (bulk, envelope)
+        deadline = time.monotonic() + give_up_s
+        while True:
+            attempts += 1
+            try:
+                return _ask(session, keys.user_command(USER, name), payload, attachment,
+                            timeout=4.0 if bulk is None else 10.0)
+            except FleetError as e:
+                if e.code not in TRANSIENT or time.monotonic() > deadline:
+                    raise
+                print(f"robot: {name} {command_id}: {e}; retrying", flush=True)
+                time.sleep(0.5)
+
+    def fetch(what: str, get: Any) -> Any:
+        deadline = time.monotonic() + args.give_up_s
+        while True:
+            try:
+                return get()
+            except FleetError as e:
+                if time.monotonic() > deadline:
+                    raise
+                print(f"robot: {what}: {e}; retrying", flush=True)
+                time.sleep(0.5)
+
+    models: dict[str, Any] = {}  # version -> onnxruntime session, fetched once by hash
+
+    def model_for(version: str) -> Any:
+        if version not in models:
+            live = fetch("live policy", lambda: policies.live(session, "control"))
+            if live["version"] != version:
+                raise FleetError("not_live", f"the request asks for {version}, the live version is {live['version']}")
+            blob = fetch(f"model {live['sha']}", lambda: policies.fetch_model(session, live["sha"], timeout=10))
+            models[version] = ort.InferenceSession(blob, providers=["CPUExecutionProvider"])
+            print(f"robot: running {version} ({live['sha'][:12]}, {len(blob)} bytes)", flush=True)
+        return models[version]
+
+    # Promotions in real time (the Zenoh thread only writes a line; nothing here calls Zenoh).
+    sub = policies.watch_live(session, "control", lambda d: note({"heard": d["version"]}))
     try:
-        episodes = client.gateway(session, "episodes", {}, retry_s=10)
-        request = next(r for r in client.gateway(session, "request.list", {}, retry_s=10)
-                       if r["request_id"] == args.request)
+        done, polls = 0, 0
+        deadline = time.monotonic() + args.give_up_s
+        t0 = time.monotonic()
+        while done < args.episodes:
+            polls += 1
+            open_requests = command("requests", f"{ROBOT}-requests-{polls}", {})
+            if not open_requests:
+                if time.monotonic() > deadline:
+                    raise FleetError("timeout", f"no open request after {done} episodes")
+                attempts = 0  # waiting for the next request is no retry
+                time.sleep(0.3)
+                continue
+            req = open_requests[0]
+            run = model_for(req["policy"])
+            claim = command("claim", f"{ROBOT}-claim-{done}", {"request_id": req["request_id"], "robot": ROBOT})
+            wheels = run.run(["wheels"], {"obs": np.full((1, 4), 0.5, np.float32)})[0]
+            rec = synthetic_recording(USER, claim["claim_id"], req["request_id"], robot=ROBOT, steps=20, seed=done,
+                                      mode="policy", policy_version=req["policy"])
+            res = command("upload", f"{ROBOT}-upload-{done}", {"claim_id": claim["claim_id"]}, bulk=rec)
+            if not res.get("accepted"):
+                raise FleetError("rejected", f"episode {done} was rejected: {res.get('reason')}")
+            note({"i": done, "sha": res["sha"], "request": req["request_id"], "policy": req["policy"],
+                  "wheels": [round(float(w), 4) for w in wheels[0]], "attempts": attempts,
+                  "seconds": time.monotonic() - t0})
+            done += 1
+            deadline = time.monotonic() + args.give_up_s
+            time.sleep(args.interval_s)
+            attempts, t0 = 0, time.monotonic()
+    finally:
+        sub.undeclare()
+        session.close()
+        out.close()
+    return 0
+
+
+def episodes(args: argparse.Namespace) -> int:
+    """The gateway's episodes, as the operator sees them (inside site A's namespace)."""
+    session = open_session(Site(args.data).bus("admin"))
+    try:
+        from fleet import client
+
+        print(json.dumps(client.gateway(session, "episodes", {}, retry_s=10)))
     finally:
         session.close()
-    print(json.dumps({"episodes": episodes, "request": request}))
     return 0
 
 
@@ -373,34 +585,46 @@ def _interrupt(*_: object) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="multihost.py", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="the whole run: namespaces, routers, gateway, worker, a link cut, the count")
+    r = sub.add_parser("run", help="the whole run: namespaces, routers, services, robot, a link cut, the count")
     r.add_argument("--cut-s", type=float, default=20.0, help="how long the link stays down")
     r.add_argument("--link", choices=["trunk", "robots"], default="trunk",
                    help="trunk: between the two site routers; robots: between router B and the robots' host")
     r.add_argument("--episodes", type=int, default=12)
     r.add_argument("--cut-after", type=int, default=3, help="episodes done before the link is cut")
     r.add_argument("--interval-s", type=float, default=0.3, help="pause between episodes")
+    r.add_argument("--tag", help="the namespaces' suffix (hex; default: random)")
     r.add_argument("--workdir", help="where the site's data and the logs go (default: a temporary folder)")
     r.add_argument("--keep", action="store_true", help="keep the work folder (logs) afterwards")
     r.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    w = sub.add_parser("worker", help="(inside the robots' namespace) the robot-side loop")
+    w = sub.add_parser("worker", help="(inside the robots' namespace) the robot")
     w.add_argument("--data", type=Path, required=True)
     w.add_argument("--endpoint", required=True)
-    w.add_argument("--request", required=True)
     w.add_argument("--episodes", type=int, required=True)
     w.add_argument("--interval-s", type=float, default=0.3)
     w.add_argument("--give-up-s", type=float, default=180.0)
     w.add_argument("--out", type=Path, required=True)
-    a = sub.add_parser("audit", help="(inside site A's namespace) the gateway's episodes and the request")
-    a.add_argument("--data", type=Path, required=True)
-    a.add_argument("--request", required=True)
+    e = sub.add_parser("episodes", help="(inside site A's namespace) the gateway's episodes")
+    e.add_argument("--data", type=Path, required=True)
+    g = sub.add_parser("guard", help="(started by run) tear the namespaces down once the run is gone")
+    g.add_argument("--tag", required=True)
+    g.add_argument("--owner", type=int, required=True)
+    g.add_argument("--workdir", required=True)
+    g.add_argument("--keep", action="store_true")
+    sub.add_parser("clean", help="delete the namespaces of runs that are gone")
     args = parser.parse_args(argv)
     if args.cmd == "worker":
         return worker(args)
-    if args.cmd == "audit":
-        return audit(args)
-    if args.cut_after >= args.episodes:
-        parser.error("--cut-after must be below --episodes, so that the cut falls inside the run")
+    if args.cmd == "episodes":
+        return episodes(args)
+    if args.cmd == "guard":
+        return guard(args)
+    if args.cmd == "clean":
+        print(json.dumps({"cleaned": reap_stale()}))
+        return 0
+    if args.tag and not re.fullmatch(r"[0-9a-f]{4,8}", args.tag):
+        parser.error("--tag: 4-8 hex digits (interface names are at most 15 characters)")
+    if not 0 < args.cut_after < args.episodes - 1:
+        parser.error("--cut-after must be at least 1 and below --episodes - 1, so that the cut falls inside the run")
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         res = run(args)
@@ -411,9 +635,11 @@ def main(argv: list[str] | None = None) -> int:
         print(json.dumps(asdict(res)))
     else:
         print(f"link {res.link} cut for {res.cut_s:g} s: {res.uploaded} episodes uploaded, "
-              f"{res.accepted_at_gateway} accepted at the gateway, {res.lost} lost, {res.doubled} doubled; "
+              f"{res.accepted_at_gateway} accepted at the gateway, {res.lost} lost, {res.duplicated} duplicated; "
+              f"requests {res.requests_filled}, policies {res.policies}, heard live {res.heard_live}; "
               f"{res.retries} retries, {res.done_during_cut} done during the cut, longest episode {res.stalled_s} s; "
-              f"listeners {res.listening}{'; STRAY ' + str(res.stray_listeners) if res.stray_listeners else ''}")
+              f"{res.wall_s} s; listeners {res.listening}"
+              f"{'; STRAY ' + str(res.stray_listeners) if res.stray_listeners else ''}")
     return 0 if res.ok else 1
 
 

@@ -24,7 +24,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     _common(router, leaf=True)
     router.add_argument("--host", action="append", default=[], help="an IP address of the router (repeatable)")
     router.add_argument("--dns", action="append", default=[], help="a host name of the router (repeatable)")
-    router.set_defaults(func=lambda a: _issue(a, "router", "router", hosts=a.host, dns=a.dns))
+    router.add_argument("--name", default="router",
+                        help="another router of the site (`fleet service router --name NAME`): its own key")
+    router.set_defaults(func=lambda a: _issue(a, "router", a.name, hosts=a.host, dns=a.dns))
 
     for kind, what in (("robot", "a robot's client certificate (CN=NAME), for mutual TLS"),
                        ("service", "a service's client certificate, for a service on another machine")):

@@ -1,0 +1,68 @@
+"""The multi-host run in Linux network namespaces (deploy/netns/multihost.py): a router per site,
+services on one host, the robot on another, a link cut and restored; and its teardown on SIGKILL."""
+
+import importlib.util
+import json
+import os
+import secrets
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "deploy" / "netns" / "multihost.py"
+_spec = importlib.util.spec_from_file_location("netns_multihost", SCRIPT)
+multihost = importlib.util.module_from_spec(_spec)
+sys.modules["netns_multihost"] = multihost  # its dataclasses look their module up
+_spec.loader.exec_module(multihost)
+
+WHY = multihost.netns_unavailable()
+pytestmark = pytest.mark.skipif(WHY is not None, reason=f"network namespaces unavailable: {WHY}")
+
+
+def _ours(tag: str) -> list[str]:
+    return [ns for ns in multihost.existing_namespaces() if ns.endswith(f"-{tag}")]
+
+
+def test_a_link_cut_loses_no_episode_and_doubles_none():
+    tag = secrets.token_hex(3)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "run", "--cut-s", "3", "--episodes", "6", "--cut-after", "2",
+                           "--tag", tag, "--json"], capture_output=True, text=True, timeout=150)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert (res["lost"], res["duplicated"]) == (0, 0), res
+    assert res["uploaded"] == res["accepted_at_gateway"] == 6 and res["ok"], res
+    assert all(a == b for a, b in (v.split("/") for v in res["requests_filled"].values())), res
+    # The loop across the hosts: the robot ran v1, heard v2 promoted after the cut, and ran it.
+    assert res["policies"] == {"control-v1": 3, "control-v2": 3} and "control-v2" in res["heard_live"], res
+    assert not res["stray_listeners"] and res["listening"][f"fleet-site-a-{tag}"] == ["10.200.1.1:7447"], res
+    assert _ours(tag) == []
+
+
+def test_sigkill_of_the_run_still_deletes_its_namespaces():
+    tag = secrets.token_hex(3)
+    run = subprocess.Popen([sys.executable, str(SCRIPT), "run", "--cut-s", "60", "--episodes", "6", "--tag", tag],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while len(_ours(tag)) < 3 or not _pids(tag):  # namespaces made, processes running in them
+            assert run.poll() is None and time.monotonic() < deadline, "the run did not get going"
+            time.sleep(0.3)
+        os.kill(run.pid, signal.SIGKILL)
+        run.wait()
+        deadline = time.monotonic() + 20
+        while _ours(tag):
+            assert time.monotonic() < deadline, f"left behind: {_ours(tag)}"
+            time.sleep(0.3)
+        assert not (multihost.STATE_DIR / f"{tag}.json").exists()
+    finally:
+        if run.poll() is None:
+            run.kill()
+        multihost.teardown(tag)
+
+
+def _pids(tag: str) -> list[str]:
+    return [p for ns in _ours(tag) for p in multihost.sh("ip", "netns", "pids", ns, check=False).stdout.split()]
