@@ -1,0 +1,47 @@
+"""The full stack in the simulator: the suite agrees with the learner's evaluation, and the shipped
+backbone's boundary from the rendered camera is the simulator's own boundary within a pixel or two."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from services.learner import evaluate as LE
+from services.learner.export import OnnxPolicy
+from services.perception import stack
+from services.perception.export import OnnxBackbone
+
+ROOT = Path(__file__).resolve().parents[2]
+BACKBONE = ROOT / "services" / "perception" / "pretrained" / "backbone.onnx"
+POLICY = ROOT / "services" / "learner" / "pretrained" / "policy.onnx"
+
+
+def test_gt_boundary_driver_is_the_learners_evaluation():
+    policy = OnnxPolicy(POLICY)
+    seeds = stack.eval_seeds(3, first=7)
+    ours = stack.evaluate_driver(stack.PolicyDriver(policy, stack.gt_features), seeds)
+    ref = LE.evaluate(policy, policy.spec, seeds)
+    for k in ("success_rate", "goal_distance_m", "collision_rate", "spl"):
+        assert ours[k] == pytest.approx(ref[k]), k
+
+
+@pytest.mark.skipif(not BACKBONE.exists(), reason="no shipped backbone")
+def test_backbone_boundary_from_the_camera_matches_the_simulators():
+    from services.learner.observations import ObsSpec
+    from sim.env import ProceduralSimEnv
+
+    b = OnnxBackbone(BACKBONE)
+    env = ProceduralSimEnv(LE.sim_config(ObsSpec("boundary", 32)), render_mode="rgb_array")
+    rng = np.random.default_rng(0)
+    err = []
+    try:
+        for s in stack.eval_seeds(3):
+            obs, _ = env.reset(options={"world_seed": s})
+            for _ in range(15):
+                err.append(np.abs(b(env.render()[None])[0][0] - obs["boundary"]).mean() * 90)
+                obs, _, term, trunc, _ = env.step(rng.uniform(0.2, 0.8, 2).astype(np.float32))
+                if term or trunc:
+                    break
+    finally:
+        env.close()
+    assert np.mean(err) < 1.5, np.mean(err)  # px of the 90-row image
