@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "fleet.commands.certs",
     "sim.cli",
     "services.learner.cli",
+    "fleet.commands.report",
 ]
 
 

@@ -1,0 +1,163 @@
+"""The paper's perception tables, in simulation, from measured runs: Markdown and PNG.
+
+Table 1 (the backbone ablation, paper Table II): for each backbone run folder (services.perception.train
+output: meta.json, backbone.onnx) its training worlds and frames, held-out mIoU and boundary MAE, and
+the full stack's success rate, goal distance and collision rate with that backbone (camera ->
+backbone -> boundary -> the shipped control policy) on the same eval-split worlds.
+
+Table 2 (the comparison, paper Table I, in simulation): CIL-PilotNet (services.perception.cil run
+folder), DepthRays (the learner's shipped rays policy, services/learner/pretrained/depthrays), ours
+zero-shot (the shipped policy with the shipped backbone on the camera), the ground-truth boundary
+policy it was trained with, and ours after fleet fine-tuning where a fine-tuned policy file is given.
+
+Every figure is read from a run's own files or measured here (stack figures are measured on demand
+and kept in each run folder as stack-<episodes>.json, so a second report reuses them). Nothing is
+typed in by hand; a row whose run is missing says so.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[2]
+LEARNER = ROOT / "services" / "learner" / "pretrained"
+PERCEPTION = ROOT / "services" / "perception" / "pretrained"
+NAV = ("success_rate", "goal_distance_m", "collision_rate")
+
+
+def _json(p: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(p.read_text())
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Path = LEARNER / "policy.onnx",
+                  say=print) -> dict[str, Any]:
+    """The navigation figures of `policy` on eval-split worlds, features from `backbone` on the
+    camera (None: the simulator's boundary); kept in `cache`."""
+    got = _json(cache)
+    if got is not None and got.get("episodes") == episodes:
+        return got
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from services.learner.export import OnnxPolicy
+    from services.perception import stack
+
+    say(f"measuring {policy.name} with {backbone or 'the ground-truth boundary'} on {episodes} eval worlds ...")
+    feats = stack.backbone_features(backbone) if backbone else stack.gt_features
+    res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes))
+    cache.parent.mkdir(parents=True, exist_ok=True)
+    cache.write_text(json.dumps(res, indent=2))
+    return res
+
+
+def ablation(runs: list[Path], episodes: int, say=print) -> list[dict[str, Any]]:
+    rows = []
+    for run in runs:
+        meta = _json(run / "meta.json")
+        if meta is None or not (run / "backbone.onnx").exists():
+            rows.append({"run": str(run), "missing": "no meta.json / backbone.onnx (services.perception.train)"})
+            continue
+        nav = stack_figures(run / "backbone.onnx", episodes, run / f"stack-{episodes}.json", say=say)
+        d, f = meta["data"], meta["figures"]
+        rows.append({"run": run.name, "envs": d["envs"], "train_frames": d["train_frames"], "labels": d["labels"],
+                     "depth_noise": d.get("depth_noise", 0.0), "miou": f["test_miou"],
+                     "boundary_mae_px": f["test_boundary_mae_px"], **{k: nav[k] for k in NAV},
+                     "episodes": nav["episodes"]})
+    return rows
+
+
+def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: Path, say=print) -> list[dict]:
+    rows: list[dict[str, Any]] = []
+    m = _json(cil / "meta.json") if cil else None
+    if m is not None and m.get("eval", {}).get("episodes") == episodes:
+        rows.append({"method": "CIL-PilotNet", "source": str(cil / "meta.json"), **{k: m["eval"][k] for k in NAV}})
+    else:
+        rows.append({"method": "CIL-PilotNet", "missing": f"no CIL run evaluated on {episodes} worlds "
+                     "(python -m services.perception.cil --out DIR)"})
+    m = _json(LEARNER / "depthrays" / "meta.json")
+    if m is not None and m.get("eval", {}).get("episodes") == episodes:
+        rows.append({"method": "DepthRays (zero-shot)", "source": "services/learner/pretrained/depthrays/meta.json",
+                     **{k: m["eval"][k] for k in NAV}})
+    else:
+        rows.append({"method": "DepthRays (zero-shot)", "missing": f"no shipped rays eval on {episodes}"})
+    rgb = stack_figures(PERCEPTION / "backbone.onnx", episodes, cache / f"ours-rgb-{episodes}.json", say=say)
+    rows.append({"method": "Ours (zero-shot, RGB -> backbone)", "source": "measured", **{k: rgb[k] for k in NAV}})
+    gt = stack_figures(None, episodes, cache / f"ours-gt-{episodes}.json", say=say)
+    rows.append({"method": "Ours, ground-truth boundary", "source": "measured", **{k: gt[k] for k in NAV}})
+    if finetuned is not None and finetuned.exists():
+        ft = stack_figures(PERCEPTION / "backbone.onnx", episodes, cache / f"ours-finetuned-{episodes}.json",
+                           policy=finetuned, say=say)
+        rows.append({"method": "Ours (fleet fine-tuned, RGB)", "source": str(finetuned), **{k: ft[k] for k in NAV}})
+    else:
+        rows.append({"method": "Ours (<= 200 fleet episodes)", "missing": "give --finetuned POLICY.onnx "
+                     "(the online learner's policy)"})
+    return rows
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.4g}"
+    return str(v)
+
+
+def markdown_table(rows: list[dict[str, Any]], cols: list[str]) -> str:
+    out = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in rows:
+        if "missing" in r:
+            key = r.get("run") or r.get("method")
+            out.append(f"| {key} | " + f"not measured: {r['missing']} |" + " |" * (len(cols) - 2))
+        else:
+            out.append("| " + " | ".join(_cell(r.get(c, "")) for c in cols) + " |")
+    return "\n".join(out)
+
+
+def plot(abl: list[dict], comp: list[dict], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 3, figsize=(14, 3.6), gridspec_kw={"width_ratios": [1, 1, 1.8]})
+    a = [r for r in abl if "missing" not in r]
+    names = [f"{r['envs']} env\n{r['train_frames']} fr" for r in a]
+    ax[0].bar(names, [100 * r["miou"] for r in a], color="#4c72b0")
+    ax[0].set_ylim(min([100 * r["miou"] for r in a] + [90]) - 2, 100)
+    ax[0].set_title("backbone mIoU [%] (held-out worlds)")
+    ax[1].bar(names, [r["boundary_mae_px"] for r in a], color="#dd8452")
+    ax[1].set_title("boundary MAE [px]")
+    c = [r for r in comp if "missing" not in r]
+    ax[2].barh([r["method"] for r in c], [100 * r["success_rate"] for r in c], color="#55a868")
+    ax[2].set_xlim(0, 100)
+    ax[2].set_title("success rate [%] (eval worlds)")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out
+
+
+def write(runs: list[Path], out: Path, episodes: int = 100, cil: Path | None = None,
+          finetuned: Path | None = None, say=print) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    abl = ablation(runs, episodes, say)
+    comp = comparison(episodes, cil, finetuned, out / "cache", say)
+    md = [
+        "# Perception report (ProceduralSim)", "",
+        f"Navigation figures: one episode in each of the first {episodes} eval-split worlds, the shipped "
+        "control policy (services/learner/pretrained/policy.onnx) unless the row says otherwise.", "",
+        "## Backbone ablation: training worlds", "",
+        markdown_table(abl, ["run", "envs", "train_frames", "labels", "depth_noise", "miou", "boundary_mae_px",
+                             *NAV]), "",
+        "## Navigation: baselines and ours", "",
+        markdown_table(comp, ["method", *NAV, "source"]), "",
+        "![figures](report.png)", "",
+    ]
+    (out / "report.md").write_text("\n".join(md))
+    plot(abl, comp, out / "report.png")
+    data = {"ablation": abl, "comparison": comp, "episodes": episodes}
+    (out / "report.json").write_text(json.dumps(data, indent=2))
+    return data
