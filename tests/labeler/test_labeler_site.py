@@ -12,7 +12,10 @@ import time
 from pathlib import Path
 
 from fleet import client, keys
+from fleet.domain import fold
+from fleet.replay import read_events
 from fleet.testing import LocalSite
+from services.labeler.domain import Labeler
 from services.labeler.labels import LabelSet
 from services.labeler.testing import camera_recording, rendered_frames
 from services.perception.dataset import world_seeds
@@ -97,3 +100,7 @@ def test_the_labeler_labels_an_uploaded_episode_end_to_end(tmp_path):
             assert [i["recording"] for i in shown["items"]] == [first, third]
         finally:
             assert lab.stop() == 0, lab.text()
+        # The journal rebuilds the same state offline (what `fleet replay state labeler` folds).
+        f = fold(Labeler(), read_events(data / "labeler" / "journal"))
+        assert sorted(f.state.episodes) == sorted([first, no_depth, third]) and list(f.state.datasets) == ["labels-v1"]
+        assert f.state.gateway_seq == max(e["gateway_seq"] for e in eps)
