@@ -119,9 +119,13 @@ class LabelerShell(ServiceShell):
             raise FleetError("corrupt", f"recording {body['sha']} fetched with another hash; will retry")
         try:
             labels = label_recording(recording, body["sha"], self.cfg, self.monocular, self.stride)
-        except (NoDepth, ValueError) as e:
+        except NoDepth as e:
             self._submit("label.skip", {**body, "reason": str(e)})
             log.info("skipped episode %s of %s: %s", body["sha"][:12], body["user"], e)
+            return
+        except Exception as e:  # the recording itself is bad: retrying would fail again and block the rest
+            log.exception("cannot label episode %s of %s; skipped", body["sha"][:12], body["user"])
+            self._submit("label.skip", {**body, "reason": f"cannot label it: {type(e).__name__}: {e}"})
             return
         blob = labels.to_bytes()
         label_sha = self.blobs.put(blob)  # durable before the event that names it

@@ -222,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--episodes", type=int, default=100, help="teleop recordings to drive")
     p.add_argument("--epochs", type=int, default=CILConfig.epochs)
+    p.add_argument("--stride", type=int, default=2, help="keep every N-th step (10 Hz frames are near-identical)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--eval-episodes", type=int, default=100, help="eval-split worlds")
     p.add_argument("--threads", type=int, default=1)
@@ -233,6 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     recs = teleop_recordings(a.episodes, a.seed)
     demos = [demos_from_recording(r, i) for i, r in enumerate(recs)]
     d = Demos(*(np.concatenate([getattr(x, k) for x in demos]) for k in ("rgb", "goal", "wheels", "episode")))
+    d = d.take(np.arange(len(d)) % max(1, a.stride) == 0)
     drive_s = time.perf_counter() - t0
     cfg = CILConfig(epochs=a.epochs, seed=a.seed)
     with open(a.out / "progress.jsonl", "w") as f:

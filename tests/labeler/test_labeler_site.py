@@ -14,7 +14,7 @@ from pathlib import Path
 from fleet import client, keys
 from fleet.domain import fold
 from fleet.replay import read_events
-from fleet.testing import LocalSite
+from fleet.testing import LocalSite, synthetic_recording
 from services.labeler.domain import Labeler
 from services.labeler.labels import LabelSet
 from services.labeler.testing import camera_recording, rendered_frames
@@ -58,7 +58,7 @@ def test_the_labeler_labels_an_uploaded_episode_end_to_end(tmp_path):
     with LocalSite(data) as site:
         alice = site.add_user("alice", "alice-password")
         rid = site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["alice"],
-                                              "episodes": 3})["request_id"]
+                                              "episodes": 4})["request_id"]
 
         def recording(rgb, d, seed):
             claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
@@ -98,9 +98,19 @@ def test_the_labeler_labels_an_uploaded_episode_end_to_end(tmp_path):
             assert sorted(e["sha"] for e in eps) == sorted([first, no_depth, third])
             shown = labeler(site, "dataset.show", {"name": "all"})
             assert [i["recording"] for i in shown["items"]] == [first, third]
+
+            # A recording whose frames do not decode is skipped with the reason, and blocks nothing.
+            claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"})
+            bad = client.upload(alice, "alice", claim["claim_id"],
+                                synthetic_recording("alice", claim["claim_id"], rid, seed=9))["sha"]
+            wait(lambda: labeler(site, "status")["skipped"] == 2, what="the bad one skipped")
+            labeler_eps = labeler(site, "episodes")
+            reason = next(e["reason"] for e in labeler_eps if e["sha"] == bad)
+            assert "not a decodable image" in reason
         finally:
             assert lab.stop() == 0, lab.text()
         # The journal rebuilds the same state offline (what `fleet replay state labeler` folds).
         f = fold(Labeler(), read_events(data / "labeler" / "journal"))
-        assert sorted(f.state.episodes) == sorted([first, no_depth, third]) and list(f.state.datasets) == ["labels-v1"]
-        assert f.state.gateway_seq == max(e["gateway_seq"] for e in eps)
+        assert sorted(f.state.episodes) == sorted([first, no_depth, third, bad])
+        assert list(f.state.datasets) == ["labels-v1"]
+        assert f.state.gateway_seq == max(e["gateway_seq"] for e in labeler_eps)
