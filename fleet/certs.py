@@ -37,7 +37,7 @@ from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 from fleet.errors import FleetError
 from fleet.session import TlsConfig
 
-NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}$")
+NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,63}\Z")  # \Z: `$` would let a trailing newline in
 ROUTER_CN = "router"
 RESERVED = {ROUTER_CN, "ca"}  # never the name of a robot's or service's certificate
 CA_DAYS = 3650
@@ -271,7 +271,7 @@ def _sans(hosts: list[str], dns: list[str]) -> list[x509.GeneralName]:
         except ValueError:
             raise FleetError("invalid", f"--host {h!r} is not an IP address (names go to --dns)") from None
     for d in dns:
-        if not re.match(r"^[A-Za-z0-9*]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?$", d):
+        if not re.match(r"^[A-Za-z0-9*]([A-Za-z0-9.-]{0,251}[A-Za-z0-9])?\Z", d):
             raise FleetError("invalid", f"--dns {d!r} is not a host name")
         out.append(x509.DNSName(d))
     return out
