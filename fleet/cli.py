@@ -23,6 +23,7 @@ COMMAND_MODULES = [
     "fleet.commands.export",
     "fleet.commands.service",
     "fleet.commands.certs",
+    "fleet.commands.demo",
     "sim.cli",
     "services.learner.cli",
     "fleet.commands.report",

@@ -5,7 +5,8 @@ fleet eval [--policy P ...] [--episodes N] [--seed S] [--json] [--plot PNG]
     (ours); --policy all: unicycle, depthrays and ours side by side. Episodes on the eval split
     of sim.envspec (seeds S .. S+N-1 of it), never seen in training.
 fleet learner pretrain --seed S --steps N --out DIR [--obs rays] [--bf16]
-fleet learner ship --checkpoint RUN/best.pt --out DIR   ONNX + actor + meta.json with eval figures
+fleet learner ship --checkpoint RUN/best.pt --out DIR   ONNX + sac.pt + meta.json with eval figures
+fleet learner offline --data DATA --out DIR [--updates N]  learn from a site's logged episodes, no bus
 """
 
 from __future__ import annotations
@@ -59,6 +60,14 @@ def _ship(args: argparse.Namespace) -> int:
     return 0
 
 
+def _offline(args: argparse.Namespace) -> int:
+    from services.learner import offline
+
+    print(json.dumps(offline.train(args.data.resolve(), args.out, args.updates, args.seed,
+                                   progress=not args.no_progress)))
+    return 0
+
+
 def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of pretraining; unset ones keep services.learner.pretrain.PretrainConfig's defaults
     (kept here, torch-free, so that `fleet` starts fast)."""
@@ -93,3 +102,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sh.add_argument("--name", default="ours")
     sh.add_argument("--episodes", type=int, default=100)
     sh.set_defaults(func=_ship)
+    off = sub.add_parser("offline", help="learn from a site's logged episodes (gateway journal and recordings)")
+    off.add_argument("--data", type=Path, required=True, help="the site's data folder")
+    off.add_argument("--out", type=Path, required=True)
+    off.add_argument("--updates", type=int, default=5000)
+    off.add_argument("--seed", type=int, default=0)
+    off.add_argument("--no-progress", action="store_true")
+    off.set_defaults(func=_offline)

@@ -58,7 +58,8 @@ def shortest_path_length(spec: EnvSpec) -> float:
 
 
 def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int) -> dict[str, float]:
-    obs_dict, _ = env.reset(options={"world_seed": world_seed})
+    # seeded too, so that the noise of the sim's gaps is the same for every policy: comparisons are paired
+    obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
     history = History(spec)
     obs = history.reset(spec.sim_frame(obs_dict)[None])
     dist = [float(obs_dict["goal"][0])]

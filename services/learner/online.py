@@ -49,7 +49,7 @@ from services.learner.export import OnnxPolicy, export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
-from services.learner.transitions import from_recording, transitions
+from services.learner.transitions import Transitions, of_recording
 from sim.envspec import split_seeds
 
 NAME = "learner"
@@ -172,11 +172,8 @@ class LearnerShell(ServiceShell):
                 self.wake.wait(2.0)
                 self.wake.clear()
 
-    def _transitions_of(self, sha: str) -> Any:
-        log_ = from_recording(client.fetch(self.session, keys.blob(sha)))
-        if log_ is None or log_.observations.shape[1:] != (self.spec.dim,):
-            return None  # teleop, or another policy's observations
-        return transitions(log_, self.spec, self.sac.config.residual_scale)
+    def _transitions_of(self, sha: str) -> Transitions | None:
+        return of_recording(client.fetch(self.session, keys.blob(sha)), self.spec, self.sac.config.residual_scale)
 
     def _learn(self, ev: Event) -> None:
         b = ev.body

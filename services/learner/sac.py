@@ -37,6 +37,9 @@ class SACConfig:
     target_entropy: float = -2.0  # -action_dim, as the SAC paper
     residual_scale: float = 1.0  # residual = residual_scale * tanh(actor output)
     bf16: bool = False  # matmuls in bf16 autocast (CPU AMX); weights and losses stay fp32
+    # Fine-tuning on a fleet's few, deterministic episodes: a behaviour-cloning pull of the actor's
+    # actions toward the logged ones (TD3+BC, Fujimoto & Gu 2021) keeps it where the critic has data.
+    bc_weight: float = 0.0
 
 
 def _uniform_(t: Tensor, fan_in: int) -> Tensor:
@@ -147,6 +150,8 @@ class SAC(nn.Module):
             logp = logp.float()
             q_pi = self.critic(obs, a, detach=True).min(0).values.float()
         actor_loss = (alpha * logp - q_pi).mean()
+        if cfg.bc_weight:
+            actor_loss = actor_loss + cfg.bc_weight * (a.float() - act).pow(2).sum(-1).mean()
         alpha_loss = -(self.log_alpha * (logp.detach() + cfg.target_entropy)).mean()
         self.optimizer.zero_grad(set_to_none=True)
         (q_loss + actor_loss + alpha_loss if train_actor else q_loss).backward()

@@ -105,6 +105,15 @@ def from_recording(data: bytes) -> EpisodeLog | None:
     )
 
 
+def of_recording(data: bytes, spec: ObsSpec, residual_scale: float = 1.0) -> Transitions | None:
+    """An uploaded recording's transitions for a policy of `spec`; None when it has none to give
+    (teleop, or another policy's observations). What the online and the offline learner both use."""
+    log = from_recording(data)
+    if log is None or log.observations.shape[1:] != (spec.dim,):
+        return None
+    return transitions(log, spec, residual_scale)
+
+
 def transitions(log: EpisodeLog, spec: ObsSpec, residual_scale: float = 1.0) -> Transitions:
     """The log's steps as SAC transitions (rewards: services.learner.rewards)."""
     n = len(log)

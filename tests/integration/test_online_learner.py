@@ -15,6 +15,10 @@ from pathlib import Path
 from fleet import client, keys
 from fleet.journal import Journal
 from fleet.testing import LocalSite
+from services.learner.export import OnnxPolicy
+from services.learner.offline import PRETRAINED, logged_transitions
+
+POLICY = PRETRAINED / "policy.onnx"
 
 PASSWORD = "alice-password"
 # Small and fast: a version every 2 episodes, a short critic warm-up, 2 held-out worlds, always promoted.
@@ -42,6 +46,11 @@ class Process:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         return self.proc.wait(30)
+
+
+def fleet_cli(*argv: str) -> str:
+    return subprocess.run([sys.executable, "-m", "fleet.cli", *argv], capture_output=True, text=True, check=True,
+                          timeout=120).stdout
 
 
 def learner(data: Path) -> Process:
@@ -72,9 +81,10 @@ def test_the_learner_learns_the_fleets_episodes_and_the_fleet_runs_its_versions(
         site.add_user("alice", PASSWORD)
         ln, rb = learner(data), robots(data)
         try:
-            # version 1: the shipped policy, published by the learner on an empty site, with a request for it
+            # version 1: the shipped policy, which the learner publishes on an empty site, and a request for it
             st = wait(lambda: (s := status(site)) and s["request"] and s, what="the learner's first request")
-            assert st["versions"][0]["episodes"] == 0 and st["request"]["policy_version"] == st["versions"][0]["version"]
+            first = st["versions"][0]
+            assert first["episodes"] == 0 and st["request"]["policy_version"] == first["version"]
             st = wait(lambda: (s := status(site)) and len(s["versions"]) >= 2 and s, timeout=120,
                       what="a fine-tuned version")
             v2 = st["versions"][1]
@@ -108,6 +118,14 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
         finally:
             rb.stop()
             ln.stop()
-        learned = [ev.body["sha"] for ev in Journal(data / "learner" / "journal", "learner").read()
-                   if ev.type == "episode.learned"]
-        assert sorted(learned) == sorted(gateway)  # each once, none missing
+        events = [ev for ev in Journal(data / "learner" / "journal", "learner").read() if ev.type == "episode.learned"]
+        learned = {ev.body["sha"]: ev.body["transitions"] for ev in events}
+        n_learned = len(events)
+        assert sorted(learned) == sorted(gateway) and n_learned == len(gateway)  # each once, none missing
+    # Offline, from the logs on disk, the same episodes make the same transitions as online.
+    spec = OnnxPolicy(POLICY).spec
+    offline = {sha: len(t) for sha, t in logged_transitions(data, spec)}
+    assert offline == {sha: n for sha, n in learned.items() if n}
+    out = fleet_cli("learner", "offline", "--data", str(data), "--out", str(tmp_path / "offline"), "--updates", "20",
+                    "--no-progress")
+    assert json.loads(out)["episodes"] == len(offline) and (tmp_path / "offline" / "policy.onnx").exists()

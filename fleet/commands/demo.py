@@ -1,0 +1,30 @@
+"""`fleet demo`: the whole loop on one machine (see fleet/demo.py)."""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import threading
+from dataclasses import asdict
+
+from fleet.commands.common import add_data_arg
+from fleet.demo import DemoConfig, run
+from fleet.site import DEFAULT_PORT, Site
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the whole loop: site, learner and simulated robots, learning online")
+    add_data_arg(p)
+    p.add_argument("--port", type=int, default=DEFAULT_PORT)
+    for name, value in asdict(DemoConfig()).items():
+        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    site = Site(args.data.resolve())
+    site.init(args.port)
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return run(site, DemoConfig(**{k: getattr(args, k) for k in asdict(DemoConfig())}), stop)

@@ -1,0 +1,220 @@
+"""`fleet demo`: the whole loop of the paper on one machine, as separate processes on the bus.
+
+The router, gateway, registry, dashboard and the online learner, and `robots` simulated robots
+in `processes` processes, each robot an authenticated worker's. The fleet drives worlds of a
+shifted distribution (layouts never seen in pretraining, noisy actuation and tracking) starting
+from the shipped pretrained policy; the learner fine-tunes it online and publishes a version every
+`publish_every` episodes, which the robots switch to in real time. At the end: a PNG learning
+curve, a summary table (Markdown) and the journals as Foxglove MCAP, under <data>/demo/.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import statistics
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import zenoh
+from tqdm import tqdm
+
+from fleet import client, keys, policies
+from fleet.errors import FleetError
+from fleet.launcher import Supervisor, core_processes, python_module
+from fleet.session import open_session
+from fleet.site import Site, write_private
+
+WINDOW = 20  # episodes in the rolling success rate
+TEST_WORLDS, TEST_FIRST = 100, 950_000_000  # the final test: apart from the learner's held-out worlds
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    robots: int = 8
+    processes: int = 2
+    episodes: int = 200  # policy episodes the fleet drives before the demo ends
+    minutes: float = 14.0  # and at the latest after this long
+    publish_every: int = 20
+    speed: float = 4.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
+    seed: int = 0
+
+
+def worker_names(n: int) -> list[str]:
+    return [f"worker-{i:02d}" for i in range(1, n + 1)]
+
+
+def add_workers(session: zenoh.Session, site: Site, cfg: DemoConfig) -> list[Path]:
+    """The demo's crowd workers, one user per robot (passwords kept 0600 under <data>/demo/), and
+    one {user: password} file per robots process."""
+    path = site.data / "demo" / "workers.json"
+    workers: dict[str, str] = json.loads(path.read_text()) if path.exists() else {}
+    known = {u["name"] for u in client.gateway(session, "user.list", retry_s=10)}
+    for name in worker_names(cfg.robots):
+        workers.setdefault(name, secrets.token_urlsafe(16))
+        if name not in known:
+            client.gateway(session, "user.add", {"name": name, "password": workers[name]}, retry_s=10)
+    write_private(path, json.dumps(workers, indent=2))
+    names = worker_names(cfg.robots)
+    per = -(-cfg.robots // cfg.processes)
+    files = []
+    for p in range(0, cfg.robots, per):
+        part = site.data / "demo" / f"workers-{p // per + 1}.json"
+        write_private(part, json.dumps({n: workers[n] for n in names[p:p + per]}))
+        files.append(part)
+    return files
+
+
+def policy_episodes(session: zenoh.Session) -> list[dict[str, Any]]:
+    eps = client.gateway(session, "episodes", retry_s=10)
+    return sorted((e for e in eps if e["mode"] == "policy" and e["accepted"]), key=lambda e: e["time_ns"])
+
+
+def rolling_success(eps: list[dict[str, Any]], window: int = WINDOW) -> list[float]:
+    wins = [e["stop_reason"] == "goal_reached" for e in eps]
+    return [sum(wins[max(0, i + 1 - window): i + 1]) / len(wins[max(0, i + 1 - window): i + 1])
+            for i in range(len(wins))]
+
+
+def robots_online(session: zenoh.Session) -> int:
+    return sum(1 for r in session.liveliness().get(keys.live("robot", "**"), timeout=2) if r.ok)
+
+
+def learner_status(session: zenoh.Session) -> dict[str, Any]:
+    return client.call(session, keys.command("learner", "status"), timeout=10, retry_s=10)
+
+
+def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    ax.plot(range(1, len(eps) + 1), rolling_success(eps), label=f"fleet episodes, rolling {WINDOW}")
+    xs = [v["episodes"] for v in versions]
+    ys = [v["figures"]["success_rate"] for v in versions]
+    ax.plot(xs, ys, "o--", label="each version on held-out worlds")
+    for v in versions:
+        ax.annotate(v["version"].replace("control-", ""), (v["episodes"], v["figures"]["success_rate"]),
+                    textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
+    ax.set(xlabel="fleet episodes learned from", ylabel="success rate", ylim=(0, 1.05),
+           title="Online fine-tuning on the shifted distribution")
+    ax.axhline(0.9, color="grey", lw=0.5, ls=":")
+    ax.legend(loc="lower right")
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> str:
+    rows = ["| version | parent | episodes | success | collisions | SPL | goal distance (m) | promoted |",
+            "|---|---|---|---|---|---|---|---|"]
+    for v in versions:
+        f = v["figures"]
+        rows.append(f"| {v['version']} | {v['parent'] or '-'} | {v['episodes']} | {f['success_rate']:.2f} | "
+                    f"{f['collision_rate']:.2f} | {f['spl']:.2f} | {f['goal_distance_m']:.2f} | "
+                    f"{'yes' if v['promoted'] else 'no'} |")
+    by_version: dict[str, list[bool]] = {}
+    for e in eps:
+        by_version.setdefault(e["policy_version"], []).append(e["stop_reason"] == "goal_reached")
+    rows += ["", "| version the fleet drove | episodes | fleet success |", "|---|---|---|"]
+    rows += [f"| {v} | {len(w)} | {statistics.mean(w):.2f} |" for v, w in by_version.items()]
+    return "\n".join(rows)
+
+
+def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str]) -> dict[str, dict[str, Any]]:
+    """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
+    that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
+    promotion picks the best version on its own held-out worlds, which flatters them)."""
+    from fleet.blobs import BlobStore
+    from services.learner.export import OnnxPolicy
+    from services.learner.online import OnlineConfig, heldout
+
+    promoted = [v for v in versions if v["promoted"]]
+    if not promoted:
+        return {}
+    blobs = BlobStore(site.service_dir("registry") / "blobs")
+    cfg = OnlineConfig(eval_episodes=TEST_WORLDS, eval_first=TEST_FIRST)
+    out = {}
+    for role, v in (("zero-shot", promoted[0]), ("after fine-tuning", promoted[-1])):
+        path = site.data / "demo" / f"{v['version']}.onnx"
+        path.write_bytes(blobs.get(shas[v["version"]]))
+        policy = OnnxPolicy(path)
+        out[role] = {"version": v["version"], "episodes": v["episodes"], **heldout(policy, policy.spec, cfg)}
+    return out
+
+
+def test_table(test: dict[str, dict[str, Any]]) -> str:
+    rows = [f"On {TEST_WORLDS} test worlds of the fleet's distribution (eval split from {TEST_FIRST}):", "",
+            "| | version | fleet episodes | success | collisions | SPL |", "|---|---|---|---|---|---|"]
+    rows += [f"| {role} | {r['version']} | {r['episodes']} | {r['success_rate']:.2f} | {r['collision_rate']:.2f} | "
+             f"{r['spl']:.2f} |" for role, r in test.items()]
+    return "\n".join(rows)
+
+
+def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str], None] = print) -> int:
+    out = site.data / "demo"
+    out.mkdir(parents=True, exist_ok=True)
+    sup = Supervisor(site, core_processes(site), say=say)
+    try:
+        sup.start()
+        session = open_session(site.bus("admin"))
+        try:
+            files = add_workers(session, site, cfg)
+            sup.launch(python_module("learner", "services.learner.online", site,
+                                     "--publish-every", str(cfg.publish_every), "--seed", str(cfg.seed)))
+            for p, workers in enumerate(files, 1):
+                sup.launch(python_module(f"robots-{p}", "robots.sim", site, "--workers", str(workers),
+                                         "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p)))
+            say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; dashboard and logs in {site.data}")
+            rc = _watch(session, sup, cfg, stop)
+            eps = policy_episodes(session)
+            versions = learner_status(session)["versions"]
+            shas = {v["version"]: v["sha"] for v in client.call(session, keys.command("registry", "list"), {})}
+        finally:
+            session.close()
+    finally:
+        sup.stop_all()
+    png = plot(eps, versions, out / "learning_curve.png")
+    say(f"fleet demo: the first and the last live version on {TEST_WORLDS} test worlds ...")
+    test = test_figures(site, versions, shas)
+    table = summary_table(versions, eps) + "\n\n" + test_table(test)
+    (out / "summary.md").write_text(table + "\n")
+    (out / "summary.json").write_text(json.dumps({"config": asdict(cfg), "versions": versions, "test": test,
+                                                  "fleet_episodes": len(eps)}, indent=2))
+    from fleet.export.foxglove import export_journal
+
+    for service in ("gateway", "registry", "learner"):
+        export_journal(site.data, service, out / "journals" / f"{service}.mcap")
+    say(table)
+    say(f"fleet demo: learning curve {png}, summary {out / 'summary.md'}, journals {out / 'journals'}")
+    return rc
+
+
+def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threading.Event) -> int:
+    deadline = time.monotonic() + cfg.minutes * 60
+    with tqdm(total=cfg.episodes, unit="ep", dynamic_ncols=True, desc="fleet episodes") as bar:
+        while not stop.is_set() and time.monotonic() < deadline:
+            if sup.check():
+                return 1
+            try:
+                eps = policy_episodes(session)
+                live = policies.live(session, "control", timeout=3)["version"]
+                online = robots_online(session)
+            except FleetError:
+                stop.wait(2)
+                continue
+            bar.n = min(len(eps), cfg.episodes)
+            success = rolling_success(eps)[-1] if eps else 0.0
+            bar.set_postfix(success=f"{success:.2f}", live=live, robots=online)
+            bar.refresh()
+            if len(eps) >= cfg.episodes:
+                return 0
+            stop.wait(2)
+    return 0

@@ -1,0 +1,59 @@
+"""Offline learning from a site's logs: the gateway's journal and recordings, read from disk.
+
+    fleet learner offline --data DATA --out DIR [--updates N] [--seed S]
+
+The accepted episodes of the gateway's journal, in journal order, their recordings from the
+gateway's blob store, turned into transitions by the same code as the online learner
+(services.learner.transitions.of_recording); then SAC updates from the shipped networks, and the
+result exported as DIR/policy.onnx and DIR/sac.pt (which `fleet policy publish` takes). Needs no bus.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import torch
+from tqdm import tqdm
+
+from fleet.blobs import BlobStore
+from fleet.errors import FleetError
+from fleet.replay import read_events
+from services.learner.export import export_onnx
+from services.learner.observations import ObsSpec
+from services.learner.online import PRETRAINED, load_sac
+from services.learner.replay import ReplayBuffer
+from services.learner.transitions import Transitions, of_recording
+
+
+def logged_transitions(data: Path, spec: ObsSpec, residual_scale: float = 1.0) -> Iterator[tuple[str, Transitions]]:
+    """(sha, transitions) of each accepted episode with any, in the gateway journal's order."""
+    journal, blobs = data / "gateway" / "journal", BlobStore(data / "gateway" / "blobs")
+    if not journal.is_dir():
+        raise FleetError("not_found", f"no gateway journal under {data}; name a site's data folder (--data)")
+    for ev in read_events(journal):
+        if ev.type == "episode.accepted":
+            tr = of_recording(blobs.get(ev.body["sha"]), spec, residual_scale)
+            if tr is not None:
+                yield ev.body["sha"], tr
+
+
+def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = True) -> dict:
+    torch.manual_seed(seed)
+    sac, spec = load_sac(PRETRAINED / "sac.pt")
+    episodes = list(logged_transitions(data, spec, sac.config.residual_scale))
+    n = sum(len(t) for _, t in episodes)
+    if n == 0:
+        raise FleetError("not_found", f"no accepted policy episodes in {data}'s gateway journal to learn from")
+    buffer = ReplayBuffer(max(n, 1), spec.dim, seed=seed)
+    for _, t in episodes:
+        buffer.add(t)
+    for _ in tqdm(range(updates), disable=not progress, unit="update"):
+        sac.update(*buffer.sample(sac.config.batch_size))
+    out.mkdir(parents=True, exist_ok=True)
+    export_onnx(sac.actor, spec, out / "policy.onnx", "ours", version=f"offline-{len(episodes)}ep")
+    torch.save({"sac": sac.checkpoint(), "obs": spec.__dict__}, out / "sac.pt")
+    summary = {"episodes": len(episodes), "transitions": n, "updates": updates, "out": str(out)}
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
