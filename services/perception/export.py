@@ -14,6 +14,7 @@ input_hw (32x64), image_hw (90x160), columns.
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -60,9 +61,11 @@ def export_onnx(unet: UNet, out: Path, version: str = "", name: str = "unet") ->
     model = DeployedBackbone(unet.eval()).eval()
     out.parent.mkdir(parents=True, exist_ok=True)
     example = torch.zeros(1, HEIGHT, WIDTH, 3)
-    torch.onnx.export(model, (example,), str(out), input_names=["image"], output_names=["boundary", "floor"],
-                      dynamic_axes={"image": {0: "N"}, "boundary": {0: "N"}, "floor": {0: "N"}},
-                      opset_version=OPSET, dynamo=False)
+    with warnings.catch_warnings():  # the TorchScript exporter's deprecation notice: it is the one that folds BN
+        warnings.simplefilter("ignore", DeprecationWarning)
+        torch.onnx.export(model, (example,), str(out), input_names=["image"], output_names=["boundary", "floor"],
+                          dynamic_axes={"image": {0: "N"}, "boundary": {0: "N"}, "floor": {0: "N"}},
+                          opset_version=OPSET, dynamo=False)
     m = onnx.load(str(out))
     meta = {"backbone": name, "version": version, "input_hw": f"{INPUT_HW[0]}x{INPUT_HW[1]}",
             "image_hw": f"{HEIGHT}x{WIDTH}", "columns": ",".join(str(int(c)) for c in COLUMN_INDEX)}
