@@ -22,10 +22,10 @@ from pathlib import Path
 import zenoh
 
 from fleet import acl, keys
-from fleet.certs import NAME_RE, ROUTER_CN, CertStore
+from fleet.certs import NAME_RE, ROUTER_CN, CertStore, is_ip
 from fleet.errors import FleetError
 from fleet.runner import setup_logging
-from fleet.site import SERVICES, Site, default_data_dir, write_private
+from fleet.site import DEFAULT_PORT, SERVICES, Site, default_data_dir, write_private
 
 log = logging.getLogger("router")
 
@@ -69,6 +69,15 @@ def open_router(site: Site, name: str = "router", listen: str | None = None,
     return session
 
 
+def init_site(site: Site, host: str, port: int, tls: bool, dns: list[str]) -> None:
+    """What `fleet up` does before it starts anything; for a site run by systemd units (deploy/systemd)."""
+    site.init(port, host, tls=tls)
+    if tls:
+        # The router's certificate names the address clients dial: an IP address, or host names.
+        ip = is_ip(host)
+        CertStore(site.data).ensure_site(hosts=[host] if ip else [], dns=dns if ip else [host, *dns])
+
+
 def redacted(cfg: dict) -> dict:
     """The config without the router's own password (the dictionary file stays where it is, 0600)."""
     out = json.loads(json.dumps(cfg))
@@ -103,11 +112,22 @@ def main(argv: list[str] | None = None) -> int:
                         help="another router of the site, tls/HOST:PORT (repeatable)")
     parser.add_argument("--print-config", action="store_true",
                         help="print the Zenoh config this router would open with (its password redacted) and exit")
+    init = parser.add_argument_group("making the site's data folder (what `fleet up` does first), then exit")
+    init.add_argument("--init", action="store_true", help="create or update site.json, the service secrets and, "
+                      "with --tls, the CA and the router's and services' certificates; start nothing")
+    init.add_argument("--host", default="127.0.0.1", help="with --init: the address the router listens on")
+    init.add_argument("--port", type=int, default=DEFAULT_PORT, help="with --init: its port")
+    init.add_argument("--tls", action="store_true", help="with --init: TLS with mutual TLS")
+    init.add_argument("--dns", action="append", default=[], help="with --init --tls: a host name clients dial")
     args = parser.parse_args(argv)
     if not NAME_RE.match(args.name):
         parser.error(f"--name {args.name!r}: use 1-64 of A-Za-z0-9_.-")
     site = Site(args.data.resolve())
     try:
+        if args.init:
+            init_site(site, args.host, args.port, args.tls, args.dns)
+            print(f"site {site.site_id} in {site.data}: router endpoint {site.config()['endpoint']}")
+            return 0
         cfg = router_config(site, args.name, args.listen, args.connect, write=not args.print_config)
     except FleetError as e:
         print(f"fleet service router: {e}", file=sys.stderr)
