@@ -106,10 +106,20 @@ def add_users(site: LocalSite, users: dict[str, str]) -> None:
     errors: list[Exception] = []
 
     def add(name: str, password: str) -> None:
-        try:
-            site.gateway("user.add", {"name": name, "password": password}, timeout=60)
-        except Exception as e:  # reported below
-            errors.append(e)
+        # Each added user rewrites the router's users and the router reloads, dropping the gets in flight
+        # (they end in Zenoh's own timeout error, not the gateway's): short timeouts, and retries of the same
+        # command_id, which the gateway answers once.
+        deadline = time.monotonic() + 90
+        while True:
+            try:
+                client.gateway(site.admin(), "user.add", {"name": name, "password": password},
+                               command_id=f"fleet-scale-add-{name}", timeout=5)
+                return
+            except Exception as e:  # reported below
+                if time.monotonic() > deadline:
+                    errors.append(e)
+                    return
+                time.sleep(0.3)
 
     threads = [threading.Thread(target=add, args=kv) for kv in users.items()]
     for t in threads:
@@ -138,17 +148,14 @@ def measure(args: argparse.Namespace) -> dict:
     names = sorted(users)
     procs_n = max(1, min(args.processes, len(names)))
     timings: dict[str, float] = {}
-    with tempfile.TemporaryDirectory() as tmp, LocalSite(Path(tmp) / "site") as site:
-        t = time.perf_counter()
-        add_users(site, users)
-        timings["add_users_s"] = time.perf_counter() - t
+    with tempfile.TemporaryDirectory(dir=args.workdir) as tmp, LocalSite(Path(tmp) / "site") as site:
         workers = Path(tmp) / "workers.json"
         workers.write_text(json.dumps(users))
-        rid = site.gateway("request.create", {"policy": "teleop", "task": "fleet_scale", "users": ["*"],
-                                              "episodes": 100_000, "lease_s": 120.0})["request_id"]
         # Workers split over the processes; the last user may have fewer robots (N not a multiple of K).
         procs, reports, logs = [], [], []
         per = math.ceil(len(names) / procs_n)
+        # The robot processes start first (imports, the bus keys) while the gateway hashes the new users'
+        # passwords; until the router knows a worker, their session retries.
         t = time.perf_counter()
         for p in range(procs_n):
             mine = names[p * per:(p + 1) * per]
@@ -169,6 +176,9 @@ def measure(args: argparse.Namespace) -> dict:
                     procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=f))
                 reports.append(report)
                 logs.append(log)
+        t_add = time.perf_counter()
+        add_users(site, users)
+        timings["add_users_s"] = time.perf_counter() - t_add
         deadline = time.monotonic() + args.start_timeout
         while (online := robots_online(site)) < n:
             if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
@@ -176,9 +186,20 @@ def measure(args: argparse.Namespace) -> dict:
                                    + logs[0].read_text()[-3000:])
             time.sleep(0.5)
         timings["robots_online_s"] = time.perf_counter() - t
+        # Idle: every robot on the bus, no request open (each looks at the requests every ~3 s, and listens).
+        site_pids = [pid for name, pid in site.pids().items() if name != "supervisor"]
+        idle_cpu0 = {pid: cpu_s(pid) for pid in [p.pid for p in procs] + site_pids}
+        t = time.perf_counter()
+        time.sleep(args.idle)
+        idle_s = time.perf_counter() - t
+        idle_cpu = {pid: (cpu_s(pid) - c0) / idle_s * 100 for pid, c0 in idle_cpu0.items()}
+        names_of = {pid: name for name, pid in site.pids().items()}
+        idle_robots_pct = sum(idle_cpu[p.pid] for p in procs)
+        idle_site_pct = {names_of[pid]: round(idle_cpu[pid], 1) for pid in site_pids}
+        rid = site.gateway("request.create", {"policy": "teleop", "task": "fleet_scale", "users": ["*"],
+                                              "episodes": 100_000, "lease_s": 120.0})["request_id"]
         time.sleep(args.warmup)  # every robot has claimed and driven a little: the steady state
 
-        site_pids = [pid for name, pid in site.pids().items() if name != "supervisor"]
         t0_wall, t0 = time.time(), time.perf_counter()
         cpu0 = {p.pid: cpu_s(p.pid) for p in procs}
         site_cpu0 = {pid: cpu_s(pid) for pid in site_pids}
@@ -206,7 +227,14 @@ def measure(args: argparse.Namespace) -> dict:
                 p.send_signal(signal.SIGTERM)
                 p.wait(30)
         timings["finish_s"] = time.perf_counter() - t
-        robots = [r for rep in reports if rep.exists() for r in json.loads(rep.read_text())["robots"]]
+        loaded = [json.loads(rep.read_text()) for rep in reports if rep.exists()]
+        robots = [r for rep in loaded for r in rep["robots"]]
+        process_reports = [rep["process"] for rep in loaded]
+        if args.keep:
+            import shutil
+
+            for f in [*logs, *reports]:
+                shutil.copy(f, args.keep / f.name) if f.exists() else None
         episodes = site.gateway("episodes", {}, timeout=30)
         request = next(q for q in site.gateway("request.list", {}) if q["request_id"] == rid)
 
@@ -255,6 +283,8 @@ def measure(args: argparse.Namespace) -> dict:
         "episodes_accepted": len(accepted),
         "episodes_rejected": dict(rejected),
         "still_in_outboxes": len(pending),
+        "idle_cpu_percent_per_robot": round(idle_robots_pct / n, 4),
+        "idle_site_cpu_percent": idle_site_pct,
         "robot_processes_cpu_percent": round(cpu / window * 100, 1),
         "site_cpu_percent": {k: round(v / window * 100, 1) for k, v in site_cpu.items()},
         "robot_processes_rss_mb": round(rss),
@@ -264,9 +294,12 @@ def measure(args: argparse.Namespace) -> dict:
                               "submitted_twice": twice_submitted, "request_over_counted": over_counted},
         "spread": {"fanout_p50_s": [round(x, 3) for x in fan_p50], "fanout_p99_s": [round(x, 3) for x in fan_p99]},
         "timings_s": {k: round(v, 1) for k, v in timings.items()},
+        "robot_processes": [{k: round(v, 1) if isinstance(v, float) else v for k, v in pr.items()}
+                            for pr in process_reports],
         "config": {"quick": args.quick, "robots_per_user": k, "users": len(users), "processes": len(procs),
                    "max_driving_per_process": args.max_driving, "max_duration_s": args.max_duration,
-                   "window_s": round(window, 1), "warmup_s": args.warmup, "rounds": args.rounds,
+                   "window_s": round(window, 1), "idle_s": round(idle_s, 1), "warmup_s": args.warmup,
+                   "rounds": args.rounds,
                    "reports": len(robots)},
     }
 
@@ -281,13 +314,20 @@ def main() -> int:
     p.add_argument("--max-duration", type=float, default=3.0, help="an episode's timeout, sim seconds")
     p.add_argument("--window", type=float, help="measurement window, s (default 60, --quick 15)")
     p.add_argument("--rounds", type=int, help="policy fan-out rounds in the window (default 5, --quick 3)")
+    p.add_argument("--idle", type=float,
+                   help="s with every robot online and no request, measured (default 5, --quick 2)")
     p.add_argument("--warmup", type=float, default=2.0, help="s between all robots online and the window")
     p.add_argument("--start-timeout", type=float, default=120.0)
     p.add_argument("--finish-timeout", type=float, default=60.0)
+    p.add_argument("--workdir", type=Path, help="where the temporary site goes (default: the system's temp)")
+    p.add_argument("--keep", type=Path, help="copy the robot processes' logs and reports to this folder")
     p.add_argument("--out", type=Path, default=Path("bench/results/fleet_scale.json"))
     args = p.parse_args()
     args.window = args.window or (15.0 if args.quick else 60.0)
     args.rounds = args.rounds or (3 if args.quick else 5)
+    args.idle = args.idle if args.idle is not None else (2.0 if args.quick else 5.0)
+    if args.keep:
+        args.keep.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     result = measure(args)
     result["wall_s"] = round(time.perf_counter() - started, 1)
@@ -302,6 +342,8 @@ def main() -> int:
           f"{result['robot_processes_cpu_percent']} %, site {result['site_cpu_percent']})")
     print(f"{'rss_mb_per_robot':<28} {result['rss_mb_per_robot']:>10}   ({result['robot_processes_rss_mb']} MB, "
           f"{result['robot_processes_threads']} threads)")
+    print(f"{'idle_cpu_percent_per_robot':<28} {result['idle_cpu_percent_per_robot']:>10}   (no request open; "
+          f"site {result['idle_site_cpu_percent']})")
     for k in ("lost", "duplicated"):
         print(f"{k:<28} {result[k]:>10}   target 0  {'ok' if result[k] == 0 else 'MISSED'}")
     args.out.parent.mkdir(parents=True, exist_ok=True)

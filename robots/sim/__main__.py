@@ -21,13 +21,14 @@ import signal
 import sys
 import threading
 import time
+from collections import Counter
 from pathlib import Path
 
 from fleet.errors import FleetError
-from fleet.session import BusConfig, bus_key
+from fleet.session import bus_key
 from fleet.site import Site
 from robots.sim.drive import RigPool, SimDrive
-from robots.sim.link import UserBus
+from robots.sim.link import SimBusConfig, UserBus
 from robots.sim.models import Models
 from robots.sim.robot import SimRobot
 from robots.sim.stepper import Slots, Stepper
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     robots: list[SimRobot] = []
     buses: list[UserBus] = []
     for user, password in sorted(workers.items()):
-        cfg = BusConfig(endpoints=endpoints, user=user, password=bus_key(site_id, user, password))
+        cfg = SimBusConfig(endpoints=endpoints, user=user, password=bus_key(site_id, user, password))
         bus = UserBus(cfg, user)
         for k in range(args.robots_per_user):
             name = f"{user}-r{k}"
@@ -144,11 +145,14 @@ def main(argv: list[str] | None = None) -> int:
     pending = sum(b.pending() for b in buses)
     rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     log.info("done: %d recordings (%d steps, %.0f sim s) in %.1f s wall, %.1f s CPU, %.0f steps/s; "
-             "%d still in outboxes; max RSS %.0f MB, %d threads, %d worlds", episodes, steps, steps / 10, wall, cpu,
-             steps / max(wall, 1e-9), pending, rss_mb, threading.active_count(), pool.made)
+             "%d still in outboxes; max RSS %.0f MB, %d threads, %d worlds; stepping %.1f s CPU", episodes, steps,
+             steps / 10, wall, cpu, steps / max(wall, 1e-9), pending, rss_mb, threading.active_count(), pool.made,
+             stepper.cpu_s)
     if args.report:
         write_report(args.report, robots, {"pid": os.getpid(), "wall_s": wall, "cpu_s": cpu, "max_rss_mb": rss_mb,
-                                           "worlds": pool.made, "steps": steps})
+                                           "worlds": pool.made, "steps": steps, "stepper_cpu_s": stepper.cpu_s,
+                                           "robot_threads_cpu_s": dict(sum((r.cpu_s for r in robots), Counter())),
+                                           "upload_threads_cpu_s": sum(b.upload_cpu_s for b in buses)})
     return 0
 
 

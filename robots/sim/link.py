@@ -14,6 +14,8 @@ import contextlib
 import logging
 import queue
 import threading
+import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,11 +29,28 @@ from robots.app.fleet_link import RETRYABLE, Outbox, OutboxItem
 log = logging.getLogger(__name__)
 
 
+@dataclass
+class SimBusConfig(BusConfig):
+    """A sim worker's session: as a robot's, without Zenoh's shared-memory transport. Zenoh gives every session
+    a 16 MiB pool in /dev/shm for messages over 3 KiB (the uploads), resident once used: 16 MiB per worker
+    per process, which at 50 workers was most of the robots' memory, for no speed that 100 KB recordings
+    over loopback TCP need."""
+
+    shared_memory: bool = False
+
+    def zenoh_config(self, persistent: bool = False) -> dict[str, Any]:
+        cfg = super().zenoh_config(persistent)
+        cfg.setdefault("transport", {})["shared_memory"] = {"enabled": self.shared_memory}
+        return cfg
+
+
 class RobotLink:
     def __init__(self, bus: UserBus, robot: str, outbox: Path):
         self.bus, self.user, self.robot = bus, bus.user, keys.check_name(robot, "robot")
         self.outbox = Outbox(outbox)
-        self.notifications: queue.Queue[dict[str, Any]] = queue.Queue()
+        # The latest request notification only: a robot waiting for its turn to drive does not read them, and
+        # one is enough to send it to look at the requests (a queue of all would grow with the fleet's events).
+        self.notifications: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
         self.results: dict[str, dict[str, Any]] = {}  # sha -> the gateway's answer (or {"error": ...})
         self._token: Any = None
 
@@ -95,6 +114,7 @@ class UserBus:
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
         self._sub: Any = None
+        self.upload_cpu_s = 0.0  # CPU of this worker's upload thread (reading the outbox, sending)
 
     def add(self, robot: str, outbox: Path) -> RobotLink:
         link = RobotLink(self, robot, outbox)
@@ -127,7 +147,8 @@ class UserBus:
         with contextlib.suppress(FleetError):
             note = codec.unpack(sample.payload.to_bytes())
             for r in self.robots:
-                r.notifications.put(note)
+                with contextlib.suppress(queue.Full):
+                    r.notifications.put_nowait(note)
 
     def call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
         if self.session is None:
@@ -176,6 +197,14 @@ class UserBus:
 
     def _upload(self, r: RobotLink, item: OutboxItem) -> None:
         assert self.session is not None  # set before _ready
+        t = time.thread_time()
+        try:
+            self._send(r, item)
+        finally:
+            self.upload_cpu_s += time.thread_time() - t
+
+    def _send(self, r: RobotLink, item: OutboxItem) -> None:
+        assert self.session is not None
         try:
             answer = client.upload(self.session, self.user, item.claim_id, item.path.read_bytes(), timeout=60.0)
         except FleetError as e:

@@ -13,6 +13,8 @@ import logging
 import queue
 import random
 import threading
+import time
+from collections import Counter
 from typing import Any
 
 from fleet.errors import FleetError
@@ -21,7 +23,7 @@ from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
 from robots.sim.link import RobotLink
 from robots.sim.models import Models
-from robots.sim.stepper import Slots, Stepper
+from robots.sim.stepper import Slots, Stepper, StepperStopped
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +41,7 @@ class SimRobot:
         self.models_loaded: dict[str, float] = {}  # model sha -> wall time this robot had it loaded
         self.finishing: threading.Event | None = None  # set: take no new claim, finish what is started
         self.failed_checks = 0
+        self.cpu_s: Counter[str] = Counter()  # this robot's thread CPU by phase (the stepping is the Stepper's)
         self._rng = random.Random(f"{drive.seed}/{drive.index}")
         self._thread: threading.Thread | None = None
 
@@ -66,29 +69,36 @@ class SimRobot:
 
     def _run(self, stop: threading.Event) -> None:
         try:
-            while not stop.is_set() and not self.done and not (self.finishing and self.finishing.is_set()):
+            def quitting() -> bool:
+                return stop.is_set() or self.done or bool(self.finishing and self.finishing.is_set())
+
+            while not quitting():
                 if not self.link.wait_ready(1.0):
                     continue
                 assert self.link.session is not None
                 self.models.watch(self.link.session)
-                if self.slots is not None and not self.slots.acquire(stop):
+                if self.slots is not None and not self.slots.acquire(quitting):
                     continue
                 try:
-                    found = self._next_claim()
+                    found = None if quitting() else self._next_claim()
                     if found is not None:
                         self._episode(stop, *found)
                 finally:
                     if self.slots is not None:
                         self.slots.release()
-                if found is None:
+                if found is None and not quitting():
                     self._wait_for_news(stop)  # without the slot: another robot may drive meanwhile
+        except StepperStopped:
+            pass  # the process stops
         except Exception:
             log.exception("%s stopped on an error", self.name)
 
     # ---- requests and claims ----
     def _next_claim(self) -> tuple[dict[str, Any], dict[str, Any], PolicyRunner | None] | None:
         try:
+            t = time.thread_time()
             requests = self.link.requests()
+            self.cpu_s["requests"] += time.thread_time() - t
         except FleetError as e:
             log.debug("%s: requests: %s", self.name, e)
             return None
@@ -100,7 +110,9 @@ class SimRobot:
                 if runner is None:
                     continue
             try:
+                t = time.thread_time()
                 claim = self.link.claim(req["request_id"])
+                self.cpu_s["claim"] += time.thread_time() - t
             except FleetError as e:
                 log.debug("%s: claim %s: %s", self.name, req["request_id"], e)
                 continue
@@ -125,7 +137,15 @@ class SimRobot:
     def _episode(self, stop: threading.Event, req: dict[str, Any], claim: dict[str, Any],
                  runner: PolicyRunner | None) -> None:
         d, claim_id = self.drive, claim["claim_id"]
-        failed = d.begin(req["request_id"], claim_id, req["policy"], req["task"], self.link.network_ok, runner)
+        t = time.thread_time()
+        network = self.link.network_ok()  # the bus call here; the world is built on the stepping thread
+        try:
+            failed = self.stepper.call(lambda: d.begin(req["request_id"], claim_id, req["policy"], req["task"],
+                                                       lambda: network, runner))
+        except StepperStopped:
+            self.link.release(claim_id)
+            raise
+        self.cpu_s["begin"] += time.thread_time() - t
         if failed:
             self.failed_checks += 1
             log.warning("%s: checks failed (%s); the claim goes back", self.name, ", ".join(failed))
@@ -138,14 +158,22 @@ class SimRobot:
             self.link.release(claim_id)
             return
         ep = d.app.ep  # type: ignore[union-attr]
-        recording = d.review()
+        t = time.thread_time()
+        try:
+            recording = self.stepper.call(d.review)
+        except StepperStopped:
+            self.link.release(claim_id)  # stopped before the recording was finished: nothing was queued
+            raise
+        self.cpu_s["review"] += time.thread_time() - t
         ep_after = d.app.ep  # type: ignore[union-attr]
         if recording is None:
             log.info("%s: episode %d discarded (%s); claim released", self.name, d.episodes,
                      ep.discard_reason or ep.stop_reason)
             self.link.release(claim_id)
             return
+        t = time.thread_time()
         sha = self.link.submit(claim_id, recording)
+        self.cpu_s["outbox"] += time.thread_time() - t
         d.app.uploaded()  # type: ignore[union-attr]
         self.submitted.append(sha)
         log.info("%s: episode %d %s %s %.1f s (world %d) -> outbox %s", self.name, d.episodes, req["policy"],
