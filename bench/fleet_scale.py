@@ -10,7 +10,9 @@ measurement window:
 - episodes_per_s: episodes the gateway accepted in the window, per second;
 - fanout_p50_s / fanout_p99_s: the registry publishes and promotes a new control version (a different model
   each round); each robot notes the wall time it has that model (by hash) loaded; the latency from the
-  publish command to that time, p50 and p99 over the robots, median over --rounds rounds;
+  publish command to that time, p50 and p99 over the robots, median over --rounds rounds. Each worker's robots
+  hear the promotion on their worker's session, fetch the model by hash and load it in ONNX Runtime once for
+  the worker (--shared-models: once per robot process);
 - cpu_percent_per_robot: CPU of the robot processes over the window / N (100 = one core);
   rss_mb_per_robot: their resident memory at the end of the window / N; the site's own CPU beside it;
 - lost / duplicated: after the robots finish (SIGUSR1: no new claims, finish and upload what is started),
@@ -171,7 +173,7 @@ def measure(args: argparse.Namespace) -> dict:
                 argv = [sys.executable, "-m", "robots.sim", "--data", str(site.data), "--workers", str(workers),
                         "--only", ",".join(group), "--robots-per-user", str(per_user), "--seed", str(p * 7 + g),
                         "--max-duration", str(args.max_duration), "--max-driving", str(args.max_driving),
-                        "--report", str(report)]
+                        "--report", str(report)] + ([] if args.shared_models else ["--models-per-worker"])
                 with open(log, "w") as f:
                     procs.append(subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=f))
                 reports.append(report)
@@ -299,7 +301,7 @@ def measure(args: argparse.Namespace) -> dict:
         "config": {"quick": args.quick, "robots_per_user": k, "users": len(users), "processes": len(procs),
                    "max_driving_per_process": args.max_driving, "max_duration_s": args.max_duration,
                    "window_s": round(window, 1), "idle_s": round(idle_s, 1), "warmup_s": args.warmup,
-                   "rounds": args.rounds,
+                   "rounds": args.rounds, "models": "per process" if args.shared_models else "per worker",
                    "reports": len(robots)},
     }
 
@@ -319,6 +321,9 @@ def main() -> int:
     p.add_argument("--warmup", type=float, default=2.0, help="s between all robots online and the window")
     p.add_argument("--start-timeout", type=float, default=120.0)
     p.add_argument("--finish-timeout", type=float, default=60.0)
+    p.add_argument("--shared-models", action="store_true",
+                   help="a model is fetched and loaded once per robot process for all its robots (default: once per "
+                        "worker, as each worker's phone would)")
     p.add_argument("--workdir", type=Path, help="where the temporary site goes (default: the system's temp)")
     p.add_argument("--keep", type=Path, help="copy the robot processes' logs and reports to this folder")
     p.add_argument("--out", type=Path, default=Path("bench/results/fleet_scale.json"))

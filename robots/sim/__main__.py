@@ -46,6 +46,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--only", help="comma-separated users of FILE to run here (default: all of them)")
     p.add_argument("--max-driving", type=int, default=0,
                    help="robots of this process driving at once (0, default: no bound); the others wait their turn")
+    p.add_argument("--models-per-worker", action="store_true",
+                   help="each worker's robots fetch and load models on their own (as phones would), not once per "
+                        "process; DATA/robots/<user>/models")
     p.add_argument("--report", type=Path, help="at exit, write a JSON report: each robot's recordings and answers")
     p.add_argument("--seed", type=int, default=0, help="episodes are deterministic by (seed, robot, episode)")
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
@@ -103,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: finishing.set())
     plan = WorldPlan(split=args.split, gaps=Gaps() if args.no_gaps else FIELD_GAPS)
-    models = Models(args.data / "robots" / "models")
+    shared_models = Models(args.data / "robots" / "models")
+    all_models = [shared_models]
     stepper = Stepper(args.speed)
     pool = RigPool()
     slots = Slots(args.max_driving) if args.max_driving > 0 else None
@@ -112,6 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     for user, password in sorted(workers.items()):
         cfg = SimBusConfig(endpoints=endpoints, user=user, password=bus_key(site_id, user, password))
         bus = UserBus(cfg, user)
+        models = shared_models
+        if args.models_per_worker:
+            models = Models(args.data / "robots" / user / "models")
+            all_models.append(models)
         for k in range(args.robots_per_user):
             name = f"{user}-r{k}"
             link = bus.add(name, args.data / "robots" / user / name / "outbox")
@@ -135,7 +143,8 @@ def main(argv: list[str] | None = None) -> int:
         stepper.close()
         for r in robots:
             r.join(10)
-        models.close()
+        for m in all_models:
+            m.close()
         for b in buses:
             b.close()
         pool.close()
@@ -152,7 +161,9 @@ def main(argv: list[str] | None = None) -> int:
         write_report(args.report, robots, {"pid": os.getpid(), "wall_s": wall, "cpu_s": cpu, "max_rss_mb": rss_mb,
                                            "worlds": pool.made, "steps": steps, "stepper_cpu_s": stepper.cpu_s,
                                            "robot_threads_cpu_s": dict(sum((r.cpu_s for r in robots), Counter())),
-                                           "upload_threads_cpu_s": sum(b.upload_cpu_s for b in buses)})
+                                           "upload_threads_cpu_s": sum(b.upload_cpu_s for b in buses),
+                                           "requests_asked": sum(b.requests_asked for b in buses),
+                                           "model_loads": sum(len(m.loaded_at) for m in all_models)})
     return 0
 
 

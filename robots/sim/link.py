@@ -28,6 +28,8 @@ from robots.app.fleet_link import RETRYABLE, Outbox, OutboxItem
 
 log = logging.getLogger(__name__)
 
+REQUESTS_TTL_S = 1.0
+
 
 @dataclass
 class SimBusConfig(BusConfig):
@@ -65,7 +67,7 @@ class RobotLink:
         return self.bus.call(command, body, timeout)
 
     def requests(self) -> list[dict[str, Any]]:
-        return self._call("requests")
+        return self.bus.requests()
 
     def network_ok(self) -> bool:
         try:
@@ -115,6 +117,12 @@ class UserBus:
         self._threads: list[threading.Thread] = []
         self._sub: Any = None
         self.upload_cpu_s = 0.0  # CPU of this worker's upload thread (reading the outbox, sending)
+        # The worker's open requests, asked once for all of their robots here: an answer younger than
+        # REQUESTS_TTL_S, with no notification since, is given again (a stale one costs a refused claim).
+        self._requests: tuple[float, int, list[dict[str, Any]]] | None = None
+        self._news = 0  # request notifications heard so far
+        self._requests_lock = threading.Lock()
+        self.requests_asked = 0
 
     def add(self, robot: str, outbox: Path) -> RobotLink:
         link = RobotLink(self, robot, outbox)
@@ -143,7 +151,19 @@ class UserBus:
         self._ready.set()
         self._wake.set()
 
+    def requests(self) -> list[dict[str, Any]]:
+        with self._requests_lock:
+            cached, news = self._requests, self._news
+            if cached is not None and cached[1] == news and time.monotonic() - cached[0] < REQUESTS_TTL_S:
+                return list(cached[2])
+            t = time.monotonic()
+            answer = self.call("requests")
+            self.requests_asked += 1
+            self._requests = (t, news, answer)  # stale at once if a notification arrived meanwhile
+            return list(answer)
+
     def _on_notify(self, sample: zenoh.Sample) -> None:
+        self._news += 1  # a request changed: the next robot to look asks again
         with contextlib.suppress(FleetError):
             note = codec.unpack(sample.payload.to_bytes())
             for r in self.robots:
