@@ -20,6 +20,7 @@ measurement window:
   episodes by id (the recording's sha): lost = acknowledged as accepted but not accepted at the gateway, or
   gone from the outbox without an answer; duplicated = more than one accepted episode for one claim, an
   accepted episode no robot submitted, or a request counting more episodes than were accepted for it.
+  --kill-gateway: the same, with the gateway SIGKILLed in the middle of the window (and restarted).
 Figures are medians over the rounds; the last line printed is one JSON object.
 """
 
@@ -150,7 +151,8 @@ def measure(args: argparse.Namespace) -> dict:
     names = sorted(users)
     procs_n = max(1, min(args.processes, len(names)))
     timings: dict[str, float] = {}
-    with tempfile.TemporaryDirectory(dir=args.workdir) as tmp, LocalSite(Path(tmp) / "site") as site:
+    with (tempfile.TemporaryDirectory(dir=args.workdir) as tmp,
+          LocalSite(Path(tmp) / "site", restart=args.kill_gateway) as site):
         workers = Path(tmp) / "workers.json"
         workers.write_text(json.dumps(users))
         # Workers split over the processes; the last user may have fewer robots (N not a multiple of K).
@@ -207,9 +209,15 @@ def measure(args: argparse.Namespace) -> dict:
         site_cpu0 = {pid: cpu_s(pid) for pid in site_pids}
         rounds = []
         gap = args.window / args.rounds
+        killer = None
+        if args.kill_gateway:  # SIGKILL mid-window; `fleet up --restart` starts it again
+            killer = threading.Timer(args.window / 2, lambda: site.kill("gateway"))
+            killer.start()
         for r in range(args.rounds):
             time.sleep(max(0.0, t0 + r * gap + gap / 4 - time.perf_counter()))
             rounds.append(publish(site, r))
+        if killer is not None:
+            killer.join()
         time.sleep(max(0.0, t0 + args.window - time.perf_counter()))
         window = time.perf_counter() - t0
         t1_wall = time.time()
@@ -302,6 +310,7 @@ def measure(args: argparse.Namespace) -> dict:
                    "max_driving_per_process": args.max_driving, "max_duration_s": args.max_duration,
                    "window_s": round(window, 1), "idle_s": round(idle_s, 1), "warmup_s": args.warmup,
                    "rounds": args.rounds, "models": "per process" if args.shared_models else "per worker",
+                   "kill_gateway": args.kill_gateway,
                    "reports": len(robots)},
     }
 
@@ -324,6 +333,8 @@ def main() -> int:
     p.add_argument("--shared-models", action="store_true",
                    help="a model is fetched and loaded once per robot process for all its robots (default: once per "
                         "worker, as each worker's phone would)")
+    p.add_argument("--kill-gateway", action="store_true",
+                   help="SIGKILL the gateway mid-window (it is restarted): lost/duplicated under a crash")
     p.add_argument("--workdir", type=Path, help="where the temporary site goes (default: the system's temp)")
     p.add_argument("--keep", type=Path, help="copy the robot processes' logs and reports to this folder")
     p.add_argument("--out", type=Path, default=Path("bench/results/fleet_scale.json"))
