@@ -26,8 +26,10 @@ log = logging.getLogger(__name__)
 
 
 class Models:
-    def __init__(self, folder: Path, kind: str = "control", prefetch: bool = True):
+    def __init__(self, folder: Path, kind: str = "control", prefetch: bool = True, keep: int = 3):
+        """keep: how many versions stay loaded (the newest); an older one is loaded again from disk if asked."""
         self.folder = Path(folder)
+        self.keep = keep
         self.prefetch = prefetch
         self.on_loaded: list[Callable[[str, str, float], None]] = []
         self.loaded_at: dict[str, float] = {}  # sha -> wall time its runner was ready
@@ -118,6 +120,8 @@ class Models:
             t = time.time()
             with self._lock:
                 self.runners.setdefault(version, runner)
+                while len(self.runners) > self.keep:  # robots driving an old one hold their own reference
+                    del self.runners[next(iter(self.runners))]
                 self.loaded_at.setdefault(desc["sha"], t)
                 log.info("policy %s loaded (%s)", version, desc["sha"][:12])
                 listeners = list(self.on_loaded)
