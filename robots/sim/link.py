@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import contextlib
 import logging
-import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -21,7 +20,7 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, codec, keys
+from fleet import client, keys
 from fleet.errors import FleetError
 from fleet.session import BusConfig, open_session
 from robots.app.fleet_link import RETRYABLE, Outbox, OutboxItem
@@ -50,9 +49,7 @@ class RobotLink:
     def __init__(self, bus: UserBus, robot: str, outbox: Path):
         self.bus, self.user, self.robot = bus, bus.user, keys.check_name(robot, "robot")
         self.outbox = Outbox(outbox)
-        # The latest request notification only: a robot waiting for its turn to drive does not read them, and
-        # one is enough to send it to look at the requests (a queue of all would grow with the fleet's events).
-        self.notifications: queue.Queue[dict[str, Any]] = queue.Queue(maxsize=1)
+        self._seen = 0  # the worker's notification count when this robot last looked at the requests
         self.results: dict[str, dict[str, Any]] = {}  # sha -> the gateway's answer (or {"error": ...})
         self._token: Any = None
 
@@ -67,7 +64,14 @@ class RobotLink:
         return self.bus.call(command, body, timeout)
 
     def requests(self) -> list[dict[str, Any]]:
+        self._seen = self.bus.news
         return self.bus.requests()
+
+    def wait_news(self, timeout: float) -> bool:
+        """Until a request notification arrives that this robot has not seen when it last looked at the
+        requests (True), or `timeout` passes (False). FleetLink's queue of notifications, as a count: with
+        many robots per worker a queue per robot costs a put per robot per fleet event."""
+        return self.bus.wait_news(self._seen, timeout)
 
     def network_ok(self) -> bool:
         try:
@@ -120,7 +124,8 @@ class UserBus:
         # The worker's open requests, asked once for all of their robots here: an answer younger than
         # REQUESTS_TTL_S, with no notification since, is given again (a stale one costs a refused claim).
         self._requests: tuple[float, int, list[dict[str, Any]]] | None = None
-        self._news = 0  # request notifications heard so far
+        self.news = 0  # request notifications heard so far
+        self._news_cv = threading.Condition()
         self._requests_lock = threading.Lock()
         self.requests_asked = 0
 
@@ -153,7 +158,7 @@ class UserBus:
 
     def requests(self) -> list[dict[str, Any]]:
         with self._requests_lock:
-            cached, news = self._requests, self._news
+            cached, news = self._requests, self.news
             if cached is not None and cached[1] == news and time.monotonic() - cached[0] < REQUESTS_TTL_S:
                 return list(cached[2])
             t = time.monotonic()
@@ -163,12 +168,14 @@ class UserBus:
             return list(answer)
 
     def _on_notify(self, sample: zenoh.Sample) -> None:
-        self._news += 1  # a request changed: the next robot to look asks again
-        with contextlib.suppress(FleetError):
-            note = codec.unpack(sample.payload.to_bytes())
-            for r in self.robots:
-                with contextlib.suppress(queue.Full):
-                    r.notifications.put_nowait(note)
+        """A request of this worker changed (its body does not matter: the robots ask for the requests)."""
+        with self._news_cv:
+            self.news += 1  # and the cached requests are stale
+            self._news_cv.notify_all()
+
+    def wait_news(self, seen: int, timeout: float) -> bool:
+        with self._news_cv:
+            return self._news_cv.wait_for(lambda: self.news != seen, timeout)
 
     def call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
         if self.session is None:

@@ -121,8 +121,12 @@ class SimRobot:
 
     def _wait_for_news(self, stop: threading.Event) -> None:
         """Until a request notification arrives (or POLL_S passes), then drains the others."""
+        timeout = POLL_S * (0.8 + 0.4 * self._rng.random())
+        if isinstance(self.link, RobotLink):
+            self.link.wait_news(timeout)
+            return
         try:
-            self.link.notifications.get(timeout=POLL_S * (0.8 + 0.4 * self._rng.random()))
+            self.link.notifications.get(timeout=timeout)
         except queue.Empty:
             return
         while True:
