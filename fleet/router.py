@@ -31,11 +31,13 @@ log = logging.getLogger("router")
 
 
 def router_config(site: Site, name: str = "router", listen: str | None = None,
-                  connect: list[str] | None = None, write: bool = True) -> dict:
+                  connect: list[str] | None = None, write: bool = True, lease_ms: int | None = None) -> dict:
     """The Zenoh config this router opens with, generated from the site: listener, user/password
     dictionary, ACL from the users, TLS from the site's certificates, the other routers to dial.
 
-    write: (re)writes the dictionary file it names (0600); `--print-config` passes False."""
+    write: (re)writes the dictionary file it names (0600); `--print-config` passes False.
+    lease_ms: how long a silent link lives (Zenoh's default 10 s); the peers of this router drop
+    its links, and what was in flight on them, that long after a cut."""
     users = site.user_keys()
     service_keys = site.service_keys()
     endpoint = listen or site.config()["endpoint"]
@@ -57,12 +59,14 @@ def router_config(site: Site, name: str = "router", listen: str | None = None,
         # Another router comes and goes (a link cut, a restart): keep dialling it, soon after it is back.
         cfg["connect"] = {"endpoints": connect, "timeout_ms": -1, "exit_on_failure": False,
                           "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}}
+    if lease_ms is not None:
+        cfg["transport"].setdefault("link", {})["tx"] = {"lease": lease_ms, "keep_alive": 4}
     return cfg
 
 
 def open_router(site: Site, name: str = "router", listen: str | None = None,
-                connect: list[str] | None = None) -> zenoh.Session:
-    cfg = router_config(site, name, listen, connect)
+                connect: list[str] | None = None, lease_ms: int | None = None) -> zenoh.Session:
+    cfg = router_config(site, name, listen, connect, lease_ms=lease_ms)
     session = zenoh.open(zenoh.Config.from_json5(json.dumps(cfg)))
     log.info("router %s (%s) listening on %s%s with %d users", session.zid(), name, cfg["listen"]["endpoints"][0],
              f", connecting to {', '.join(connect)}" if connect else "", len(site.user_keys()))
@@ -86,7 +90,7 @@ def redacted(cfg: dict) -> dict:
 
 
 def run(site: Site, stop: threading.Event, poll_s: float = 0.3, name: str = "router", listen: str | None = None,
-        connect: list[str] | None = None) -> None:
+        connect: list[str] | None = None, lease_ms: int | None = None) -> None:
     def stamp() -> int:
         try:
             return site.users_path.stat().st_mtime_ns
@@ -95,7 +99,7 @@ def run(site: Site, stop: threading.Event, poll_s: float = 0.3, name: str = "rou
 
     while not stop.is_set():
         seen = stamp()
-        session = open_router(site, name, listen, connect)
+        session = open_router(site, name, listen, connect, lease_ms)
         while not stop.wait(poll_s) and stamp() == seen:
             pass
         session.close()
@@ -112,6 +116,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="another router of the site, tls/HOST:PORT (repeatable)")
     parser.add_argument("--print-config", action="store_true",
                         help="print the Zenoh config this router would open with (its password redacted) and exit")
+    parser.add_argument("--lease-ms", type=int, help="how long a silent link lives before it is dropped "
+                        "(default Zenoh's, 10000)")
     init = parser.add_argument_group("making the site's data folder (what `fleet up` does first), then exit")
     init.add_argument("--init", action="store_true", help="create or update site.json, the service secrets and, "
                       "with --tls, the CA and the router's and services' certificates; start nothing")
@@ -128,7 +134,10 @@ def main(argv: list[str] | None = None) -> int:
             init_site(site, args.host, args.port, args.tls, args.dns)
             print(f"site {site.site_id} in {site.data}: router endpoint {site.config()['endpoint']}")
             return 0
-        cfg = router_config(site, args.name, args.listen, args.connect, write=not args.print_config)
+        if args.lease_ms is not None and not 500 <= args.lease_ms <= 600_000:
+            parser.error("--lease-ms: 500 to 600000")
+        cfg = router_config(site, args.name, args.listen, args.connect, write=not args.print_config,
+                            lease_ms=args.lease_ms)
     except FleetError as e:
         print(f"fleet service router: {e}", file=sys.stderr)
         return 2
@@ -139,7 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    run(site, stop, name=args.name, listen=args.listen, connect=args.connect)
+    run(site, stop, name=args.name, listen=args.listen, connect=args.connect, lease_ms=args.lease_ms)
     return 0
 
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import hashlib
 import ipaddress
 import json
 import os
@@ -58,6 +59,7 @@ sys.path.insert(0, str(REPO))  # run as a script from a checkout: `fleet` is the
 from fleet import codec, keys, policies  # noqa: E402
 from fleet.certs import CertStore  # noqa: E402
 from fleet.errors import FleetError  # noqa: E402
+from fleet.journal import Journal  # noqa: E402
 from fleet.session import BusConfig, bus_key, open_session  # noqa: E402
 from fleet.site import Site  # noqa: E402
 from fleet.testing import synthetic_recording, tiny_policy_onnx  # noqa: E402
@@ -299,6 +301,10 @@ def wait_for(what: str, probe: Any, timeout: float, procs: Processes) -> Any:
         time.sleep(0.3)
 
 
+def _done(path: Path) -> list[dict[str, Any]]:
+    return [d for d in read_progress(path) if "i" in d]
+
+
 def read_progress(path: Path) -> list[dict[str, Any]]:
     try:
         return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
@@ -321,12 +327,20 @@ class Result:
     link: str
     cut_s: float
     episodes: int
+    cut_when: str = ""
     uploaded: int = 0  # episodes the robot saw accepted
     accepted_at_gateway: int = 0
     lost: int = 0  # accepted by the robot's account, missing at the gateway
     duplicated: int = 0  # at the gateway more than once, or there without the robot's upload
     retries: int = 0  # command sends beyond the first, over the whole run
     done_during_cut: int = 0
+    # --cut-when upload: how often the robot sent the upload that the cut hit (> 1: the recording or its
+    # answer was lost with the link, and the retry with the same command_id got the first answer)
+    cut_upload_sends: int = 0
+    # when the gateway decided that upload: "during the cut" with sends > 1 is an answer lost with the
+    # link, the retry answered from the first answer (no second episode)
+    cut_upload_decided: str = ""
+    cut_answer_lost: bool = False
     stalled_s: float = 0.0  # the longest wait of one episode (the cut shows here)
     requests_filled: dict[str, str] = field(default_factory=dict)  # request -> "filled/asked"
     policies: dict[str, int] = field(default_factory=dict)  # policy version -> episodes recorded with it
@@ -334,6 +348,7 @@ class Result:
     listening: dict[str, list[str]] = field(default_factory=dict)
     stray_listeners: list[str] = field(default_factory=list)
     wall_s: float = 0.0
+    failed: list[str] = field(default_factory=list)  # the checks that did not hold
     ok: bool = False
 
 
@@ -360,11 +375,12 @@ def run(args: argparse.Namespace) -> Result:
         store.issue("router", "site-b", hosts=[B_TRUNK, B_ROBOTS])  # router B's own certificate and key
         store.issue("robot", ROBOT)
         endpoint_a, endpoint_b = f"tls/{A_TRUNK}:{PORT}", f"tls/{B_ROBOTS}:{PORT}"
-        procs.start("router-a", topo.site_a, "-m", "fleet.router", "--data", str(data))
+        lease = ["--lease-ms", str(args.lease_ms)] if args.lease_ms else []
+        procs.start("router-a", topo.site_a, "-m", "fleet.router", "--data", str(data), *lease)
         procs.start("gateway", topo.site_a, "-m", "services.fleet_gateway", "--data", str(data))
         procs.start("registry", topo.site_a, "-m", "services.registry", "--data", str(data))
         procs.start("router-b", topo.site_b, "-m", "fleet.router", "--data", str(data), "--name", "site-b",
-                    "--listen", endpoint_b, "--connect", endpoint_a)
+                    "--listen", endpoint_b, "--connect", endpoint_a, *lease)
         wait_for("the gateway and the registry", lambda: {"gateway", "registry"} <= set(
             fleet_cli(topo.site_a, data, "status").get("services", [])), 60, procs)
         fleet_cli(topo.site_a, data, "users", "add", USER, "--password-stdin", stdin=PASSWORD + "\n")
@@ -375,17 +391,55 @@ def run(args: argparse.Namespace) -> Result:
         progress = work / "worker.jsonl"
         procs.start("worker", topo.robots, str(Path(__file__).resolve()), "worker", "--data", str(data),
                     "--endpoint", endpoint_b, "--episodes", str(args.episodes),
-                    "--interval-s", str(args.interval_s), "--out", str(progress))
-        wait_for(f"{args.cut_after} episodes before the cut", lambda: len(read_progress(progress)) >= args.cut_after,
+                    "--interval-s", str(args.interval_s), "--out", str(progress),
+                    "--big-at", str(args.cut_after if args.cut_when == "upload" else -1))
+        result.cut_when = args.cut_when
+        wait_for(f"{args.cut_after} episodes before the cut", lambda: len(_done(progress)) >= args.cut_after,
                  90, procs)
-        before = len(read_progress(progress))
-        topo.set_link(args.link, up=False)
+        ns, dev = topo.links[args.link]
+        gateway_pid = 0
+        # Ready before the moment comes: `ip -batch -` runs each line as it arrives (no process start then).
+        cutter = subprocess.Popen(["ip", "-n", ns, "-batch", "-"], stdin=subprocess.PIPE, text=True)
+        if args.cut_when in ("upload", "answer"):
+            # The robot marks the upload of episode `cut_after` just before it sends it.
+            deadline = time.monotonic() + 60
+            while not (marks := [d for d in read_progress(progress) if d.get("uploading") == args.cut_after]):
+                procs.check()
+                if time.monotonic() > deadline:
+                    raise NetnsError("the robot never started the upload to cut")
+                time.sleep(0.002)
+            if args.cut_when == "answer":
+                # The gateway stores the recording (fsync) just before it decides, journals and answers:
+                # cut once it is there, so that the answer is lost with the link.
+                blob = data / "gateway" / "blobs" / marks[0]["sha"][:2] / marks[0]["sha"]
+                while not blob.exists():
+                    if time.monotonic() > deadline:
+                        raise NetnsError("the upload to cut never reached the gateway")
+                    time.sleep(0.0005)
+                # Hold the gateway for the moment the link takes to go down (a few ms): its answer then
+                # leaves into the cut link, instead of racing the cut.
+                gateway_pid = procs.procs["gateway"].pid  # `ip netns exec` execs python: the same pid
+                os.kill(gateway_pid, signal.SIGSTOP)
+        try:
+            before = len(_done(progress))
+            assert cutter.stdin is not None
+            cutter.stdin.write(f"link set dev {dev} down\n")
+            cutter.stdin.flush()
+            cutter.stdin.close()
+            cutter.wait()
+            cut_down_ns = time.time_ns()
+        finally:
+            if gateway_pid:
+                os.kill(gateway_pid, signal.SIGCONT)
         print(f"netns: link {args.link} down for {args.cut_s:g} s after {before} episodes", file=sys.stderr)
         time.sleep(args.cut_s)
-        result.done_during_cut = len(read_progress(progress)) - before
+        result.done_during_cut = len(_done(progress)) - before
+        cut_up_ns = time.time_ns()
         topo.set_link(args.link, up=True)
         print("netns: link restored", file=sys.stderr)
-        # The next policy goes out after the cut: the robot must hear of it through the healed links.
+        # The next policy goes out after the cut, once the robot has done an episode since (so the
+        # links are healed, routes and subscriptions redeclared): it must hear of it live.
+        wait_for("an episode after the cut", lambda: len(_done(progress)) > args.cut_after, 120, procs)
         v2 = publish_policy(topo.site_a, data, work, 2.0, parent=v1["version"])
         r2 = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
                        "--episodes", str(args.episodes - first), "--lease-s", "600", "--policy", v2["version"])
@@ -396,7 +450,7 @@ def run(args: argparse.Namespace) -> Result:
             raise NetnsError(f"the robot did not finish; its log: {logs / 'worker.log'}") from None
         if worker.returncode != 0:
             raise NetnsError(f"the robot failed ({worker.returncode}); its log: {logs / 'worker.log'}")
-        done = [d for d in read_progress(progress) if "sha" in d]
+        done = _done(progress)
         heard = [d for d in read_progress(progress) if "heard" in d]
         audit = json.loads(sh("ip", "netns", "exec", topo.site_a, sys.executable, "-m", "fleet.cli", "requests",
                               "list", "--data", str(data), "--json", cwd=REPO,
@@ -412,20 +466,37 @@ def run(args: argparse.Namespace) -> Result:
         # Each episode without retries: one `requests`, one claim, one upload.
         result.retries = sum(d["attempts"] - 3 for d in done)
         result.stalled_s = round(max((d["seconds"] for d in done), default=0.0), 1)
+        cut = next((d for d in done if d["i"] == args.cut_after), None)
+        result.cut_upload_sends = cut["upload_sends"] if cut and args.cut_when != "any" else 0
+        result.listening = topo.listening()
+        result.stray_listeners = [f"{ns} {a}" for ns, addrs in result.listening.items() for a in addrs
+                                  if not _allowed(a)]
+        procs.stop_all()  # the gateway's journal is read once the gateway is gone
+        decided = [ev.time_ns for ev in Journal(data / "gateway" / "journal", "gateway").read()
+                   if ev.type == "episode.accepted" and ev.causation == f"{USER}/{ROBOT}-upload-{args.cut_after}"]
+        result.cut_upload_decided = ("before the cut" if decided and decided[0] < cut_down_ns else
+                                     "during the cut" if decided and decided[0] < cut_up_ns else
+                                     "after the cut" if decided else "never")
+        # The answer was lost with the link: the gateway had decided before the link was back, and the
+        # robot had to send again (its retry got the first answer: no second episode, see `duplicated`).
+        result.cut_answer_lost = bool(decided) and decided[0] < cut_up_ns and result.cut_upload_sends > 1
         asked = {r1["request_id"]: first, r2["request_id"]: args.episodes - first}
         by_id = {r["request_id"]: r for r in audit}
         result.requests_filled = {rid: f"{by_id[rid]['done']}/{n}" for rid, n in asked.items()}
         for d in done:
             result.policies[d["policy"]] = result.policies.get(d["policy"], 0) + 1
         result.heard_live = [d["heard"] for d in heard]
-        result.listening = topo.listening()
-        result.stray_listeners = [f"{ns} {a}" for ns, addrs in result.listening.items() for a in addrs
-                                  if not _allowed(a)]
-        result.ok = (result.uploaded == args.episodes == result.accepted_at_gateway
-                     and all(v.split("/")[0] == v.split("/")[1] for v in result.requests_filled.values())
-                     and result.policies == {v1["version"]: first, v2["version"]: args.episodes - first}
-                     and v2["version"] in result.heard_live
-                     and not result.lost and not result.duplicated and not result.stray_listeners)
+        checks = {
+            "every episode uploaded and accepted once":
+                result.uploaded == args.episodes == result.accepted_at_gateway,
+            "each request exactly filled":
+                all(a == b for a, b in (v.split("/") for v in result.requests_filled.values())),
+            "v1 then v2 run": result.policies == {v1["version"]: first, v2["version"]: args.episodes - first},
+            "v2's promotion heard live": v2["version"] in result.heard_live,
+            "none lost": not result.lost, "none duplicated": not result.duplicated,
+            "listeners on namespace addresses only": not result.stray_listeners}
+        result.failed = [what for what, good in checks.items() if not good]
+        result.ok = not result.failed
         return result
     finally:
         procs.stop_all()
@@ -486,6 +557,8 @@ def worker(args: argparse.Namespace) -> int:
             out.write(json.dumps(d) + "\n")
             out.flush()
 
+    sends: dict[str, int] = {}
+
     def command(name: str, command_id: str, body: dict[str, Any], bulk: bytes | None = None,
                 give_up_s: float = args.give_up_s) -> Any:
         nonlocal attempts
@@ -495,6 +568,7 @@ def worker(args: argparse.Namespace) -> int:
         deadline = time.monotonic() + give_up_s
         while True:
             attempts += 1
+            sends[command_id] = sends.get(command_id, 0) + 1
             try:
                 return _ask(session, keys.user_command(USER, name), payload, attachment,
                             timeout=4.0 if bulk is None else 10.0)
@@ -546,13 +620,17 @@ def worker(args: argparse.Namespace) -> int:
             run = model_for(req["policy"])
             claim = command("claim", f"{ROBOT}-claim-{done}", {"request_id": req["request_id"], "robot": ROBOT})
             wheels = run.run(["wheels"], {"obs": np.full((1, 4), 0.5, np.float32)})[0]
-            rec = synthetic_recording(USER, claim["claim_id"], req["request_id"], robot=ROBOT, steps=20, seed=done,
-                                      mode="policy", policy_version=req["policy"])
+            big = done == args.big_at  # the one the run cuts the link under: ~12 MB, so that it takes a while
+            rec = synthetic_recording(USER, claim["claim_id"], req["request_id"], robot=ROBOT, steps=120 if big else 20,
+                                      frame_bytes=100_000 if big else 1000, seed=done, mode="policy",
+                                      policy_version=req["policy"])
+            note({"uploading": done, "bytes": len(rec), "sha": hashlib.sha256(rec).hexdigest()})
             res = command("upload", f"{ROBOT}-upload-{done}", {"claim_id": claim["claim_id"]}, bulk=rec)
             if not res.get("accepted"):
                 raise FleetError("rejected", f"episode {done} was rejected: {res.get('reason')}")
             note({"i": done, "sha": res["sha"], "request": req["request_id"], "policy": req["policy"],
                   "wheels": [round(float(w), 4) for w in wheels[0]], "attempts": attempts,
+                  "upload_sends": sends[f"{ROBOT}-upload-{done}"], "bytes": len(rec),
                   "seconds": time.monotonic() - t0})
             done += 1
             deadline = time.monotonic() + args.give_up_s
@@ -592,6 +670,12 @@ def main(argv: list[str] | None = None) -> int:
     r.add_argument("--episodes", type=int, default=12)
     r.add_argument("--cut-after", type=int, default=3, help="episodes done before the link is cut")
     r.add_argument("--interval-s", type=float, default=0.3, help="pause between episodes")
+    r.add_argument("--cut-when", choices=["answer", "upload", "any"], default="answer",
+                   help="answer: once the gateway has stored the upload of episode --cut-after, before its answer "
+                   "is back; upload: while that upload (a large one) is on its way; any: as soon as --cut-after "
+                   "episodes are done, wherever the robot is")
+    r.add_argument("--lease-ms", type=int, default=0, help="the routers' link lease (default Zenoh's 10 s): a "
+                   "cut longer than it drops the link between the routers and what was in flight on it")
     r.add_argument("--tag", help="the namespaces' suffix (hex; default: random)")
     r.add_argument("--workdir", help="where the site's data and the logs go (default: a temporary folder)")
     r.add_argument("--keep", action="store_true", help="keep the work folder (logs) afterwards")
@@ -603,6 +687,7 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--interval-s", type=float, default=0.3)
     w.add_argument("--give-up-s", type=float, default=180.0)
     w.add_argument("--out", type=Path, required=True)
+    w.add_argument("--big-at", type=int, default=-1, help="the episode whose recording is large (~12 MB)")
     e = sub.add_parser("episodes", help="(inside site A's namespace) the gateway's episodes")
     e.add_argument("--data", type=Path, required=True)
     g = sub.add_parser("guard", help="(started by run) tear the namespaces down once the run is gone")

@@ -29,15 +29,19 @@ def _ours(tag: str) -> list[str]:
 
 def test_a_link_cut_loses_no_episode_and_doubles_none():
     tag = secrets.token_hex(3)
-    proc = subprocess.run([sys.executable, str(SCRIPT), "run", "--cut-s", "3", "--episodes", "6", "--cut-after", "2",
-                           "--tag", tag, "--json"], capture_output=True, text=True, timeout=150)
+    # The trunk (router A - router B) goes down for 6 s once the gateway holds the third upload and before
+    # its answer is back; with the routers' lease at 3 s the link between them, and the answer on it, is
+    # dropped: the robot sends the upload again (same command_id) after the link is back.
+    proc = subprocess.run([sys.executable, str(SCRIPT), "run", "--cut-s", "6", "--lease-ms", "3000", "--episodes", "5",
+                           "--cut-after", "2", "--tag", tag, "--json"], capture_output=True, text=True, timeout=150)
     assert proc.returncode == 0, proc.stderr[-3000:]
     res = json.loads(proc.stdout.strip().splitlines()[-1])
     assert (res["lost"], res["duplicated"]) == (0, 0), res
-    assert res["uploaded"] == res["accepted_at_gateway"] == 6 and res["ok"], res
+    assert res["uploaded"] == res["accepted_at_gateway"] == 5 and res["ok"] and not res["failed"], res
+    assert res["cut_answer_lost"] and res["cut_upload_sends"] > 1, res  # the answer was lost, the retry answered
     assert all(a == b for a, b in (v.split("/") for v in res["requests_filled"].values())), res
     # The loop across the hosts: the robot ran v1, heard v2 promoted after the cut, and ran it.
-    assert res["policies"] == {"control-v1": 3, "control-v2": 3} and "control-v2" in res["heard_live"], res
+    assert res["policies"] == {"control-v1": 3, "control-v2": 2} and "control-v2" in res["heard_live"], res
     assert not res["stray_listeners"] and res["listening"][f"fleet-site-a-{tag}"] == ["10.200.1.1:7447"], res
     assert _ours(tag) == []
 
@@ -48,9 +52,10 @@ def test_sigkill_of_the_run_still_deletes_its_namespaces():
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60
-        while len(_ours(tag)) < 3 or not _pids(tag):  # namespaces made, processes running in them
+        while len(_ours(tag)) < 3 or not _pids(tag, "robots"):  # the routers, services and the robot run
             assert run.poll() is None and time.monotonic() < deadline, "the run did not get going"
             time.sleep(0.3)
+        inside = [int(p) for p in _pids(tag)]
         os.kill(run.pid, signal.SIGKILL)
         run.wait()
         deadline = time.monotonic() + 20
@@ -58,11 +63,14 @@ def test_sigkill_of_the_run_still_deletes_its_namespaces():
             assert time.monotonic() < deadline, f"left behind: {_ours(tag)}"
             time.sleep(0.3)
         assert not (multihost.STATE_DIR / f"{tag}.json").exists()
+        leftover = [p for p in inside if multihost._alive(p)]
+        assert not leftover, f"processes of the run still alive: {leftover}"
     finally:
         if run.poll() is None:
             run.kill()
         multihost.teardown(tag)
 
 
-def _pids(tag: str) -> list[str]:
-    return [p for ns in _ours(tag) for p in multihost.sh("ip", "netns", "pids", ns, check=False).stdout.split()]
+def _pids(tag: str, host: str = "") -> list[str]:
+    return [p for ns in _ours(tag) if host in ns
+            for p in multihost.sh("ip", "netns", "pids", ns, check=False).stdout.split()]
