@@ -13,12 +13,15 @@ publish` and asks for recordings with it (`fleet requests create`); the robot he
 version on the public policy keys, fetches the model by hash through both routers, and for each
 episode claims a slot, runs the model, records (a synthetic drive in policy mode, tagged with the
 version) and uploads. While it runs, one link is cut (`ip link set ... down` inside a namespace)
-for --cut-s seconds and restored. After the cut the operator publishes control-v2 and a second
-request for it: the robot switches to it (it heard the promotion live) and records the rest with it.
+for --cut-s seconds and restored: by default (--cut-when answer) once the gateway has stored the
+upload of episode --cut-after and before its answer is back, the moment a retry could make a
+second episode. After the cut the operator publishes control-v2 and a second request for it: the
+robot switches to it (it heard the promotion live) and records the rest with it.
 
 Every command is retried with its own command_id, and the gateway answers a repeat with its first
 answer. At the end the episodes the robot saw accepted are compared with the gateway's: none may
-be missing, none may be there twice, and each request must be exactly filled.
+be missing, none may be there twice, and each request must be exactly filled. docs/deploy.md has
+the details and measured figures.
 
 Addresses exist only inside the namespaces (nothing is added to the host's own network), and every
 listener binds to a namespace address or loopback (checked with `ss`). Teardown: on a normal end,
@@ -27,7 +30,8 @@ waits on the run's pidfd) kills what runs in the namespaces and deletes them. A 
 deletes namespaces of runs whose owner is gone. Needs root and `ip netns`.
 
     python deploy/netns/multihost.py run --cut-s 20 --json     # the issue's check
-    python deploy/netns/multihost.py run --cut-s 3 --episodes 6 --json   # what tests/deploy runs
+    python deploy/netns/multihost.py run --cut-s 20 --link robots --json
+    python deploy/netns/multihost.py run --cut-s 6 --lease-ms 3000 --episodes 5 --cut-after 2 --json  # tests/deploy
     python deploy/netns/multihost.py clean                     # delete namespaces left by dead runs
 """
 

@@ -46,17 +46,19 @@ def test_a_link_cut_loses_no_episode_and_doubles_none():
     assert _ours(tag) == []
 
 
-def test_sigkill_of_the_run_still_deletes_its_namespaces():
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
+def test_a_killed_run_still_deletes_its_namespaces(sig):
     tag = secrets.token_hex(3)
     run = subprocess.Popen([sys.executable, str(SCRIPT), "run", "--cut-s", "60", "--episodes", "6", "--tag", tag],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 60
-        while len(_ours(tag)) < 3 or not _pids(tag, "robots"):  # the routers, services and the robot run
+        # SIGKILL: once the routers, services and the robot run; SIGTERM: once anything runs in them
+        while len(_ours(tag)) < 3 or not _pids(tag, "robots" if sig == signal.SIGKILL else ""):
             assert run.poll() is None and time.monotonic() < deadline, "the run did not get going"
             time.sleep(0.3)
         inside = [int(p) for p in _pids(tag)]
-        os.kill(run.pid, signal.SIGKILL)
+        os.kill(run.pid, sig)
         run.wait()
         deadline = time.monotonic() + 20
         while _ours(tag):
@@ -74,3 +76,15 @@ def test_sigkill_of_the_run_still_deletes_its_namespaces():
 def _pids(tag: str, host: str = "") -> list[str]:
     return [p for ns in _ours(tag) if host in ns
             for p in multihost.sh("ip", "netns", "pids", ns, check=False).stdout.split()]
+
+
+def test_clean_deletes_namespaces_whose_run_is_gone():
+    tag = secrets.token_hex(3)
+    for ns in multihost.namespaces_of(tag)[:2]:  # as a run killed before its guard started would leave them
+        multihost.sh("ip", "netns", "add", ns)
+    try:
+        out = subprocess.run([sys.executable, str(SCRIPT), "clean"], capture_output=True, text=True, timeout=60)
+        assert out.returncode == 0 and tag in json.loads(out.stdout)["cleaned"], out.stderr
+        assert _ours(tag) == []
+    finally:
+        multihost.teardown(tag)
