@@ -379,6 +379,10 @@ def run(args: argparse.Namespace) -> Result:
         store.issue("router", "site-b", hosts=[B_TRUNK, B_ROBOTS])  # router B's own certificate and key
         store.issue("robot", ROBOT)
         endpoint_a, endpoint_b = f"tls/{A_TRUNK}:{PORT}", f"tls/{B_ROBOTS}:{PORT}"
+        if args.robot == "sim":
+            # robots.sim speaks no TLS yet: router B serves the robots' network with user/password and
+            # the ACL on TCP, and dials router A over TLS as before.
+            endpoint_b = f"tcp/{B_ROBOTS}:{PORT}"
         lease = ["--lease-ms", str(args.lease_ms)] if args.lease_ms else []
         procs.start("router-a", topo.site_a, "-m", "fleet.router", "--data", str(data), *lease)
         procs.start("gateway", topo.site_a, "-m", "services.fleet_gateway", "--data", str(data))
@@ -388,6 +392,8 @@ def run(args: argparse.Namespace) -> Result:
         wait_for("the gateway and the registry", lambda: {"gateway", "registry"} <= set(
             fleet_cli(topo.site_a, data, "status").get("services", [])), 60, procs)
         fleet_cli(topo.site_a, data, "users", "add", USER, "--password-stdin", stdin=PASSWORD + "\n")
+        if args.robot == "sim":
+            return run_sim(args, topo, procs, data, work, endpoint_b, result)
         v1 = publish_policy(topo.site_a, data, work, 0.5)
         first = max(args.cut_after + 1, args.episodes // 2)  # episodes with v1; the cut falls among them
         r1 = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
@@ -512,6 +518,59 @@ def run(args: argparse.Namespace) -> Result:
             shutil.rmtree(work, ignore_errors=True)
         else:
             print(f"netns: kept {work} (logs in {logs})", file=sys.stderr)
+
+
+def run_sim(args: argparse.Namespace, topo: Topology, procs: Processes, data: Path, work: Path, endpoint_b: str,
+            result: Result) -> Result:
+    """--robot sim: the robot is `python -m robots.sim` (MuJoCo, its planner as the teleoperator, its
+    durable outbox), on a teleop request; the link is cut once --cut-after of its episodes are in."""
+    req = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
+                    "--episodes", str(args.episodes), "--lease-s", "600")
+    workers, report = work / "workers.json", work / "sim-report.json"
+    workers.write_text(json.dumps({USER: PASSWORD}))
+    procs.start("worker", topo.robots, "-m", "robots.sim", "--data", str(data), "--workers", str(workers),
+                "--robots-per-user", "1", "--max-episodes", str(args.episodes), "--max-duration", "40",
+                "--report", str(report), "--site-id", Site(data).site_id, "--endpoint", endpoint_b)
+    result.cut_when = "any"
+
+    def accepted() -> list[dict[str, Any]]:
+        return [e for e in fleet_episodes(topo.site_a, data) if e["user"] == USER]
+
+    wait_for(f"{args.cut_after} episodes before the cut", lambda: len(accepted()) >= args.cut_after,
+             args.sim_timeout_s, procs)
+    topo.set_link(args.link, up=False)
+    before = len(accepted())  # asked inside site A, which the cut does not reach
+    print(f"netns: link {args.link} down for {args.cut_s:g} s after {before} episodes", file=sys.stderr)
+    time.sleep(args.cut_s)
+    result.done_during_cut = len(accepted()) - before
+    topo.set_link(args.link, up=True)
+    print("netns: link restored", file=sys.stderr)
+    worker = procs.procs["worker"]
+    try:
+        worker.wait(args.sim_timeout_s)
+    except subprocess.TimeoutExpired:
+        raise NetnsError(f"the sim robot did not finish; its log: {procs.logs / 'worker.log'}") from None
+    if worker.returncode != 0:
+        raise NetnsError(f"the sim robot failed ({worker.returncode}); its log: {procs.logs / 'worker.log'}")
+    robot = json.loads(report.read_text())["robots"][0]
+    theirs = [e["sha"] for e in accepted()]
+    mine = [sha for sha in robot["submitted"] if robot["results"].get(sha, {}).get("accepted")]
+    result.uploaded = len(set(mine))
+    result.accepted_at_gateway = len(theirs)
+    result.lost = len(set(mine) - set(theirs)) + len(robot["pending"])
+    result.duplicated = (len(theirs) - len(set(theirs))) + len(set(theirs) - set(mine))
+    audit = {r["request_id"]: r for r in fleet_cli(topo.site_a, data, "requests", "list")}
+    result.requests_filled = {req["request_id"]: f"{audit[req['request_id']]['done']}/{args.episodes}"}
+    result.policies = {"teleop": len(mine)}
+    result.listening = topo.listening()
+    result.stray_listeners = [f"{ns} {a}" for ns, addrs in result.listening.items() for a in addrs if not _allowed(a)]
+    checks = {"every episode uploaded and accepted once": result.uploaded == args.episodes == len(theirs),
+              "the request exactly filled": audit[req["request_id"]]["done"] == args.episodes,
+              "none lost": not result.lost, "none duplicated": not result.duplicated,
+              "listeners on namespace addresses only": not result.stray_listeners}
+    result.failed = [what for what, good in checks.items() if not good]
+    result.ok = not result.failed
+    return result
 
 
 def fleet_episodes(ns: str, data: Path) -> list[dict[str, Any]]:
@@ -680,6 +739,10 @@ def main(argv: list[str] | None = None) -> int:
                    "episodes are done, wherever the robot is")
     r.add_argument("--lease-ms", type=int, default=0, help="the routers' link lease (default Zenoh's 10 s): a "
                    "cut longer than it drops the link between the routers and what was in flight on it")
+    r.add_argument("--robot", choices=["synthetic", "sim"], default="synthetic",
+                   help="synthetic: the policy loop with the robot's certificate (TLS to router B); sim: "
+                   "python -m robots.sim (MuJoCo) on a teleop request, via router B on TCP (it has no TLS yet)")
+    r.add_argument("--sim-timeout-s", type=float, default=600.0, help="with --robot sim: how long it may take")
     r.add_argument("--tag", help="the namespaces' suffix (hex; default: random)")
     r.add_argument("--workdir", help="where the site's data and the logs go (default: a temporary folder)")
     r.add_argument("--keep", action="store_true", help="keep the work folder (logs) afterwards")
