@@ -1,2 +1,3 @@
 """Simulated OpenBots on the bus: the app's interfaces over ProceduralSim, a simulated worker, and a process
-that hosts many robots (`python -m robots.sim`). See docs/sim_fleet.md."""
+that hosts many robots (`python -m robots.sim`). See docs/robots.md,
+"Simulated robots at scale"."""
