@@ -11,8 +11,8 @@ measurement window:
 - fanout_p50_s / fanout_p99_s: the registry publishes and promotes a new control version (a different model
   each round); each robot notes the wall time it has that model (by hash) loaded; the latency from the
   publish command to that time, p50 and p99 over the robots, median over --rounds rounds. Each worker's robots
-  hear the promotion on their worker's session, fetch the model by hash and load it in ONNX Runtime once for
-  the worker (--shared-models: once per robot process);
+  hear the promotion on their worker's session and fetch the model by hash over it; a robot process loads
+  the bytes of one hash into ONNX Runtime once (--shared-models: one fetch per robot process, too);
 - cpu_percent_per_robot: CPU of the robot processes over the window / N (100 = one core);
   rss_mb_per_robot: their resident memory at the end of the window / N; the site's own CPU beside it;
 - lost / duplicated: after the robots finish (SIGUSR1: no new claims, finish and upload what is started),
@@ -331,8 +331,8 @@ def main() -> int:
     p.add_argument("--start-timeout", type=float, default=120.0)
     p.add_argument("--finish-timeout", type=float, default=60.0)
     p.add_argument("--shared-models", action="store_true",
-                   help="a model is fetched and loaded once per robot process for all its robots (default: once per "
-                        "worker, as each worker's phone would)")
+                   help="a model is fetched once per robot process for all its robots (default: once per worker, "
+                        "over the worker's session, as each worker's phone would)")
     p.add_argument("--kill-gateway", action="store_true",
                    help="SIGKILL the gateway mid-window (it is restarted): lost/duplicated under a crash")
     p.add_argument("--workdir", type=Path, help="where the temporary site goes (default: the system's temp)")

@@ -29,7 +29,7 @@ from fleet.session import bus_key
 from fleet.site import Site
 from robots.sim.drive import RigPool, SimDrive
 from robots.sim.link import SimBusConfig, UserBus
-from robots.sim.models import Models
+from robots.sim.models import Models, SharedRunners
 from robots.sim.robot import SimRobot
 from robots.sim.stepper import Slots, Stepper
 from robots.sim.world import FIELD_GAPS, WorldPlan
@@ -47,8 +47,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--max-driving", type=int, default=0,
                    help="robots of this process driving at once (0, default: no bound); the others wait their turn")
     p.add_argument("--models-per-worker", action="store_true",
-                   help="each worker's robots fetch and load models on their own (as phones would), not once per "
-                        "process; DATA/robots/<user>/models")
+                   help="each worker's robots fetch models over their own session (as phones would), not once per "
+                        "process, into DATA/robots/<user>/models; the process loads one hash once")
     p.add_argument("--report", type=Path, help="at exit, write a JSON report: each robot's recordings and answers")
     p.add_argument("--seed", type=int, default=0, help="episodes are deterministic by (seed, robot, episode)")
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
@@ -107,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGUSR1, lambda *_: finishing.set())
     plan = WorldPlan(split=args.split, gaps=Gaps() if args.no_gaps else FIELD_GAPS)
     shared_models = Models(args.data / "robots" / "models")
+    loaded = SharedRunners()
     all_models = [shared_models]
     stepper = Stepper(args.speed)
     pool = RigPool()
@@ -118,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         bus = UserBus(cfg, user)
         models = shared_models
         if args.models_per_worker:
-            models = Models(args.data / "robots" / user / "models")
+            models = Models(args.data / "robots" / user / "models", shared=loaded)
             all_models.append(models)
         for k in range(args.robots_per_user):
             name = f"{user}-r{k}"

@@ -25,10 +25,33 @@ from robots.app.policy import PolicyRunner
 log = logging.getLogger(__name__)
 
 
+class SharedRunners:
+    """Loaded models by hash, for the several `Models` of one process (one per worker, --models-per-worker):
+    each worker still fetches a model over its own session, as its phone would, but the process loads the
+    bytes of one hash into ONNX Runtime once (300 loads of one model on 2 shared cores measure the machine,
+    not the fleet)."""
+
+    def __init__(self, keep: int = 3):
+        self.keep = keep
+        self._runners: dict[str, PolicyRunner] = {}
+        self._lock = threading.Lock()
+
+    def get(self, sha: str, load: Callable[[], PolicyRunner]) -> PolicyRunner:
+        with self._lock:
+            if sha not in self._runners:
+                self._runners[sha] = load()
+                while len(self._runners) > self.keep:
+                    del self._runners[next(iter(self._runners))]
+            return self._runners[sha]
+
+
 class Models:
-    def __init__(self, folder: Path, kind: str = "control", prefetch: bool = True, keep: int = 3):
-        """keep: how many versions stay loaded (the newest); an older one is loaded again from disk if asked."""
+    def __init__(self, folder: Path, kind: str = "control", prefetch: bool = True, keep: int = 3,
+                 shared: SharedRunners | None = None):
+        """keep: how many versions stay loaded (the newest); an older one is loaded again from disk if asked.
+        shared: load through the process's SharedRunners (this Models still fetches on its own session)."""
         self.folder = Path(folder)
+        self.shared = shared
         self.keep = keep
         self.prefetch = prefetch
         self.on_loaded: list[Callable[[str, str, float], None]] = []
@@ -108,7 +131,8 @@ class Models:
                     tmp = path.with_name(f"{path.name}.{os.getpid()}.{threading.get_ident()}.tmp")
                     tmp.write_bytes(data)
                     tmp.replace(path)
-                runner = PolicyRunner(path)
+                runner = (self.shared.get(desc["sha"], lambda: PolicyRunner(path)) if self.shared is not None
+                          else PolicyRunner(path))
             except FleetError as e:
                 log.info("fetching %s: %s; trying again later", version, e)
                 return None
