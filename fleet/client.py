@@ -25,14 +25,27 @@ def call(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, c
     deadline = time.monotonic() + retry_s
     while True:
         started = time.monotonic()
+        lost = ""
         for reply in session.get(key, payload=payload, attachment=attachment, timeout=timeout):
             if reply.ok is not None:
                 return codec.unpack(reply.ok.payload.to_bytes(), max_bytes=1 << 31)
-            raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
+            err = _error_of(reply.err.payload.to_bytes())
+            if err is not None:
+                raise err
+            lost = f" (Zenoh answered {reply.err.payload.to_bytes()[:60]!r}: its route went away mid-query)"
         if time.monotonic() >= deadline:
-            raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s; "
+            raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s{lost}; "
                              "is the service up (`fleet status`), and may this user reach that key?")
         time.sleep(max(0.0, 0.2 - (time.monotonic() - started)))
+
+
+def _error_of(payload: bytes) -> FleetError | None:
+    """A service's error answer; None for Zenoh's own error replies (e.g. b"Timeout" when a route
+    disappears mid-query), which are silence as far as retrying goes."""
+    try:
+        return FleetError.from_dict(codec.unpack(payload))
+    except (FleetError, ValueError, TypeError, KeyError):
+        return None
 
 
 def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
@@ -40,7 +53,8 @@ def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
     for reply in session.get(key, timeout=timeout):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
-        raise FleetError.from_dict(codec.unpack(reply.err.payload.to_bytes()))
+        raise _error_of(reply.err.payload.to_bytes()) or FleetError(
+            "unavailable", f"{key}: the route went away mid-query (Zenoh: {reply.err.payload.to_bytes()[:60]!r})")
     raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s: nothing there, its owner "
                      "is down, or this user may not reach it")
 

@@ -40,7 +40,7 @@ class DemoConfig:
     episodes: int = 200  # policy episodes the fleet drives before the demo ends
     minutes: float = 14.0  # and at the latest after this long
     publish_every: int = 20
-    speed: float = 4.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
+    speed: float = 2.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
     seed: int = 0
 
 

@@ -62,6 +62,7 @@ class OnlineConfig:
     publish_every: int = 20  # K: learned episodes between versions
     updates_per_transition: float = 1.0  # gradient updates per fleet transition, at most
     critic_warmup: int = 1000  # updates of the critics alone, starting from pretraining
+    bc_weight: float = 2.0  # SACConfig.bc_weight: without it the first fine-tuned versions fall well below the live one
     min_transitions: int = 1000  # in the buffer before any update
     buffer_size: int = 200_000
     eval_episodes: int = 50  # held-out worlds per version
@@ -110,6 +111,7 @@ class LearnerShell(ServiceShell):
         self.cfg, self.folder = cfg, folder
         own = folder / "sac.pt"
         self.sac, self.spec = load_sac(own if own.exists() else PRETRAINED / "sac.pt")
+        self.sac.config.bc_weight = cfg.bc_weight
         self.critic_only = 0 if own.exists() else cfg.critic_warmup
         self.buffer = ReplayBuffer(cfg.buffer_size, self.spec.dim, seed=cfg.seed)
         self.lock = threading.Lock()  # the buffer and the counters, between follow and train
