@@ -45,3 +45,24 @@ def test_backbone_boundary_from_the_camera_matches_the_simulators():
     finally:
         env.close()
     assert np.mean(err) < 1.5, np.mean(err)  # px of the 90-row image
+
+
+@pytest.mark.skipif(not BACKBONE.exists(), reason="no shipped backbone")
+def test_the_robots_policy_driver_runs_the_backbone_contract():
+    # robots/app/policy.py feeds the backbone's first input an image [1, 90, 160, 3] in [0, 1] and
+    # the policy its first output: that must be the boundary the policy was trained on.
+    from robots.app.policy import PolicyDriver, PolicyRunner
+    from services.learner.observations import ObsSpec
+    from sim.env import ProceduralSimEnv
+
+    driver = PolicyDriver(PolicyRunner(POLICY), "control-v1", backbone=PolicyRunner(BACKBONE))
+    env = ProceduralSimEnv(LE.sim_config(ObsSpec("boundary", 32)), render_mode="rgb_array")
+    try:
+        obs, _ = env.reset(options={"world_seed": stack.eval_seeds(1, first=3)[0]})
+        o = driver.observe(float(obs["goal"][0]), float(obs["goal"][1]), env.render().astype(np.float32) / 255)
+    finally:
+        env.close()
+    features = o.reshape(driver.spec.history, -1)[-1, 2:]
+    assert np.abs(features - obs["boundary"]).mean() * 90 < 2.0
+    left, right = driver.act(o)
+    assert -1 <= left <= 1 and -1 <= right <= 1
