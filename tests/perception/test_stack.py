@@ -66,3 +66,17 @@ def test_the_robots_policy_driver_runs_the_backbone_contract():
     assert np.abs(features - obs["boundary"]).mean() * 90 < 2.0
     left, right = driver.act(o)
     assert -1 <= left <= 1 and -1 <= right <= 1
+
+
+@pytest.mark.skipif(not BACKBONE.exists(), reason="no shipped backbone")
+def test_the_backbone_needs_rgb_not_bgr():
+    # The contract is RGB (sim.render, the labeler's decode_jpeg); OpenCV decodes to BGR. Fed BGR,
+    # the shipped backbone's boundary is far off: a robot must convert.
+    from services.perception.dataset import render, world_seeds
+    from services.perception.train import onnx_figures
+
+    fs = render(world_seeds("eval", 4), 5, seed=2)
+    rgb = onnx_figures(BACKBONE, fs.rgb, fs.gt)
+    bgr = onnx_figures(BACKBONE, np.ascontiguousarray(fs.rgb[..., ::-1]), fs.gt)
+    assert rgb["miou"] > 0.97 and rgb["boundary_mae_px"] < 1.0
+    assert bgr["miou"] < 0.8 and bgr["boundary_mae_px"] > 5.0, bgr
