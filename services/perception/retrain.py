@@ -130,7 +130,10 @@ def main(argv: list[str] | None = None) -> int:
             except FleetError as e:
                 log.info("no round: %s", e)
                 rnd = None
-            if rnd is not None:
+            if rnd is None:
+                log.info("no round: the labelled set has not grown by %d frames since %d", cfg.min_new_frames,
+                         state.trained_frames)
+            else:
                 log.info("round: %s", json.dumps({k: v for k, v in rnd.items() if k != "time_ns"}))
                 with open(out / "rounds.jsonl", "a") as f:
                     f.write(json.dumps(rnd) + "\n")
