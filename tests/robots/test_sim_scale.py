@@ -3,8 +3,10 @@ lent per episode, sim work on the stepping thread, worker sessions without Zenoh
 
 from __future__ import annotations
 
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 from robots.sim.drive import RigPool, SimDrive
 from robots.sim.link import SimBusConfig
@@ -88,3 +90,36 @@ def test_sim_worker_sessions_have_no_shared_memory_pool():
     z = cfg.zenoh_config(persistent=True)
     assert z["transport"]["shared_memory"] == {"enabled": False}
     assert z["transport"]["auth"]["usrpwd"]["user"] == "alice"  # the robot's config otherwise
+
+
+def test_a_workers_robots_share_one_look_at_the_requests_until_news():
+    from robots.sim.link import UserBus
+
+    bus = UserBus(SimBusConfig(user="alice", password="k"), "alice")
+    calls: list[str] = []
+    bus.call = lambda command, body=None, timeout=5.0: calls.append(command) or [{"request_id": "r1"}]  # type: ignore
+    a, b = bus.add("alice-r0", Path(tempfile.mkdtemp()) / "a"), bus.add("alice-r1", Path(tempfile.mkdtemp()) / "b")
+    assert a.requests() == b.requests() == [{"request_id": "r1"}]
+    assert calls == ["requests"]  # one call for both robots
+    assert not a.wait_news(0.01)
+    bus._on_notify(None)  # type: ignore[arg-type]  # a request changed
+    assert a.wait_news(0.01) and b.wait_news(0.01)
+    b.requests()
+    assert calls == ["requests", "requests"]  # the notification made the answer stale
+    assert not b.wait_news(0.01) and a.wait_news(0.01)  # b has looked since; a has not
+
+
+def test_a_process_loads_one_model_hash_once_for_its_workers():
+    from robots.sim.models import SharedRunners
+
+    shared, loads = SharedRunners(keep=2), []
+
+    def load(name: str):
+        loads.append(name)
+        return name
+
+    assert shared.get("sha1", lambda: load("one")) == shared.get("sha1", lambda: load("again")) == "one"
+    shared.get("sha2", lambda: load("two"))
+    shared.get("sha3", lambda: load("three"))
+    shared.get("sha1", lambda: load("one back"))  # the oldest was dropped (keep=2): loaded again
+    assert loads == ["one", "two", "three", "one back"]
