@@ -40,7 +40,7 @@ class DemoConfig:
     episodes: int = 200  # policy episodes the fleet drives before the demo ends
     minutes: float = 14.0  # and at the latest after this long
     publish_every: int = 20
-    speed: float = 2.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
+    speed: float = 1.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
     seed: int = 0
 
 
@@ -146,7 +146,8 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
         path = site.data / "demo" / f"{v['version']}.onnx"
         path.write_bytes(blobs.get(shas[v["version"]]))
         policy = OnnxPolicy(path)
-        out[role] = {"version": v["version"], "episodes": v["episodes"], **heldout(policy, policy.spec, cfg)}
+        figures = heldout(policy, policy.spec, cfg)
+        out[role] = {**figures, "version": v["version"], "episodes": v["episodes"], "worlds": figures["episodes"]}
     return out
 
 

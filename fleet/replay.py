@@ -35,6 +35,7 @@ DOMAINS = {
     "gateway": "services.fleet_gateway.domain:Gateway",
     "registry": "services.registry.domain:Registry",
     "learner": "services.learner.domain:Learner",
+    "labeler": "services.labeler.domain:Labeler",
 }
 
 

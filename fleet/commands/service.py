@@ -7,7 +7,7 @@ import importlib
 
 SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell",
             "registry": "services.registry.shell", "dashboard": "services.dashboard.shell",
-            "learner": "services.learner.online"}
+            "learner": "services.learner.online", "labeler": "services.labeler.shell"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
