@@ -28,10 +28,6 @@ from robots.app.fleet_link import RETRYABLE, Outbox, OutboxItem
 log = logging.getLogger(__name__)
 
 REQUESTS_TTL_S = 1.0
-# Zenoh answers a get that a queryable held past its timeout with its own error reply (payload b"Timeout"),
-# which fleet.client reports as "undecodable" (not msgpack): for an upload that is silence, not a refusal,
-# and the recording stays in the outbox for the next try (the gateway itself never answers an upload so).
-UPLOAD_RETRYABLE = RETRYABLE | {"undecodable"}
 
 
 @dataclass
@@ -239,7 +235,7 @@ class UserBus:
         try:
             answer = client.upload(self.session, self.user, item.claim_id, item.path.read_bytes(), timeout=60.0)
         except FleetError as e:
-            if e.code in UPLOAD_RETRYABLE:
+            if e.code in RETRYABLE:
                 log.info("upload of %s not answered (%s); it stays in the outbox", item.sha[:12], e.code)
                 return
             log.warning("the gateway refused upload %s: %s; moved to %s/failed", item.sha[:12], e, r.outbox.folder)
