@@ -42,7 +42,6 @@ def core_processes(site: Site) -> list[ProcessSpec]:
         python_module("router", "fleet.router", site),
         python_module("gateway", "services.fleet_gateway", site),
         python_module("registry", "services.registry", site),
-        python_module("labeler", "services.labeler", site),
         python_module("dashboard", "services.dashboard", site),
     ]
 

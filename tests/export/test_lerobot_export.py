@@ -130,7 +130,7 @@ def test_skips_episodes_without_images_and_refuses_a_used_folder(uploaded, datas
 
 
 def test_tasks_as_lerobot_reads_them_with_pandas(dataset):
-    pd = pytest.importorskip("pandas")  # not a dependency: LeRobot reads tasks.parquet with pandas
+    import pandas as pd  # a test dependency: LeRobot reads tasks.parquet with pandas
     tasks = pd.read_parquet(dataset / "meta" / "tasks.parquet")
     assert int(tasks.loc["dock at the charger"].task_index) in (0, 1)
     assert sorted(tasks.iloc[i].name for i in range(len(tasks))) == ["dock at the charger", "drive to the kitchen"]
