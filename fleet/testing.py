@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +20,18 @@ from fleet import client, keys
 from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg
 from fleet.session import BusConfig, bus_key, open_session
 from fleet.site import Site
+
+
+def wait_until(pred: Callable[[], Any], timeout: float = 30.0, what: str = "condition",
+               interval: float = 0.2) -> Any:
+    """pred()'s first truthy value, polled every `interval` s; AssertionError naming `what` after `timeout`."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        time.sleep(interval)
+    raise AssertionError(f"timed out waiting for {what}")
 
 
 def free_port() -> int:

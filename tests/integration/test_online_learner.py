@@ -9,12 +9,11 @@ import json
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 from fleet import client, keys
 from fleet.journal import Journal
-from fleet.testing import LocalSite
+from fleet.testing import LocalSite, wait_until
 from services.learner.export import OnnxPolicy
 from services.learner.offline import PRETRAINED, logged_transitions
 
@@ -27,13 +26,7 @@ LEARNER_ARGS = ("--publish-every", "2", "--min-transitions", "50", "--critic-war
 
 
 def wait(pred, timeout=60.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.3)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.3)
 
 
 class Process:

@@ -14,7 +14,7 @@ from pathlib import Path
 from fleet import client, keys
 from fleet.domain import fold
 from fleet.replay import read_events
-from fleet.testing import LocalSite, synthetic_recording
+from fleet.testing import LocalSite, synthetic_recording, wait_until
 from services.labeler.domain import Labeler
 from services.labeler.labels import LabelSet
 from services.labeler.testing import camera_recording, rendered_frames
@@ -23,13 +23,7 @@ from services.perception.metrics import confusion, miou
 
 
 def wait(pred, timeout=30.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.2)
 
 
 class LabelerProcess:

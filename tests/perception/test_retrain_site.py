@@ -7,13 +7,12 @@ from __future__ import annotations
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import torch
 
 from fleet import client, keys
-from fleet.testing import LocalSite
+from fleet.testing import LocalSite, wait_until
 from services.labeler.testing import camera_recording, rendered_frames
 from services.perception.dataset import world_seeds
 from services.perception.fleet_data import labelled_frames, live_backbone, split_by_episode
@@ -22,13 +21,7 @@ from services.perception.retrain import RetrainConfig, RetrainState, beats, retr
 
 
 def wait(pred, timeout=30.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.2)
 
 
 def test_beats():

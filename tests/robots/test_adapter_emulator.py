@@ -19,7 +19,7 @@ from fw_emu import build, missing_tools
 from models import tiny_policy
 
 from fleet import client, keys, recording
-from fleet.testing import LocalSite
+from fleet.testing import LocalSite, wait_until
 from robots.geometry import OPENBOT
 
 REPO = Path(__file__).resolve().parents[2]
@@ -70,13 +70,7 @@ def finish(proc: subprocess.Popen, timeout: float = 60) -> str:
 
 
 def wait(pred, timeout=20.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.05)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.05)
 
 
 def teleop_request(site: LocalSite) -> str:

@@ -6,20 +6,14 @@ from __future__ import annotations
 import time
 
 from fleet import client, keys
-from fleet.testing import LocalSite, free_port, synthetic_recording
+from fleet.testing import LocalSite, free_port, synthetic_recording, wait_until
 from robots.app.fleet_link import FleetLink, Outbox
 
 PASSWORD = "alice-password"
 
 
 def wait(pred, timeout=30.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.1)
 
 
 def test_recorded_offline_uploaded_once_when_the_site_is_back(tmp_path):

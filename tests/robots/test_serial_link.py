@@ -8,6 +8,7 @@ import pytest
 from cable import CabledRobot
 from fw_emu import build, missing_tools
 
+from fleet.testing import wait_until
 from robots.real import serial_link as sl
 
 # ---- the codec ----
@@ -79,13 +80,7 @@ def link(robot):
 
 
 def wait(pred, timeout=10.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.02)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.02)
 
 
 def drive_for(link, left, right, seconds):

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 from fleet import client, keys, recording
-from fleet.testing import LocalSite, free_port
+from fleet.testing import LocalSite, free_port, wait_until
 
 PASSWORD = "alice-password"
 POLICY = Path(__file__).resolve().parents[2] / "services" / "learner" / "pretrained" / "policy.onnx"
@@ -21,13 +21,7 @@ POLICY_SPEC = {"inputs": {"obs": {"shape": ["N", 170], "dtype": "float32"}},
 
 
 def wait(pred, timeout=40.0, what="condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}")
+    return wait_until(pred, timeout, what, interval=0.2)
 
 
 class SimProcess:
