@@ -83,7 +83,12 @@ def test_the_learner_learns_the_fleets_episodes_and_the_fleet_runs_its_versions(
             v2 = st["versions"][1]
             assert v2["parent"] == st["versions"][0]["version"] and v2["episodes"] >= 2 and v2["promoted"]
             assert set(v2["figures"]) >= {"success_rate", "collision_rate", "spl", "goal_distance_m"}
-            wait(lambda: any(e["policy_version"] == v2["version"] for e in accepted(site).values()), timeout=120,
+            # A version every 2 episodes, each promoted: a robot may finish a claim only after the next promotion
+            # has cancelled its request, so any version the learner trained will do.
+            def trained() -> set[str]:
+                return {v["version"] for v in (status(site) or st)["versions"][1:]}
+
+            wait(lambda: any(e["policy_version"] in trained() for e in accepted(site).values()), timeout=120,
                  what="an accepted episode driven by the fine-tuned version")
             listed = {v["version"]: v for v in client.call(site.admin(), keys.command("registry", "list"), {})}
             assert listed[v2["version"]]["parent"] == v2["parent"]
