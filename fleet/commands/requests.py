@@ -20,7 +20,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--id", default="", help="the request id (default: generated)")
     lst = operator_command(s, "list", _list, "list the requests")
     lst.add_argument("--status", default="", choices=["", "open", "closed", "cancelled", "expired"])
-    operator_command(s, "cancel", _cancel, "cancel a request and its claims").add_argument("request_id")
+    cancel = operator_command(s, "cancel", _cancel, "cancel a request and its claims")
+    cancel.add_argument("request_id")
+    cancel.add_argument("--drain", action="store_true", help="keep the active claims: robots upload what they started")
 
 
 def _create(args: argparse.Namespace) -> int:
@@ -43,6 +45,6 @@ def _list(args: argparse.Namespace) -> int:
 
 def _cancel(args: argparse.Namespace) -> int:
     with admin_session(args) as s:
-        req = gateway(s, "request.cancel", {"request_id": args.request_id})
+        req = gateway(s, "request.cancel", {"request_id": args.request_id, "drain": args.drain})
     emit(args, req, f"request {req['request_id']} is {req['status']}")
     return 0

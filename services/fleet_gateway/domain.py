@@ -138,7 +138,8 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
     elif t in ("request.cancelled", "request.expired"):
         req = s.requests[b["request_id"]]
         req.status = t.split(".")[1]
-        _drop_claims(s, req)
+        if not b.get("drain"):  # a drained request keeps its claims until they upload, release or expire
+            _drop_claims(s, req)
     elif t == "request.claimed":
         c = Claim(b["claim_id"], b["request_id"], b["user"], b["robot"], ev.time_ns, b["lease_until_ns"])
         s.requests[c.request_id].claims[c.claim_id] = c
@@ -160,7 +161,7 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
             st.total_s += ep.duration_s
             req = s.requests[ep.request_id]
             req.done += 1
-            if req.done >= req.episodes:
+            if req.done >= req.episodes and req.status == "open":
                 req.status = "closed"
                 _drop_claims(s, req)
         else:
@@ -255,7 +256,10 @@ def _request_create(s: GatewayState, c: Command) -> Decision:
 
 def _request_cancel(s: GatewayState, c: Command) -> Decision:
     req = _open_request(s, c.body["request_id"])
-    return [Draft("request.cancelled", {"request_id": req.request_id})]
+    body: dict[str, Any] = {"request_id": req.request_id}
+    if c.body.get("drain"):
+        body["drain"] = True
+    return [Draft("request.cancelled", body)]
 
 
 def _request_list(s: GatewayState, c: Command) -> Decision:
@@ -369,9 +373,7 @@ def _upload(s: GatewayState, c: Command) -> Decision:
 def _tick(s: GatewayState, c: Command) -> Decision:
     drafts: list[Draft] = []
     for req in s.requests.values():
-        if req.status != "open":
-            continue
-        if req.expires_ns <= c.now_ns:
+        if req.status == "open" and req.expires_ns <= c.now_ns:
             drafts.append(Draft("request.expired", {"request_id": req.request_id}))
             continue
         drafts += [Draft("claim.expired", {"claim_id": cl.claim_id, "request_id": req.request_id})
@@ -403,7 +405,9 @@ SERVICE_COMMANDS: dict[str, CommandSpec] = {
         "expires_s": Field(float, required=False, default=24 * 3600.0, check=in_range(1, 365 * 24 * 3600)),
         "lease_s": Field(float, required=False, default=DEFAULT_LEASE_S, check=in_range(0.1, 24 * 3600)),
     }),
-    "request.cancel": CommandSpec({"request_id": Field(str, max_len=64)}),
+    # drain: no new claims, but the active ones may still upload (a policy's request replaced by its successor's)
+    "request.cancel": CommandSpec({"request_id": Field(str, max_len=64),
+                                   "drain": Field(bool, required=False, default=False)}),
     "request.list": CommandSpec({"status": Field(str, required=False, default="",
                                                  check=lambda v: one_of("", "open", "closed", "cancelled",
                                                                         "expired")(v))}),

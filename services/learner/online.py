@@ -288,7 +288,9 @@ class LearnerShell(ServiceShell):
                 raise
         if self.request:
             try:
-                client.gateway(self.session, "request.cancel", {"request_id": self.request["request_id"]}, retry_s=30)
+                # drained: robots driving the old version still upload what they started
+                old = {"request_id": self.request["request_id"], "drain": True}
+                client.gateway(self.session, "request.cancel", old, retry_s=30)
             except FleetError as e:
                 log.info("previous request %s: %s", self.request["request_id"], e)
         self.request = {"request_id": rid, "policy_version": version}

@@ -129,6 +129,22 @@ def test_cancel_releases_claims(h):
     assert e.value.code == "closed"
 
 
+def test_a_drained_request_takes_no_claims_but_its_active_ones_upload_or_expire(h):
+    rid = req(h, episodes=5, users=("*",))
+    done = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=0)
+    stale = h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob", now=0)
+    h.run("request.cancel", {"request_id": rid, "drain": True}, now=S)
+    assert h.f.state.requests[rid].status == "cancelled" and len(h.f.state.claims) == 2
+    with pytest.raises(FleetError) as e:
+        h.run("claim", {"request_id": rid, "robot": "r3"}, user="alice", now=S)
+    assert e.value.code == "closed"
+    rec = synthetic_recording("alice", done["claim_id"], rid)
+    res = h.run("upload", {"claim_id": done["claim_id"], "recording": rec}, user="alice", now=2 * S)
+    assert res["accepted"] and h.f.state.requests[rid].status == "cancelled"
+    h.run("tick", {}, now=20 * S)  # bob's robot went away: its lease still ends
+    assert h.f.state.claims == {} and stale["claim_id"] not in h.f.state.claims
+
+
 def test_upload_checks_the_recording_against_the_claim(h):
     rid = req(h, users=("alice", "bob"), episodes=2)
     ca = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
