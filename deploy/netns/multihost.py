@@ -18,6 +18,14 @@ upload of episode --cut-after and before its answer is back, the moment a retry 
 second episode. After the cut the operator publishes control-v2 and a second request for it: the
 robot switches to it (it heard the promotion live) and records the rest with it.
 
+--loop learner is the whole loop: the online learner (python -m services.learner.online, small settings)
+runs on site A beside the gateway and the registry; it publishes the shipped policy on the empty site and
+opens a request for it; python -m robots.sim drives it in policy mode on the robots' host, over TLS with
+the robot's certificate (--bus-config, a robot host holding only the three files and the bus config) via
+router B; the learner learns the recordings, publishes and promotes versions and opens a request for
+each; the robots run them. The link is cut while they drive; the robots finish (SIGUSR1) once an
+accepted episode ran a trained version and one was accepted after the cut.
+
 Every command is retried with its own command_id, and the gateway answers a repeat with its first
 answer. At the end the episodes the robot saw accepted are compared with the gateway's: none may
 be missing, none may be there twice, and each request must be exactly filled. docs/deploy.md has
@@ -31,6 +39,7 @@ deletes namespaces of runs whose owner is gone. Needs root and `ip netns`.
 
     python deploy/netns/multihost.py run --cut-s 20 --json     # the issue's check
     python deploy/netns/multihost.py run --cut-s 20 --link robots --json
+    python deploy/netns/multihost.py run --loop learner --cut-s 20 --json    # the whole loop: learner, sim robots
     python deploy/netns/multihost.py run --cut-s 6 --lease-ms 3000 --episodes 5 --cut-after 2 --json  # tests/deploy
     python deploy/netns/multihost.py clean                     # delete namespaces left by dead runs
 """
@@ -64,7 +73,7 @@ from fleet import codec, keys, policies  # noqa: E402
 from fleet.certs import CertStore  # noqa: E402
 from fleet.errors import FleetError  # noqa: E402
 from fleet.journal import Journal  # noqa: E402
-from fleet.session import BusConfig, bus_key, open_session  # noqa: E402
+from fleet.session import BusConfig, TlsConfig, bus_key, open_session  # noqa: E402
 from fleet.site import Site  # noqa: E402
 from fleet.testing import synthetic_recording, tiny_policy_onnx  # noqa: E402
 
@@ -76,6 +85,10 @@ ALLOWED_NETS = [ipaddress.ip_network("10.200.0.0/16"), ipaddress.ip_network("127
 STATE_DIR = Path("/run/fleet-netns")  # <tag>.json: the owner pid of each run's namespaces
 NS_RE = re.compile(r"^fleet-(site-a|site-b|robots)-([0-9a-f]{4,16})$")
 TRANSIENT = ("unavailable", "bus")
+# --loop learner: the online learner's small settings (tests/integration/test_online_learner.py's): a version
+# every 2 learned episodes, a short critic warm-up, 2 held-out worlds, always promoted.
+LEARNER_ARGS = ("--publish-every", "2", "--min-transitions", "50", "--critic-warmup", "10", "--eval-episodes", "2",
+                "--promote", "always", "--updates-per-transition", "0.2")
 
 
 class NetnsError(RuntimeError):
@@ -349,6 +362,14 @@ class Result:
     requests_filled: dict[str, str] = field(default_factory=dict)  # request -> "filled/asked"
     policies: dict[str, int] = field(default_factory=dict)  # policy version -> episodes recorded with it
     heard_live: list[str] = field(default_factory=list)  # promotions the robot heard in real time
+    loop: str = "operator"  # operator: the operator publishes the versions; learner: the online learner does
+    rejected: int = 0  # --loop learner: recordings the gateway rejected (a request cancelled under a claim)
+    trained: list[str] = field(default_factory=list)  # --loop learner: the versions the learner trained
+    trained_episodes: int = 0  # accepted episodes that ran a version the learner trained
+    learned_once: bool = False  # the learner learned each accepted episode exactly once
+    refused: int = 0  # --loop learner: recordings the gateway refused (moved to the robot's outbox/failed)
+    refused_after_cancel: int = 0  # of those: no_claim, their request cancelled by the learner (a new live version)
+    refused_during_cut: int = 0  # of those: the request was cancelled while the link was down
     listening: dict[str, list[str]] = field(default_factory=dict)
     stray_listeners: list[str] = field(default_factory=list)
     wall_s: float = 0.0
@@ -379,19 +400,19 @@ def run(args: argparse.Namespace) -> Result:
         store.issue("router", "site-b", hosts=[B_TRUNK, B_ROBOTS])  # router B's own certificate and key
         store.issue("robot", ROBOT)
         endpoint_a, endpoint_b = f"tls/{A_TRUNK}:{PORT}", f"tls/{B_ROBOTS}:{PORT}"
-        if args.robot == "sim":
-            # robots.sim speaks no TLS yet: router B serves the robots' network with user/password and
-            # the ACL on TCP, and dials router A over TLS as before.
-            endpoint_b = f"tcp/{B_ROBOTS}:{PORT}"
         lease = ["--lease-ms", str(args.lease_ms)] if args.lease_ms else []
         procs.start("router-a", topo.site_a, "-m", "fleet.router", "--data", str(data), *lease)
         procs.start("gateway", topo.site_a, "-m", "services.fleet_gateway", "--data", str(data))
         procs.start("registry", topo.site_a, "-m", "services.registry", "--data", str(data))
         procs.start("router-b", topo.site_b, "-m", "fleet.router", "--data", str(data), "--name", "site-b",
                     "--listen", endpoint_b, "--connect", endpoint_a, *lease)
+        if args.loop == "learner":
+            procs.start("learner", topo.site_a, "-m", "services.learner.online", "--data", str(data), *LEARNER_ARGS)
         wait_for("the gateway and the registry", lambda: {"gateway", "registry"} <= set(
             fleet_cli(topo.site_a, data, "status").get("services", [])), 60, procs)
         fleet_cli(topo.site_a, data, "users", "add", USER, "--password-stdin", stdin=PASSWORD + "\n")
+        if args.loop == "learner":
+            return run_learner(args, topo, procs, data, work, endpoint_b, result)
         if args.robot == "sim":
             return run_sim(args, topo, procs, data, work, endpoint_b, result)
         v1 = publish_policy(topo.site_a, data, work, 0.5)
@@ -530,7 +551,8 @@ def run_sim(args: argparse.Namespace, topo: Topology, procs: Processes, data: Pa
     workers.write_text(json.dumps({USER: PASSWORD}))
     procs.start("worker", topo.robots, "-m", "robots.sim", "--data", str(data), "--workers", str(workers),
                 "--robots-per-user", "1", "--max-episodes", str(args.episodes), "--max-duration", "40",
-                "--report", str(report), "--site-id", Site(data).site_id, "--endpoint", endpoint_b)
+                "--report", str(report), "--site-id", Site(data).site_id,
+                "--bus-config", str(robot_host(work, data, endpoint_b)))
     result.cut_when = "any"
 
     def accepted() -> list[dict[str, Any]]:
@@ -571,6 +593,172 @@ def run_sim(args: argparse.Namespace, topo: Topology, procs: Processes, data: Pa
     result.failed = [what for what, good in checks.items() if not good]
     result.ok = not result.failed
     return result
+
+
+def robot_host(work: Path, data: Path, endpoint: str) -> Path:
+    """What a robot's own machine holds: the three files of its certificate (`fleet certs robot`) and a bus
+    config naming them (relative paths: beside it). The sim robots get nothing else of the site."""
+    store = CertStore(data)
+    tls = store.client_tls("robot", ROBOT)
+    host = work / "robot-host"
+    host.mkdir(parents=True, exist_ok=True)
+    for src, name in ((tls.root_ca, "ca.pem"), (tls.cert, f"{ROBOT}.pem"), (tls.key, f"{ROBOT}.key")):
+        assert src is not None
+        (host / name).write_bytes(Path(src).read_bytes())
+        (host / name).chmod(0o600)
+    BusConfig(endpoints=[endpoint], tls=TlsConfig(root_ca="ca.pem", cert=f"{ROBOT}.pem", key=f"{ROBOT}.key")).save(
+        host / "bus.json")
+    return host / "bus.json"
+
+
+def run_learner(args: argparse.Namespace, topo: Topology, procs: Processes, data: Path, work: Path,
+                endpoint_b: str, result: Result) -> Result:
+    """--loop learner: the whole loop. The online learner (site A) publishes the shipped policy on the empty
+    site and opens a request for it; `python -m robots.sim` (the robots' host, TLS with the robot's
+    certificate, via router B) drives it in policy mode; the learner learns their recordings and publishes
+    and promotes versions, opening a request for each; the robots run them. The link is cut while they
+    drive (--cut-when answer: with the gateway's answer to an upload on it); the robots finish (SIGUSR1)
+    once an accepted episode ran a version the learner trained and an episode was accepted after the cut."""
+    result.loop, result.cut_when = "learner", args.cut_when
+    workers, report = work / "workers.json", work / "sim-report.json"
+    workers.write_text(json.dumps({USER: PASSWORD}))
+    bus = robot_host(work, data, endpoint_b)
+    first = wait_for("the learner's first version and its request", lambda: (
+        st := ask(topo.site_a, data, "learner")) and st.get("request") and st, args.sim_timeout_s, procs)
+    shipped = first["versions"][0]["version"]
+    print(f"netns: the learner published {shipped} and opened {first['request']}", file=sys.stderr)
+    procs.start("worker", topo.robots, "-m", "robots.sim", "--data", str(work / "robot-host" / "data"),
+                "--workers", str(workers), "--robots-per-user", str(args.sim_robots), "--max-duration", "15",
+                "--report", str(report), "--site-id", Site(data).site_id, "--bus-config", str(bus))
+
+    def accepted() -> list[dict[str, Any]]:
+        return [e for e in ask(topo.site_a, data, "episodes") if e["user"] == USER and e["accepted"]]
+
+    wait_for(f"{args.cut_after} episodes before the cut", lambda: len(accepted()) >= args.cut_after,
+             args.sim_timeout_s, procs)
+    ns, dev = topo.links[args.link]
+    cutter = subprocess.Popen(["ip", "-n", ns, "-batch", "-"], stdin=subprocess.PIPE, text=True)
+    gateway_pid, blobs = 0, data / "gateway" / "blobs"
+    if args.cut_when == "answer":
+        # The next recording the gateway stores (fsync, then it decides, journals and answers): cut then, the
+        # gateway held for the moment the link takes to go down, so that its answer leaves into the cut link.
+        known = {b.name for b in blobs.glob("*/*")}
+        deadline = time.monotonic() + args.sim_timeout_s
+        while not ({b.name for b in blobs.glob("*/*")} - known):
+            if time.monotonic() > deadline:
+                raise NetnsError("no upload reached the gateway to cut under")
+            time.sleep(0.001)
+        gateway_pid = procs.procs["gateway"].pid
+        os.kill(gateway_pid, signal.SIGSTOP)
+    try:
+        assert cutter.stdin is not None
+        cutter.stdin.write(f"link set dev {dev} down\n")
+        cutter.stdin.flush()
+        cutter.stdin.close()
+        cutter.wait()
+        cut_down_ns = time.time_ns()
+    finally:
+        if gateway_pid:
+            os.kill(gateway_pid, signal.SIGCONT)
+    before = len(accepted())  # asked inside site A, which a cut of either link leaves whole
+    print(f"netns: link {args.link} down for {args.cut_s:g} s after {before} episodes", file=sys.stderr)
+    time.sleep(args.cut_s)
+    result.done_during_cut = len(accepted()) - before
+    cut_up_ns = time.time_ns()
+    topo.set_link(args.link, up=True)
+    print("netns: link restored", file=sys.stderr)
+
+    def finished() -> bool:
+        st = ask(topo.site_a, data, "learner")
+        trained = {v["version"] for v in st["versions"][1:]}
+        eps = accepted()
+        after = [e for e in eps if e["time_ns"] > cut_up_ns]
+        return bool(after) and any(e["policy_version"] in trained for e in eps)
+
+    wait_for("an accepted episode after the cut, and one that ran a version the learner trained", finished,
+             args.sim_timeout_s, procs)
+    worker = procs.procs["worker"]
+    worker.send_signal(signal.SIGUSR1)  # finish: no new claims; the episodes being driven are uploaded
+    try:
+        worker.wait(args.sim_timeout_s)
+    except subprocess.TimeoutExpired:
+        raise NetnsError(f"the sim robots did not finish; their log: {procs.logs / 'worker.log'}") from None
+    if worker.returncode != 0:
+        raise NetnsError(f"the sim robots failed ({worker.returncode}); their log: {procs.logs / 'worker.log'}")
+    robots = json.loads(report.read_text())["robots"]
+    everything = [e for e in ask(topo.site_a, data, "episodes") if e["user"] == USER]
+    theirs = [e["sha"] for e in everything if e["accepted"]]
+    mine = [sha for r in robots for sha in r["submitted"] if r["results"].get(sha, {}).get("accepted")]
+    pending = [sha for r in robots for sha in r["pending"]]
+    result.uploaded, result.accepted_at_gateway = len(set(mine)), len(theirs)
+    result.rejected = sum(1 for e in everything if not e["accepted"])
+    result.episodes = sum(len(r["submitted"]) for r in robots)
+    refused = {sha: res["error"] for r in robots for sha, res in r["results"].items() if "error" in res}
+    result.refused = len(refused)
+    result.duplicated = (len(theirs) - len(set(theirs))) + len(set(theirs) - set(mine)) + (len(mine) - len(set(mine)))
+    # The learner catches up on the last episodes before it is stopped, so that its journal can be compared.
+    wait_for("the learner to learn every accepted episode",
+             lambda: ask(topo.site_a, data, "learner")["episodes"] >= len(theirs), 120, procs)
+    st = ask(topo.site_a, data, "learner")
+    result.trained = [v["version"] for v in st["versions"][1:]]
+    for e in everything:
+        if e["accepted"]:
+            result.policies[e["policy_version"]] = result.policies.get(e["policy_version"], 0) + 1
+    result.trained_episodes = sum(n for v, n in result.policies.items() if v in result.trained)
+    audit = {r["request_id"]: r for r in fleet_cli(topo.site_a, data, "requests", "list")}
+    per_request: dict[str, int] = {}
+    for e in everything:
+        if e["accepted"]:
+            per_request[e["request_id"]] = per_request.get(e["request_id"], 0) + 1
+    result.requests_filled = {rid: f"{audit[rid]['done']}/{n}" for rid, n in per_request.items()}
+    result.listening = topo.listening()
+    result.stray_listeners = [f"{ns} {a}" for ns, addrs in result.listening.items() for a in addrs if not _allowed(a)]
+    procs.stop_all()  # the journals are read once their writers are gone
+    learned = [ev.body["sha"] for ev in Journal(data / "learner" / "journal", "learner").read()
+               if ev.type == "episode.learned"]
+    result.learned_once = sorted(learned) == sorted(theirs)
+    gateway = list(Journal(data / "gateway" / "journal", "gateway").read())
+    # A recording refused with no_claim because the learner cancelled its request (a new live version) while
+    # the robot held the claim: the gateway drops the claims of a cancelled request. Counted apart; any other
+    # refusal counts as lost.
+    request_of = {ev.body["claim_id"]: ev.body["request_id"] for ev in gateway if ev.type == "request.claimed"}
+    cancelled = {ev.body["request_id"]: ev.time_ns for ev in gateway if ev.type == "request.cancelled"}
+    for err in refused.values():
+        claim = re.search(r"claim '([^']+)'", err.get("message", ""))
+        rid = request_of.get(claim.group(1)) if claim else None
+        if err.get("code") == "no_claim" and rid in cancelled:
+            result.refused_after_cancel += 1
+            result.refused_during_cut += int(cancelled[rid] < cut_up_ns and cancelled[rid] > cut_down_ns)
+    result.lost = len(set(mine) - set(theirs)) + len(pending) + result.refused - result.refused_after_cancel
+    decided = {ev.body["sha"]: ev.time_ns for ev in gateway if ev.type in ("episode.accepted", "episode.rejected")}
+    # An answer lost with the link: the robots sent an upload again and got the gateway's first answer
+    # (`duplicate`), for an upload the gateway had decided before the link was back.
+    again = [sha for r in robots for sha, res in r["results"].items() if res.get("duplicate")]
+    result.cut_answer_lost = any(decided.get(sha, cut_up_ns) < cut_up_ns for sha in again)
+    result.cut_upload_sends = len(again)
+    result.cut_upload_decided = ("during the cut" if any(cut_down_ns <= t < cut_up_ns for t in decided.values())
+                                 else "none during the cut")
+    checks = {
+        "every upload the robots saw accepted is at the gateway once": result.uploaded == len(theirs),
+        "nothing left in the outboxes": not pending,
+        "each request's count is its accepted episodes":
+            all(a == b for a, b in (v.split("/") for v in result.requests_filled.values())),
+        "the shipped policy published first, then versions the learner trained from it":
+            not first["versions"][0]["episodes"] and bool(result.trained),
+        "an accepted episode ran a version the learner trained": result.trained_episodes > 0,
+        "the learner learned each accepted episode once": result.learned_once,
+        "none lost": not result.lost, "none duplicated": not result.duplicated,
+        "listeners on namespace addresses only": not result.stray_listeners}
+    result.failed = [what for what, good in checks.items() if not good]
+    result.ok = not result.failed
+    return result
+
+
+def ask(ns: str, data: Path, what: str) -> Any:
+    """The gateway's episodes or the learner's status, asked as the operator inside site A."""
+    out = sh("ip", "netns", "exec", ns, sys.executable, str(Path(__file__).resolve()), "ask", what, "--data",
+             str(data), cwd=REPO, env={**os.environ, "PYTHONPATH": str(REPO)}).stdout
+    return json.loads(out)
 
 
 def fleet_episodes(ns: str, data: Path) -> list[dict[str, Any]]:
@@ -707,12 +895,15 @@ def worker(args: argparse.Namespace) -> int:
 
 
 def episodes(args: argparse.Namespace) -> int:
-    """The gateway's episodes, as the operator sees them (inside site A's namespace)."""
+    """The gateway's episodes (or the learner's status), as the operator sees them (inside site A's namespace)."""
     session = open_session(Site(args.data).bus("admin"))
     try:
         from fleet import client
 
-        print(json.dumps(client.gateway(session, "episodes", {}, retry_s=10)))
+        if getattr(args, "what", "episodes") == "learner":
+            print(json.dumps(client.call(session, keys.command("learner", "status"), timeout=5)))
+        else:
+            print(json.dumps(client.gateway(session, "episodes", {}, retry_s=10)))
     finally:
         session.close()
     return 0
@@ -741,8 +932,12 @@ def main(argv: list[str] | None = None) -> int:
                    "cut longer than it drops the link between the routers and what was in flight on it")
     r.add_argument("--robot", choices=["synthetic", "sim"], default="synthetic",
                    help="synthetic: the policy loop with the robot's certificate (TLS to router B); sim: "
-                   "python -m robots.sim (MuJoCo) on a teleop request, via router B on TCP (it has no TLS yet)")
-    r.add_argument("--sim-timeout-s", type=float, default=600.0, help="with --robot sim: how long it may take")
+                   "python -m robots.sim (MuJoCo) on a teleop request, with the same certificate (--bus-config)")
+    r.add_argument("--loop", choices=["operator", "learner"], default="operator",
+                   help="operator: the operator publishes the versions and requests; learner: the whole loop, the "
+                   "online learner (site A) and python -m robots.sim in policy mode (implies --robot sim)")
+    r.add_argument("--sim-robots", type=int, default=2, help="with --loop learner: sim robots of the worker")
+    r.add_argument("--sim-timeout-s", type=float, default=600.0, help="with --robot sim: how long each wait may take")
     r.add_argument("--tag", help="the namespaces' suffix (hex; default: random)")
     r.add_argument("--workdir", help="where the site's data and the logs go (default: a temporary folder)")
     r.add_argument("--keep", action="store_true", help="keep the work folder (logs) afterwards")
@@ -757,6 +952,9 @@ def main(argv: list[str] | None = None) -> int:
     w.add_argument("--big-at", type=int, default=-1, help="the episode whose recording is large (~12 MB)")
     e = sub.add_parser("episodes", help="(inside site A's namespace) the gateway's episodes")
     e.add_argument("--data", type=Path, required=True)
+    a = sub.add_parser("ask", help="(inside site A's namespace) the gateway's episodes or the learner's status")
+    a.add_argument("what", choices=["episodes", "learner"])
+    a.add_argument("--data", type=Path, required=True)
     g = sub.add_parser("guard", help="(started by run) tear the namespaces down once the run is gone")
     g.add_argument("--tag", required=True)
     g.add_argument("--owner", type=int, required=True)
@@ -766,7 +964,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.cmd == "worker":
         return worker(args)
-    if args.cmd == "episodes":
+    if args.cmd in ("episodes", "ask"):
         return episodes(args)
     if args.cmd == "guard":
         return guard(args)
@@ -775,7 +973,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     if args.tag and not re.fullmatch(r"[0-9a-f]{4,8}", args.tag):
         parser.error("--tag: 4-8 hex digits (interface names are at most 15 characters)")
-    if not 0 < args.cut_after < args.episodes - 1:
+    if args.loop == "learner" and args.cut_when == "upload":
+        parser.error("--loop learner: --cut-when answer or any (its robots' recordings are all small)")
+    if args.loop == "operator" and not 0 < args.cut_after < args.episodes - 1:
         parser.error("--cut-after must be at least 1 and below --episodes - 1, so that the cut falls inside the run")
     signal.signal(signal.SIGTERM, _interrupt)
     try:

@@ -1,7 +1,7 @@
 """The real-robot adapter: one process on the robot's companion computer.
 
     python -m robots.real --port /dev/ttyUSB0 --user alice --password-file pw --site-id SITE \\
-        --endpoint tcp/10.0.0.2:7447 [--camera 0|file.mp4] [--pose udp:0.0.0.0:5005|bus|none] \\
+        --endpoint tcp/10.0.0.2:7447 [--bus-config FILE] [--camera 0|file.mp4] [--pose udp:0.0.0.0:5005|bus|none] \\
         [--controller udp:127.0.0.1:5006 | --operator script.json] [--auto --goal 3,0 --episodes 1]
 
 It joins the bus as the worker's user exactly as a simulated robot does (robots/app), drives the
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import dataclasses
 import logging
 import os
 import queue
@@ -235,7 +236,11 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--user", required=True)
     p.add_argument("--password-file", required=True, type=Path, help="a file holding the worker's password")
     p.add_argument("--site-id", required=True, help="the site's id (site.json); it salts the bus key")
-    p.add_argument("--endpoint", action="append", help="router endpoint(s); default tcp/127.0.0.1:7447")
+    p.add_argument("--endpoint", action="append",
+                   help="router endpoint(s); default: --bus-config's, else tcp/127.0.0.1:7447")
+    p.add_argument("--bus-config", type=Path,
+                   help="a BusConfig JSON (`fleet certs robot`): endpoints and TLS (root_ca, cert, key; relative "
+                   "paths are relative to the file); the user and bus key are --user's and --password-file's")
     p.add_argument("--robot", default="r1", help="this robot's name")
     p.add_argument("--camera", help="device index or video file")
     p.add_argument("--pose", default="udp:127.0.0.1:5005",
@@ -266,6 +271,37 @@ def load_policies(folder: Path | None) -> dict[str, PolicyDriver]:
     return out
 
 
+def load_bus_config(path: Path) -> BusConfig:
+    """The robot's BusConfig file, its TLS paths made absolute (relative ones are relative to the file) and
+    checked: Zenoh would only report a missing certificate as a session that never opens. (robots/sim/__main__.py
+    has the same; importing it here would import MuJoCo on the robot.)"""
+    cfg = BusConfig.load(path)
+    if cfg.tls is not None:
+        for name in ("root_ca", "cert", "key"):
+            value = getattr(cfg.tls, name)
+            if value is not None:
+                full = (path.parent / value).resolve()
+                if not full.is_file():
+                    raise FleetError("bad_config", f"bus config {path}: tls.{name} {full} is not a file")
+                setattr(cfg.tls, name, str(full))
+        if (cfg.tls.cert is None) != (cfg.tls.key is None):
+            raise FleetError("bad_config", f"bus config {path}: tls needs both cert and key, or neither")
+    return cfg
+
+
+def bus_config(args: argparse.Namespace, password: str) -> BusConfig:
+    """--bus-config's endpoints, mode and TLS (or plain TCP without it), as --user with the worker's bus key."""
+    base = load_bus_config(args.bus_config) if args.bus_config else BusConfig()
+    if args.bus_config and base.user not in (None, args.user):
+        log.warning("%s names user %r; this robot logs in as --user %r", args.bus_config, base.user, args.user)
+    endpoints = args.endpoint or (base.endpoints if args.bus_config else ["tcp/127.0.0.1:7447"])
+    if base.tls is None and any(e.startswith("tls/") for e in endpoints):
+        raise FleetError("bad_config", f"{', '.join(endpoints)} is TLS: give --bus-config with the site CA and this "
+                         "robot's certificate (see `fleet certs robot`)")
+    return dataclasses.replace(base, endpoints=list(endpoints), user=args.user,
+                               password=bus_key(args.site_id, args.user, password))
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -274,8 +310,11 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as e:
         log.error("cannot read the password file: %s", e)
         return 2
-    cfg = BusConfig(endpoints=args.endpoint or ["tcp/127.0.0.1:7447"], user=args.user,
-                    password=bus_key(args.site_id, args.user, password))
+    try:
+        cfg = bus_config(args, password)
+    except FleetError as e:
+        log.error("%s", e)
+        return 2
     outbox = args.outbox or Path.home() / ".openbot-fleet" / "outbox" / f"{args.user}-{args.robot}"
     serial = SerialLink(args.port).start()
     link = FleetLink(cfg, args.user, args.robot, outbox).start()

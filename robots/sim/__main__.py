@@ -1,10 +1,13 @@
 """python -m robots.sim: many simulated robots in one process, each its worker's robot on the bus.
 
     python -m robots.sim --data DATA --workers FILE --robots-per-user K [--seed S] [--max-episodes N] [--camera]
-        [--only u1,u2] [--max-driving M] [--report FILE]
+        [--only u1,u2] [--max-driving M] [--report FILE] [--bus-config FILE]
 
 FILE is JSON {user: password}; robot k of user u is `u-r<k>`, its outbox DATA/robots/u/u-r<k>/outbox.
 The site (site id, router endpoint) is read from DATA/site.json unless --site-id/--endpoint say otherwise.
+--bus-config FILE (a fleet.session.BusConfig JSON, as `fleet certs robot` describes) gives the endpoints and TLS
+(the site CA, this process's certificate and key) for every worker's session; each worker still logs in as
+themselves (their bus key), whatever user and password the file holds. Relative paths in it are relative to it.
 The robots of one worker share one session (robots/sim/link.py). SIGTERM stops at once (episodes being
 driven are discarded, recordings not yet uploaded stay in the outboxes); SIGUSR1 finishes: no new claims,
 the episodes being driven are finished and uploaded, then the process exits.
@@ -13,6 +16,7 @@ the episodes being driven are finished and uploaded, then the process exits.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import logging
 import os
@@ -25,7 +29,7 @@ from collections import Counter
 from pathlib import Path
 
 from fleet.errors import FleetError
-from fleet.session import bus_key
+from fleet.session import BusConfig, bus_key
 from fleet.site import Site
 from robots.sim.drive import RigPool, SimDrive
 from robots.sim.link import SimBusConfig, UserBus
@@ -60,16 +64,53 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-gaps", action="store_true", help="an ideal robot: no actuation, tracking or sensor noise")
     p.add_argument("--std-bound", type=float, default=0.5, help="position std (m) past which tracking is lost")
     p.add_argument("--site-id", help="default: DATA/site.json")
-    p.add_argument("--endpoint", action="append", help="router endpoint(s); default: DATA/site.json")
+    p.add_argument("--endpoint", action="append",
+                   help="router endpoint(s); default: --bus-config's, else DATA/site.json")
+    p.add_argument("--bus-config", type=Path,
+                   help="a BusConfig JSON: endpoints and TLS (root_ca, cert, key) for every worker's session")
     p.add_argument("--log-level", default="INFO")
     return p.parse_args(argv)
 
 
-def bus_of(args: argparse.Namespace) -> tuple[str, list[str]]:
-    if args.site_id and args.endpoint:
-        return args.site_id, args.endpoint
-    cfg = Site(args.data).config()
-    return args.site_id or str(cfg["site_id"]), args.endpoint or [str(cfg["endpoint"])]
+def load_bus_config(path: Path) -> BusConfig:
+    """A robot's BusConfig file, its TLS paths made absolute (relative ones are relative to the file) and checked:
+    Zenoh would only report a missing certificate as a session that never opens."""
+    cfg = BusConfig.load(path)
+    if cfg.tls is not None:
+        tls = cfg.tls
+        for name in ("root_ca", "cert", "key"):
+            value = getattr(tls, name)
+            if value is None:
+                continue
+            full = (path.parent / value).resolve()
+            if not full.is_file():
+                raise FleetError("bad_config", f"bus config {path}: tls.{name} {full} is not a file")
+            setattr(tls, name, str(full))
+        if (tls.cert is None) != (tls.key is None):
+            raise FleetError("bad_config", f"bus config {path}: tls needs both cert and key, or neither")
+    return cfg
+
+
+def worker_config(base: BusConfig, cls: type[BusConfig], user: str, password: str, site_id: str) -> BusConfig:
+    """`base`'s endpoints, mode and TLS with this worker's own user and bus key."""
+    fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(BusConfig)}
+    return cls(**{**fields, "user": user, "password": bus_key(site_id, user, password)})
+
+
+def bus_of(args: argparse.Namespace) -> tuple[str, BusConfig]:
+    """The site id and the bus config every worker's session starts from (their user and key filled in later)."""
+    base = load_bus_config(args.bus_config) if args.bus_config else None
+    endpoints = args.endpoint or (base.endpoints if base else None)
+    if args.site_id and endpoints:
+        site_id = args.site_id
+    else:
+        cfg = Site(args.data).config()
+        site_id, endpoints = args.site_id or str(cfg["site_id"]), endpoints or [str(cfg["endpoint"])]
+    base = dataclasses.replace(base or BusConfig(), endpoints=list(endpoints))
+    if base.tls is None and any(e.startswith("tls/") for e in endpoints):
+        raise FleetError("bad_config", f"{', '.join(endpoints)} is TLS: give --bus-config with the site CA and a "
+                         "certificate (see `fleet certs robot`)")
+    return site_id, base
 
 
 def write_report(path: Path, robots: list[SimRobot], process: dict) -> None:
@@ -97,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
             if missing:
                 raise ValueError(f"--only names users that {args.workers} lacks: {', '.join(missing)}")
             workers = {u: workers[u] for u in only}
-        site_id, endpoints = bus_of(args)
+        site_id, base = bus_of(args)
     except (OSError, ValueError, FleetError) as e:
         log.error("%s", e)
         return 2
@@ -115,7 +156,7 @@ def main(argv: list[str] | None = None) -> int:
     robots: list[SimRobot] = []
     buses: list[UserBus] = []
     for user, password in sorted(workers.items()):
-        cfg = SimBusConfig(endpoints=endpoints, user=user, password=bus_key(site_id, user, password))
+        cfg = worker_config(base, SimBusConfig, user, password, site_id)
         bus = UserBus(cfg, user)
         models = shared_models
         if args.models_per_worker:
@@ -130,7 +171,9 @@ def main(argv: list[str] | None = None) -> int:
             robot.finishing = finishing
             robots.append(robot)
         buses.append(bus.start())
-    log.info("%d robots of %d users on %s; pid %d", len(robots), len(workers), ", ".join(endpoints), os.getpid())
+    tls = f" (TLS, certificate {base.tls.cert})" if base.tls else ""
+    log.info("%d robots of %d users on %s%s; pid %d", len(robots), len(workers), ", ".join(base.endpoints), tls,
+             os.getpid())
     t0, cpu0 = time.monotonic(), time.process_time()
     for r in robots:
         r.start(stop)

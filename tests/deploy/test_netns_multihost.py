@@ -46,6 +46,26 @@ def test_a_link_cut_loses_no_episode_and_doubles_none():
     assert _ours(tag) == []
 
 
+def test_the_whole_loop_across_the_hosts_with_the_learner_and_sim_robots():
+    """--loop learner: the online learner on the services' host, `python -m robots.sim` in policy mode on the
+    robots' host over TLS (its certificate, --bus-config) through router B; the trunk is cut while they drive."""
+    tag = secrets.token_hex(3)
+    proc = subprocess.run([sys.executable, str(SCRIPT), "run", "--loop", "learner", "--cut-s", "6", "--lease-ms",
+                           "3000", "--cut-after", "2", "--tag", tag, "--json"], capture_output=True, text=True,
+                          timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    res = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert res["ok"] and not res["failed"] and (res["lost"], res["duplicated"]) == (0, 0), res
+    assert res["uploaded"] == res["accepted_at_gateway"] >= 3 and res["learned_once"], res
+    # The learner published the shipped policy first (control-v1), then trained versions that the robots ran.
+    assert res["policies"].get("control-v1", 0) >= 2 and res["trained"] and res["trained_episodes"] >= 1, res
+    assert set(res["policies"]) <= {"control-v1", *res["trained"]}, res
+    # Refused recordings are only those whose request the learner cancelled under their claim (docs/deploy.md).
+    assert res["refused"] == res["refused_after_cancel"], res
+    assert not res["stray_listeners"] and res["listening"][f"fleet-site-b-{tag}"] == ["10.200.2.1:7447"], res
+    assert _ours(tag) == []
+
+
 @pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["SIGKILL", "SIGTERM"])
 def test_a_killed_run_still_deletes_its_namespaces(sig):
     tag = secrets.token_hex(3)

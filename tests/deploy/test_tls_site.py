@@ -2,6 +2,7 @@
 on top. A robot with its own certificate gets in and works; without one, or with a certificate of
 another CA, or over plain TCP, it is refused before user/password is even asked."""
 
+import json
 import subprocess
 import sys
 import time
@@ -106,3 +107,62 @@ def test_no_certificate_a_foreign_ca_or_a_wrong_password_is_refused(tls_site: Tl
     s = open_session(tls_site.user_config("alice", "alice-password"))
     assert client.as_user(s, "alice", "stats", retry_s=5)["alice"]["recordings"] >= 0
     s.close()
+
+
+def _robot_host(tls_site: TlsSite, folder: Path, cert: str) -> Path:
+    """A robot's own machine: no site folder, only the three files `fleet certs robot` names and a bus config
+    that points at them by relative paths."""
+    store = CertStore(tls_site.data)
+    store.issue("robot", cert)
+    tls = store.client_tls("robot", cert)
+    folder.mkdir(parents=True)
+    for src, name in ((tls.root_ca, "ca.pem"), (tls.cert, f"{cert}.pem"), (tls.key, f"{cert}.key")):
+        (folder / name).write_bytes(Path(src).read_bytes())
+    BusConfig(endpoints=[tls_site.endpoint()], user="bob", password="ignored: each worker's own key is used",
+              tls=TlsConfig(root_ca="ca.pem", cert=f"{cert}.pem", key=f"{cert}.key")).save(folder / "bus.json")
+    return folder / "bus.json"
+
+
+def test_a_sim_robot_with_its_certificate_records_over_tls(tls_site: TlsSite, tmp_path: Path):
+    """`python -m robots.sim --bus-config`: the endpoints and TLS of the file, each worker's own bus key."""
+    tls_site.add_user("bob", "bob-password")
+    rid = tls_site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["bob"],
+                                              "episodes": 1})["request_id"]
+    bus = _robot_host(tls_site, tmp_path / "robot-host", "sim-1")
+    workers, report = tmp_path / "workers.json", tmp_path / "report.json"
+    workers.write_text('{"bob": "bob-password"}')
+    proc = subprocess.run([sys.executable, "-m", "robots.sim", "--data", str(tmp_path / "robot-host" / "data"),
+                           "--workers", str(workers), "--bus-config", str(bus), "--site-id", tls_site.site.site_id,
+                           "--max-episodes", "1", "--max-duration", "15", "--report", str(report)],
+                          capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "(TLS, certificate" in proc.stderr
+    robot = json.loads(report.read_text())["robots"][0]
+    assert len(robot["submitted"]) == 1 and not robot["pending"], robot
+    assert robot["results"][robot["submitted"][0]]["accepted"], robot
+    ours = [e for e in tls_site.gateway("episodes", {"user": "bob"}) if e["accepted"]]
+    assert [e["sha"] for e in ours] == robot["submitted"] and ours[0]["request_id"] == rid
+
+
+def test_robots_refuse_a_tls_endpoint_without_a_bus_config_and_read_one(tls_site: TlsSite, tmp_path: Path):
+    workers = tmp_path / "workers.json"
+    workers.write_text('{"bob": "bob-password"}')
+    proc = subprocess.run([sys.executable, "-m", "robots.sim", "--data", str(tmp_path / "d"), "--workers",
+                           str(workers), "--site-id", "x", "--endpoint", tls_site.endpoint()],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and "--bus-config" in proc.stderr, proc.stderr
+    # The real robot's adapter reads the same file: endpoints and TLS from it, the user and key its own.
+    from robots.real.adapter import bus_config, parse_args
+
+    bus = _robot_host(tls_site, tmp_path / "robot-host", "real-1")
+    args = parse_args(["--port", "/dev/null", "--user", "alice", "--password-file", "pw", "--site-id",
+                       tls_site.site.site_id, "--bus-config", str(bus)])
+    cfg = bus_config(args, "alice-password")
+    assert cfg.endpoints == [tls_site.endpoint()] and cfg.user == "alice"
+    assert cfg.tls and cfg.tls.cert == str((tmp_path / "robot-host" / "real-1.pem").resolve())
+    s = open_session(cfg)  # and the router lets it in
+    assert client.as_user(s, "alice", "stats", retry_s=5)["alice"]["recordings"] >= 0
+    s.close()
+    (tmp_path / "robot-host" / "real-1.key").unlink()
+    with pytest.raises(FleetError, match=r"tls\.key"):
+        bus_config(args, "alice-password")
