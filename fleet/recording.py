@@ -16,12 +16,15 @@ import json
 import math
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
 from fleet.errors import FleetError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 STOP_REASONS = ("goal_reached", "collision", "tracking_lost", "operator_release", "timeout")
 MODES = ("teleop", "policy")
@@ -119,6 +122,39 @@ def pose_msg(t_ns: int, x: float, y: float, yaw: float, frame: str = "start") ->
 def jpeg_msg(t_ns: int, jpeg: bytes) -> dict[str, Any]:
     return {"timestamp": stamp(t_ns), "frame_id": "camera", "format": "jpeg",
             "data": base64.b64encode(jpeg).decode()}
+
+
+def depth_msg(t_ns: int, depth_m: np.ndarray, encoding: str = "16UC1") -> dict[str, Any]:
+    """A `/camera/depth` message (foxglove.RawImage) of metric depth (h, w) in metres: `16UC1`
+    millimetres (0 where there is no return: non-finite or <= 0; clipped at 65.535 m), as a phone's
+    depth API gives it, or `32FC1` metres."""
+    import numpy as np  # here, not at the top: the gateway imports this module and never needs numpy
+
+    depth_m = np.asarray(depth_m)
+    h, w = depth_m.shape
+    if encoding == "16UC1":
+        mm = np.where(np.isfinite(depth_m), depth_m * 1000.0, 0.0)
+        d = np.rint(np.clip(mm, 0, 65535)).astype("<u2")
+        step = 2 * w
+    elif encoding == "32FC1":
+        d, step = depth_m.astype("<f4"), 4 * w
+    else:
+        raise ValueError(f"depth encoding {encoding!r}: use 16UC1 (mm) or 32FC1 (m)")
+    return {"timestamp": stamp(t_ns), "frame_id": "camera", "width": w, "height": h, "encoding": encoding,
+            "step": step, "data": base64.b64encode(d.tobytes()).decode()}
+
+
+def decode_depth(msg: dict[str, Any]) -> np.ndarray:
+    """A `/camera/depth` message -> metric depth (h, w) float32 in metres (0 = no return)."""
+    import numpy as np
+
+    h, w, enc = int(msg["height"]), int(msg["width"]), msg["encoding"]
+    raw = base64.b64decode(msg["data"])
+    if enc == "16UC1":
+        return np.frombuffer(raw, "<u2", h * w).reshape(h, w).astype(np.float32) / 1000.0
+    if enc == "32FC1":
+        return np.frombuffer(raw, "<f4", h * w).reshape(h, w).astype(np.float32)
+    raise ValueError(f"unsupported depth encoding {enc!r} (16UC1 or 32FC1)")
 
 
 class RecordingWriter:

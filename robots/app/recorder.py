@@ -3,10 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
-from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg, stamp
+from fleet.recording import EpisodeMeta, RecordingWriter, depth_msg, jpeg_msg, pose_msg, stamp
 from robots.app.episode import Episode
 from robots.app.interfaces import BodyReading
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 class Recorder:
@@ -21,6 +25,11 @@ class Recorder:
 
     def frame(self, t_ns: int, jpeg: bytes) -> None:
         self.w.add("/camera/image", t_ns, jpeg_msg(t_ns, jpeg))
+
+    def depth(self, t_ns: int, depth_m: np.ndarray, encoding: str = "16UC1") -> None:
+        """The depth image (h, w) in metres taken with the frame of `t_ns` (record it at the frame's time:
+        the labeler pairs them within 50 ms); `16UC1` millimetres as a phone's depth API gives it, or `32FC1`."""
+        self.w.add("/camera/depth", t_ns, depth_msg(t_ns, depth_m, encoding))
 
     def pose(self, t_ns: int, pose: tuple[float, float, float], source: str, tracking_ok: bool,
              covariance: Sequence[float]) -> None:

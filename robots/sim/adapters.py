@@ -14,6 +14,7 @@ import numpy as np
 
 from robots.app.interfaces import BodyReading, PoseSample
 from sim.env import ProceduralSimEnv
+from sim.render import Frames
 from sim.sensors import Telemetry
 
 BATTERY_FULL_V = 12.4
@@ -77,24 +78,49 @@ class SimPose:
 
 
 class SimCamera:
-    """JPEGs of the robot's camera, at most `max_fps` (rendering costs ~1 ms a frame: off unless asked).
-    The env must be made with render_mode="rgb_array": render() draws the colour image only."""
+    """JPEGs of the robot's camera, at most `max_fps`, and with `depth` the metric depth image rendered with
+    each of them (the phone's depth API, which the labeler labels from). The env must be made with
+    render_mode="rgb_array". Rendering is off unless asked: the colour image costs ~1.5-2 ms a frame, the depth
+    (the renderer's second, flat-coloured pass, which also gives the simulator's floor mask) about as much again.
 
-    def __init__(self, env: ProceduralSimEnv, max_fps: float = 10.0, quality: int = 80):
+    After a grab, `last` holds what was rendered (`sim.render.Frames`: rgb, and with depth the depth in metres
+    and the ground-truth floor; depth and floor are None without depth) and `last_ns` its time."""
+
+    def __init__(self, env: ProceduralSimEnv, max_fps: float = 10.0, quality: int = 80, depth: bool = False):
         self.env = env
         self.period_ns = int(1e9 / max_fps)
         self.quality = quality
+        self.depth = depth
         self._last_ns: int | None = None
+        self.last: Frames | None = None
+        self.last_ns: int | None = None
 
     def grab(self, now_ns: int) -> bytes | None:
         if self._last_ns is not None and now_ns - self._last_ns < self.period_ns:
             return None
         self._last_ns = now_ns
-        rgb = self.env.render()
-        if rgb is None:
+        self.last = self.last_ns = None
+        if self.depth:
+            if self.env.render_mode != "rgb_array" or self.env.world is None:
+                return None
+            frames = self.env.frames()  # one renderer: the colour pass and the depth (+ floor) pass
+        else:
+            rgb = self.env.render()
+            if rgb is None:
+                return None
+            frames = Frames(rgb, None, None)  # type: ignore[arg-type]
+        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(frames.rgb, cv2.COLOR_RGB2BGR),
+                                [cv2.IMWRITE_JPEG_QUALITY, self.quality])
+        if not ok:
             return None
-        ok, jpeg = cv2.imencode(".jpg", cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, self.quality])
-        return jpeg.tobytes() if ok else None
+        self.last, self.last_ns = frames, now_ns
+        return jpeg.tobytes()
+
+    def depth_at(self, t_ns: int) -> np.ndarray | None:
+        """The depth (h, w, metres) rendered with the frame grabbed at `t_ns`, or None (no depth, no frame then)."""
+        if self.last is None or self.last_ns != t_ns:
+            return None
+        return self.last.depth
 
     def close(self) -> None:
         self.env.close()

@@ -29,13 +29,13 @@ STEP_NS = 100_000_000  # the sim's 10 Hz control step
 class Rig:
     """One simulated world and the robot's adapters in it, with the sim worker who drives it."""
 
-    def __init__(self, plan: WorldPlan, camera: bool):
-        self.plan, self.has_camera = plan, camera
+    def __init__(self, plan: WorldPlan, camera: bool, depth: bool = True):
+        self.plan, self.has_camera, self.has_depth = plan, camera, camera and depth
         self.env = ProceduralSimEnv(plan.config(), render_mode="rgb_array" if camera else None)
         self.body = SimBody(self.env)
         self.pose = SimPose(self.body)
         self.worker = SimWorker(self.body)
-        self.camera = SimCamera(self.env) if camera else None
+        self.camera = SimCamera(self.env, depth=self.has_depth) if camera else None
 
     def close(self) -> None:
         self.env.close()
@@ -49,13 +49,13 @@ class RigPool:
         self._lock = threading.Lock()
         self.made = 0
 
-    def take(self, plan: WorldPlan, camera: bool) -> Rig:
+    def take(self, plan: WorldPlan, camera: bool, depth: bool = True) -> Rig:
         with self._lock:
             for i, rig in enumerate(self._free):
-                if rig.plan == plan and rig.has_camera == camera:
+                if rig.plan == plan and rig.has_camera == camera and rig.has_depth == (camera and depth):
                     return self._free.pop(i)
             self.made += 1
-        return Rig(plan, camera)
+        return Rig(plan, camera, depth)
 
     def give(self, rig: Rig) -> None:
         with self._lock:
@@ -71,10 +71,11 @@ class RigPool:
 class SimDrive:
     def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
                  camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5,
-                 pool: RigPool | None = None):
+                 pool: RigPool | None = None, depth: bool = True):
         self.user, self.robot, self.index, self.seed = user, robot, index, seed
         self.plan = plan or WorldPlan()
         self.camera = camera
+        self.depth = depth  # with the camera: record the depth rendered with each frame (/camera/depth)
         self.pool = pool or RigPool()
         self.rig: Rig | None = None  # lent for the episode in progress
         self.volts = BATTERY_FULL_V  # this robot's battery, whichever rig it is driven in
@@ -91,7 +92,7 @@ class SimDrive:
 
     def _take_rig(self) -> Rig:
         if self.rig is None:
-            self.rig = self.pool.take(self.plan, self.camera)
+            self.rig = self.pool.take(self.plan, self.camera, self.depth)
             self.rig.body.volts = self.volts
         return self.rig
 
@@ -139,10 +140,18 @@ class SimDrive:
 
     def step(self) -> bool:
         """One control step; False once the episode has stopped or was discarded."""
-        assert self.app is not None
+        app = self.app
+        assert app is not None
         self.now_ns += STEP_NS
         self.steps += 1
-        return self.app.tick(self.now_ns).phase == E.Phase.DRIVING
+        recording = app.ep.phase == E.Phase.DRIVING  # the app records this step's frame (the stopping one too)
+        phase = app.tick(self.now_ns).phase
+        camera = self.rig.camera if self.rig is not None else None
+        if recording and camera is not None and app.recorder is not None:
+            depth = camera.depth_at(self.now_ns)
+            if depth is not None:  # the depth image rendered with the frame the app just recorded, at its time
+                app.recorder.depth(self.now_ns, depth)
+        return phase == E.Phase.DRIVING
 
     def review(self) -> bytes | None:
         """The sim worker's review rule: keep every recording the app lets them keep; after an operator

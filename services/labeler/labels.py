@@ -1,10 +1,11 @@
 """Labelling one recording: its camera frames (and depth) in, one label blob out.
 
 A recording (fleet/recording.py) holds JPEG frames on `/camera/image` and, where the device has a
-depth sensor, `/camera/depth` (foxglove.RawImage: `32FC1` metres or `16UC1` millimetres, as ARCore
-gives it) at the same log times. Each frame is labelled from the depth recorded with it (the
-nearest depth image within `DEPTH_MATCH_NS`), or, without recorded depth, from a monocular depth
-model loaded from a local file (`autolabel.MonocularDepth`); a recording with neither is not
+depth sensor (the sim robots with `--camera`), `/camera/depth` (foxglove.RawImage: `32FC1` metres or
+`16UC1` millimetres, as ARCore gives it; fleet/recording.py's `depth_msg` writes it and `decode_depth`
+reads it, both re-exported here) at the same log times. Each frame is labelled from the depth recorded
+with it (the nearest depth image within `DEPTH_MATCH_NS`), or, without recorded depth, from a monocular
+depth model loaded from a local file (`autolabel.MonocularDepth`); a recording with neither is not
 labelled (`NoDepth`).
 
 The label blob is an .npz (content-addressed in the labeler's blob store):
@@ -28,41 +29,18 @@ from typing import Any
 import cv2
 import numpy as np
 
-from fleet.recording import messages, stamp
+from fleet.recording import decode_depth, depth_msg, messages  # the depth messages are the recording's contract
 from services.labeler.autolabel import LabelConfig, label_frame, label_inverse
 
 DEFAULT_CONFIG = LabelConfig()
 DEPTH_MATCH_NS = 50_000_000  # a depth image labels the frame it was taken with: within 50 ms
 
+__all__ = ["DEFAULT_CONFIG", "DEPTH_MATCH_NS", "Frames", "LabelSet", "NoDepth", "decode_depth", "decode_jpeg",
+           "depth_msg", "frames_of", "label_recording"]
+
 
 class NoDepth(Exception):
     """The recording has camera frames but no depth, and no monocular depth model is configured."""
-
-
-def depth_msg(t_ns: int, depth_m: np.ndarray, encoding: str = "16UC1") -> dict[str, Any]:
-    """A `/camera/depth` message (foxglove.RawImage) of metric depth: `16UC1` millimetres (0 where
-    there is no return) or `32FC1` metres."""
-    h, w = depth_m.shape
-    if encoding == "16UC1":
-        d = np.where(np.isfinite(depth_m), np.clip(depth_m * 1000.0, 0, 65535), 0).astype("<u2")
-        step = 2 * w
-    elif encoding == "32FC1":
-        d, step = depth_m.astype("<f4"), 4 * w
-    else:
-        raise ValueError(f"depth encoding {encoding!r}: use 16UC1 (mm) or 32FC1 (m)")
-    return {"timestamp": stamp(t_ns), "frame_id": "camera", "width": w, "height": h, "encoding": encoding,
-            "step": step, "data": base64.b64encode(d.tobytes()).decode()}
-
-
-def decode_depth(msg: dict[str, Any]) -> np.ndarray:
-    """A `/camera/depth` message -> metric depth (h, w) float32 in metres (0 = no return)."""
-    h, w, enc = int(msg["height"]), int(msg["width"]), msg["encoding"]
-    raw = base64.b64decode(msg["data"])
-    if enc == "16UC1":
-        return np.frombuffer(raw, "<u2", h * w).reshape(h, w).astype(np.float32) / 1000.0
-    if enc == "32FC1":
-        return np.frombuffer(raw, "<f4", h * w).reshape(h, w).astype(np.float32)
-    raise ValueError(f"unsupported depth encoding {enc!r} (16UC1 or 32FC1)")
 
 
 def decode_jpeg(msg: dict[str, Any]) -> np.ndarray:
