@@ -174,7 +174,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
                 sup.launch(python_module(f"robots-{p}", "robots.sim", site, "--workers", str(workers),
                                          "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p)))
             say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; dashboard and logs in {site.data}")
-            rc = _watch(session, sup, cfg, stop)
+            rc = _watch(session, sup, cfg, stop, already=len(policy_episodes(session)))
             eps = policy_episodes(session)
             versions = learner_status(session)["versions"]
             shas = {v["version"]: v["sha"] for v in client.call(session, keys.command("registry", "list"), {})}
@@ -198,7 +198,8 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
     return rc
 
 
-def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threading.Event) -> int:
+def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threading.Event, already: int = 0) -> int:
+    """Until this run's fleet has driven cfg.episodes policy episodes (a data folder used before has `already`)."""
     deadline = time.monotonic() + cfg.minutes * 60
     with tqdm(total=cfg.episodes, unit="ep", dynamic_ncols=True, desc="fleet episodes") as bar:
         while not stop.is_set() and time.monotonic() < deadline:
@@ -211,11 +212,11 @@ def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threa
             except FleetError:
                 stop.wait(2)
                 continue
-            bar.n = min(len(eps), cfg.episodes)
+            bar.n = min(len(eps) - already, cfg.episodes)
             success = rolling_success(eps)[-1] if eps else 0.0
             bar.set_postfix(success=f"{success:.2f}", live=live, robots=online)
             bar.refresh()
-            if len(eps) >= cfg.episodes:
+            if len(eps) - already >= cfg.episodes:
                 return 0
             stop.wait(2)
     return 0
