@@ -363,13 +363,12 @@ class Result:
     policies: dict[str, int] = field(default_factory=dict)  # policy version -> episodes recorded with it
     heard_live: list[str] = field(default_factory=list)  # promotions the robot heard in real time
     loop: str = "operator"  # operator: the operator publishes the versions; learner: the online learner does
-    rejected: int = 0  # --loop learner: recordings the gateway rejected (a request cancelled under a claim)
+    rejected: int = 0  # --loop learner: recordings the gateway rejected (episode.rejected, with its reason)
     trained: list[str] = field(default_factory=list)  # --loop learner: the versions the learner trained
     trained_episodes: int = 0  # accepted episodes that ran a version the learner trained
     learned_once: bool = False  # the learner learned each accepted episode exactly once
-    refused: int = 0  # --loop learner: recordings the gateway refused (moved to the robot's outbox/failed)
-    refused_after_cancel: int = 0  # of those: no_claim, their request cancelled by the learner (a new live version)
-    refused_during_cut: int = 0  # of those: the request was cancelled while the link was down
+    refused: int = 0  # --loop learner: recordings the gateway refused (in the robots' outbox/failed; counted lost)
+    refusals: list[str] = field(default_factory=list)  # their errors
     listening: dict[str, list[str]] = field(default_factory=dict)
     stray_listeners: list[str] = field(default_factory=list)
     wall_s: float = 0.0
@@ -718,18 +717,10 @@ def run_learner(args: argparse.Namespace, topo: Topology, procs: Processes, data
                if ev.type == "episode.learned"]
     result.learned_once = sorted(learned) == sorted(theirs)
     gateway = list(Journal(data / "gateway" / "journal", "gateway").read())
-    # A recording refused with no_claim because the learner cancelled its request (a new live version) while
-    # the robot held the claim: the gateway drops the claims of a cancelled request. Counted apart; any other
-    # refusal counts as lost.
-    request_of = {ev.body["claim_id"]: ev.body["request_id"] for ev in gateway if ev.type == "request.claimed"}
-    cancelled = {ev.body["request_id"]: ev.time_ns for ev in gateway if ev.type == "request.cancelled"}
-    for err in refused.values():
-        claim = re.search(r"claim '([^']+)'", err.get("message", ""))
-        rid = request_of.get(claim.group(1)) if claim else None
-        if err.get("code") == "no_claim" and rid in cancelled:
-            result.refused_after_cancel += 1
-            result.refused_during_cut += int(cancelled[rid] < cut_up_ns and cancelled[rid] > cut_down_ns)
-    result.lost = len(set(mine) - set(theirs)) + len(pending) + result.refused - result.refused_after_cancel
+    # A recording the gateway refused (moved to the robot's outbox/failed: never accepted nor rejected) is a
+    # lost episode too; so was one whose claim a promotion dropped before the learner drained old requests.
+    result.lost = len(set(mine) - set(theirs)) + len(pending) + result.refused
+    result.refusals = sorted({f"{e.get('code')}: {e.get('message', '')[:120]}" for e in refused.values()})
     decided = {ev.body["sha"]: ev.time_ns for ev in gateway if ev.type in ("episode.accepted", "episode.rejected")}
     # An answer lost with the link: the robots sent an upload again and got the gateway's first answer
     # (`duplicate`), for an upload the gateway had decided before the link was back.
@@ -740,7 +731,7 @@ def run_learner(args: argparse.Namespace, topo: Topology, procs: Processes, data
                                  else "none during the cut")
     checks = {
         "every upload the robots saw accepted is at the gateway once": result.uploaded == len(theirs),
-        "nothing left in the outboxes": not pending,
+        "nothing left in the outboxes": not pending, "no recording refused": not result.refused,
         "each request's count is its accepted episodes":
             all(a == b for a, b in (v.split("/") for v in result.requests_filled.values())),
         "the shipped policy published first, then versions the learner trained from it":

@@ -60,8 +60,8 @@ def test_the_whole_loop_across_the_hosts_with_the_learner_and_sim_robots():
     # The learner published the shipped policy first (control-v1), then trained versions that the robots ran.
     assert res["policies"].get("control-v1", 0) >= 2 and res["trained"] and res["trained_episodes"] >= 1, res
     assert set(res["policies"]) <= {"control-v1", *res["trained"]}, res
-    # Refused recordings are only those whose request the learner cancelled under their claim (docs/deploy.md).
-    assert res["refused"] == res["refused_after_cancel"], res
+    # No recording refused: a promotion drains the previous request, so the claims held on it still upload.
+    assert res["refused"] == 0 and res["rejected"] == 0, res
     assert not res["stray_listeners"] and res["listening"][f"fleet-site-b-{tag}"] == ["10.200.2.1:7447"], res
     assert _ours(tag) == []
 
