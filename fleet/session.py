@@ -41,16 +41,30 @@ class BusConfig:
 
     @classmethod
     def load(cls, path: Path | str) -> BusConfig:
-        """Reads a JSON file {endpoints, mode, user, password, listen, tls: {root_ca, cert, key}}."""
+        """Reads a JSON file {endpoints, mode, user, password, listen, tls: {root_ca, cert, key}}. TLS paths
+        relative to the file are made absolute, and checked: Zenoh would report a missing certificate only
+        as a session that never opens."""
+        path = Path(path)
         try:
-            d = json.loads(Path(path).read_text())
+            d = json.loads(path.read_text())
         except (OSError, ValueError) as e:
             raise FleetError("bad_config", f"cannot read bus config {path}: {e}") from e
         tls = d.pop("tls", None)
         try:
-            return cls(**d, tls=TlsConfig(**tls) if tls else None)
+            cfg = cls(**d, tls=TlsConfig(**tls) if tls else None)
         except TypeError as e:
             raise FleetError("bad_config", f"bus config {path}: {e}; see docs/bus.md") from e
+        if cfg.tls is not None:
+            for name in ("root_ca", "cert", "key"):
+                value = getattr(cfg.tls, name)
+                if value is not None:
+                    full = (path.parent / value).resolve()
+                    if not full.is_file():
+                        raise FleetError("bad_config", f"bus config {path}: tls.{name} {full} is not a file")
+                    setattr(cfg.tls, name, str(full))
+            if (cfg.tls.cert is None) != (cfg.tls.key is None):
+                raise FleetError("bad_config", f"bus config {path}: tls needs both cert and key, or neither")
+        return cfg
 
     def save(self, path: Path) -> None:
         path.write_text(json.dumps(asdict(self), indent=2))

@@ -271,27 +271,9 @@ def load_policies(folder: Path | None) -> dict[str, PolicyDriver]:
     return out
 
 
-def load_bus_config(path: Path) -> BusConfig:
-    """The robot's BusConfig file, its TLS paths made absolute (relative ones are relative to the file) and
-    checked: Zenoh would only report a missing certificate as a session that never opens. (robots/sim/__main__.py
-    has the same; importing it here would import MuJoCo on the robot.)"""
-    cfg = BusConfig.load(path)
-    if cfg.tls is not None:
-        for name in ("root_ca", "cert", "key"):
-            value = getattr(cfg.tls, name)
-            if value is not None:
-                full = (path.parent / value).resolve()
-                if not full.is_file():
-                    raise FleetError("bad_config", f"bus config {path}: tls.{name} {full} is not a file")
-                setattr(cfg.tls, name, str(full))
-        if (cfg.tls.cert is None) != (cfg.tls.key is None):
-            raise FleetError("bad_config", f"bus config {path}: tls needs both cert and key, or neither")
-    return cfg
-
-
 def bus_config(args: argparse.Namespace, password: str) -> BusConfig:
     """--bus-config's endpoints, mode and TLS (or plain TCP without it), as --user with the worker's bus key."""
-    base = load_bus_config(args.bus_config) if args.bus_config else BusConfig()
+    base = BusConfig.load(args.bus_config) if args.bus_config else BusConfig()
     if args.bus_config and base.user not in (None, args.user):
         log.warning("%s names user %r; this robot logs in as --user %r", args.bus_config, base.user, args.user)
     endpoints = args.endpoint or (base.endpoints if args.bus_config else ["tcp/127.0.0.1:7447"])

@@ -56,7 +56,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--report", type=Path, help="at exit, write a JSON report: each robot's recordings and answers")
     p.add_argument("--seed", type=int, default=0, help="episodes are deterministic by (seed, robot, episode)")
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
-    p.add_argument("--camera", action="store_true", help="record camera JPEGs (costs ~1-2 ms per frame)")
+    p.add_argument("--camera", action="store_true",
+                   help="record camera JPEGs and depth (16UC1 mm), for the labeler (costs ~5 ms of CPU per frame)")
     p.add_argument("--speed", type=float, default=0.0,
                    help="sim seconds per real second, each robot (a cap); 0 (default): as fast as the CPU allows")
     p.add_argument("--max-duration", type=float, default=120.0, help="an episode's timeout, sim seconds")
@@ -72,25 +73,6 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def load_bus_config(path: Path) -> BusConfig:
-    """A robot's BusConfig file, its TLS paths made absolute (relative ones are relative to the file) and checked:
-    Zenoh would only report a missing certificate as a session that never opens."""
-    cfg = BusConfig.load(path)
-    if cfg.tls is not None:
-        tls = cfg.tls
-        for name in ("root_ca", "cert", "key"):
-            value = getattr(tls, name)
-            if value is None:
-                continue
-            full = (path.parent / value).resolve()
-            if not full.is_file():
-                raise FleetError("bad_config", f"bus config {path}: tls.{name} {full} is not a file")
-            setattr(tls, name, str(full))
-        if (tls.cert is None) != (tls.key is None):
-            raise FleetError("bad_config", f"bus config {path}: tls needs both cert and key, or neither")
-    return cfg
-
-
 def worker_config(base: BusConfig, cls: type[BusConfig], user: str, password: str, site_id: str) -> BusConfig:
     """`base`'s endpoints, mode and TLS with this worker's own user and bus key."""
     fields = {f.name: getattr(base, f.name) for f in dataclasses.fields(BusConfig)}
@@ -99,7 +81,7 @@ def worker_config(base: BusConfig, cls: type[BusConfig], user: str, password: st
 
 def bus_of(args: argparse.Namespace) -> tuple[str, BusConfig]:
     """The site id and the bus config every worker's session starts from (their user and key filled in later)."""
-    base = load_bus_config(args.bus_config) if args.bus_config else None
+    base = BusConfig.load(args.bus_config) if args.bus_config else None
     endpoints = args.endpoint or (base.endpoints if base else None)
     if args.site_id and endpoints:
         site_id = args.site_id
