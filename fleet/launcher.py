@@ -103,7 +103,10 @@ class Supervisor:
         """<data>/run/pids.json: which process is which, for operators and tests."""
         run = self.site.data / "run"
         run.mkdir(exist_ok=True)
-        (run / "pids.json").write_text(json.dumps({n: r.proc.pid for n, r in self.running.items()}))
+        # whole or not at all: a reader never sees it half written
+        tmp = run / f"pids.json.{os.getpid()}.tmp"
+        tmp.write_text(json.dumps({n: r.proc.pid for n, r in self.running.items()}))
+        tmp.replace(run / "pids.json")
 
     def _wait_for_router(self, host: str, port: int, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout
