@@ -113,8 +113,8 @@ def test_a_robot_killed_mid_episode_loses_nothing_acknowledged(tmp_path):
         sim = SimProcess(data, "--speed", "20")
         try:
             wait(lambda: accepted(site), what="a first accepted recording")
-            time.sleep(0.3)
-            assert request(site, rid)["claims"] >= 1  # a robot is mid-episode (or its upload in flight)
+            # a robot is mid-episode (or its upload in flight); under load its next claim can take a moment
+            wait(lambda: request(site, rid)["claims"] >= 1, timeout=20, what="a robot on a claim")
             sim.stop(signal.SIGKILL)
         finally:
             sim.stop(signal.SIGKILL)
