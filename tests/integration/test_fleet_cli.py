@@ -56,10 +56,13 @@ def test_sigterm_stops_every_process(tmp_path):
 def test_a_dead_service_is_reported_not_hidden(tmp_path):
     site = LocalSite(tmp_path / "site")
     site.start()
-    pids = site.pids()
-    site.kill("gateway")
-    rc = site.proc.wait(30)
-    out = site.proc.stdout.read()
+    try:
+        pids = site.pids()
+        site.kill("gateway")
+        rc = site.proc.wait(30)
+        out = site.proc.stdout.read()
+    finally:
+        site.stop()  # a no-op when fleet up has stopped itself, as it should
     assert rc == 1
     assert "gateway died" in out and "gateway.log" in out
     time.sleep(0.5)
