@@ -38,10 +38,14 @@ class LearnerState:
     def transitions(self) -> int:
         return sum(e["transitions"] for e in self.learned.values())
 
+    @property
+    def episodes_with_transitions(self) -> int:
+        """Learned episodes that gave transitions (teleop gives none): what `publish_every` counts."""
+        return sum(1 for e in self.learned.values() if e["transitions"])
+
     def since_last_version(self) -> int:
-        """Episodes with transitions learned since the last version (what `publish_every` counts)."""
-        last = self.versions[-1]["episodes"] if self.versions else 0
-        return sum(1 for e in self.learned.values() if e["transitions"]) - last
+        """Episodes with transitions learned since the last version."""
+        return self.episodes_with_transitions - (self.versions[-1]["episodes"] if self.versions else 0)
 
 
 def apply(s: LearnerState, ev: Event) -> LearnerState:
@@ -61,7 +65,7 @@ def apply(s: LearnerState, ev: Event) -> LearnerState:
 def status(s: LearnerState) -> dict[str, Any]:
     live = next((v["version"] for v in reversed(s.versions) if v["promoted"]), None)
     return {"episodes": len(s.learned),
-            "episodes_with_transitions": sum(1 for e in s.learned.values() if e["transitions"]),
+            "episodes_with_transitions": s.episodes_with_transitions,
             "transitions": s.transitions, "gateway_seq": s.gateway_seq, "versions": s.versions,
             "live": live, "request": s.request}
 

@@ -46,7 +46,7 @@ def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = T
     n = sum(len(t) for _, t in episodes)
     if n == 0:
         raise FleetError("not_found", f"no accepted policy episodes in {data}'s gateway journal to learn from")
-    buffer = ReplayBuffer(max(n, 1), spec.dim, seed=seed)
+    buffer = ReplayBuffer(n, spec.dim, seed=seed)
     for _, t in episodes:
         buffer.add(t)
     for _ in tqdm(range(updates), disable=not progress, unit="update"):

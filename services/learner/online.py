@@ -119,11 +119,10 @@ class LearnerShell(ServiceShell):
         s = self.state  # read before the worker thread runs
         self.known = set(s.learned)
         self.cursor = s.gateway_seq
-        self.episodes = sum(1 for e in s.learned.values() if e["transitions"])
-        self.transitions = s.transitions
-        last = s.versions[-1] if s.versions else None
-        self.updates = last["updates"] if last else 0
-        self.last_version_episodes = last["episodes"] if last else 0
+        # the counters the follow and train threads share (under `lock`), from the journal's state
+        self.episodes, self.transitions = s.episodes_with_transitions, s.transitions
+        self.last_version_episodes = self.episodes - s.since_last_version()
+        self.updates = s.versions[-1]["updates"] if s.versions else 0
         self.live: tuple[str, dict[str, float]] | None = None
         self.request = s.request
         self._threads: list[threading.Thread] = []
