@@ -7,36 +7,18 @@ import numpy as np
 
 from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg, stamp
 from services.labeler.labels import depth_msg
-from services.perception.dataset import FrameSet
+from services.perception.dataset import FrameSet, frames
 
 
 def rendered_frames(seeds: list[int], frames_per_world: int, seed: int = 0) -> tuple[FrameSet, np.ndarray]:
     """Frames of `frames_per_world` start poses in each world: the FrameSet (rgb, gt floor) and the
     metric depth (n, 90, 160) float32."""
-    import os
-
-    os.environ.setdefault("MUJOCO_GL", "egl")
-    from sim.envspec import generate_with_cells, new_start_goal
-    from sim.render import CameraRenderer
-    from sim.world import build
-
     rgb, floor, depth, world = [], [], [], []
-    r = CameraRenderer(160, 90)
-    try:
-        for s in seeds:
-            rng = np.random.default_rng([seed, s])
-            spec, cells = generate_with_cells(s)
-            w = build(spec)
-            for _ in range(frames_per_world):
-                w.spec = new_start_goal(w.spec, rng, cells)
-                w.reset()
-                f = r.frames(w)
-                rgb.append(f.rgb)
-                floor.append(f.floor)
-                depth.append(f.depth.astype(np.float32))
-                world.append(s)
-    finally:
-        r.close()
+    for s, f in frames(seeds, frames_per_world, seed):
+        rgb.append(f.rgb)
+        floor.append(f.floor)
+        depth.append(f.depth.astype(np.float32))
+        world.append(s)
     fl = np.stack(floor).astype(np.uint8)
     return FrameSet(np.stack(rgb), fl, fl, np.array(world, np.int64)), np.stack(depth)
 

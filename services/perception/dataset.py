@@ -11,12 +11,17 @@ VALIDATION_FIRST, test worlds the eval split.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from sim.envspec import Split, split_seeds
+
+if TYPE_CHECKING:
+    from sim.render import Frames
 
 VALIDATION_FIRST = 900_000  # train-split seeds from here are validation worlds (never trained on)
 HEIGHT, WIDTH = 90, 160  # the phone camera (sim.camera.CameraIntrinsics)
@@ -54,16 +59,33 @@ def world_seeds(split: Split | str, n: int) -> list[int]:
     return split_seeds(split, n)  # type: ignore[arg-type]
 
 
+def frames(seeds: list[int], frames_per_world: int, seed: int = 0) -> Iterator[tuple[int, Frames]]:
+    """(world seed, rendered frames) at `frames_per_world` start poses in each world, in order."""
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from sim.envspec import generate_with_cells, new_start_goal
+    from sim.render import CameraRenderer
+    from sim.world import build
+
+    renderer = CameraRenderer(WIDTH, HEIGHT)
+    try:
+        for s in seeds:
+            rng = np.random.default_rng([seed, s])
+            spec, cells = generate_with_cells(s)
+            w = build(spec)
+            for _ in range(frames_per_world):
+                w.spec = new_start_goal(w.spec, rng, cells)
+                w.reset()
+                yield s, renderer.frames(w)
+    finally:
+        renderer.close()
+
+
 def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str = "gt",
            depth_noise: float = 0.0) -> FrameSet:
     """Renders `frames_per_world` frames in each world; `labels` "gt" trains on the simulator's
     segmentation, "auto" on the labeler's pipeline run on the rendered RGB and depth (the fleet's
     case: no ground truth), the depth first multiplied by 1 + N(0, depth_noise) per pixel."""
-    os.environ.setdefault("MUJOCO_GL", "egl")
     from services.labeler.autolabel import label_frame
-    from sim.envspec import generate_with_cells, new_start_goal
-    from sim.render import CameraRenderer
-    from sim.world import build
 
     if labels not in ("gt", "auto"):
         raise ValueError(f"labels {labels!r}: use 'gt' or 'auto'")
@@ -72,29 +94,17 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
     floor = np.empty((n, HEIGHT, WIDTH), np.uint8)
     gt = np.empty((n, HEIGHT, WIDTH), np.uint8)
     world = np.repeat(np.asarray(seeds, np.int64), frames_per_world)
-    renderer = CameraRenderer(WIDTH, HEIGHT)
-    try:
-        k = 0
-        for s in seeds:
-            rng = np.random.default_rng([seed, s])
-            noise = np.random.default_rng([seed, s, 1])
-            spec, cells = generate_with_cells(s)
-            w = build(spec)
-            for _ in range(frames_per_world):
-                w.spec = new_start_goal(w.spec, rng, cells)
-                w.reset()
-                f = renderer.frames(w)
-                rgb[k], gt[k] = f.rgb, f.floor
-                if labels == "auto":
-                    d = f.depth
-                    if depth_noise > 0:
-                        d = d * (1 + depth_noise * noise.standard_normal(d.shape)).astype(np.float32)
-                    floor[k] = label_frame(f.rgb, d).mask
-                else:
-                    floor[k] = f.floor
-                k += 1
-    finally:
-        renderer.close()
+    for k, (s, f) in enumerate(frames(seeds, frames_per_world, seed)):
+        if k % frames_per_world == 0:
+            noise = np.random.default_rng([seed, s, 1])  # each world's own, as its poses
+        rgb[k], gt[k] = f.rgb, f.floor
+        if labels == "auto":
+            d = f.depth
+            if depth_noise > 0:
+                d = d * (1 + depth_noise * noise.standard_normal(d.shape)).astype(np.float32)
+            floor[k] = label_frame(f.rgb, d).mask
+        else:
+            floor[k] = f.floor
     return FrameSet(rgb, floor, gt, world)
 
 
