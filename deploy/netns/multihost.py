@@ -95,6 +95,20 @@ class NetnsError(RuntimeError):
     pass
 
 
+def cut_link(cutter: subprocess.Popen, dev: str, frozen_pid: int = 0) -> int:
+    """Takes `dev` down through `cutter` (an `ip -n NS -batch -` process) and returns when (time_ns);
+    a gateway frozen with SIGSTOP for the cut (`frozen_pid`) is let go again, also on failure."""
+    try:
+        assert cutter.stdin is not None
+        cutter.stdin.write(f"link set dev {dev} down\n")
+        cutter.stdin.flush()
+        cutter.stdin.close()
+        cutter.wait()
+        return time.time_ns()
+    finally:
+        if frozen_pid:
+            os.kill(frozen_pid, signal.SIGCONT)
+
 def sh(*argv: str, check: bool = True, **kw: Any) -> subprocess.CompletedProcess[str]:
     proc = subprocess.run(argv, capture_output=True, text=True, **kw)
     if check and proc.returncode != 0:
@@ -450,17 +464,8 @@ def run(args: argparse.Namespace) -> Result:
                 # leaves into the cut link, instead of racing the cut.
                 gateway_pid = procs.procs["gateway"].pid  # `ip netns exec` execs python: the same pid
                 os.kill(gateway_pid, signal.SIGSTOP)
-        try:
-            before = len(_done(progress))
-            assert cutter.stdin is not None
-            cutter.stdin.write(f"link set dev {dev} down\n")
-            cutter.stdin.flush()
-            cutter.stdin.close()
-            cutter.wait()
-            cut_down_ns = time.time_ns()
-        finally:
-            if gateway_pid:
-                os.kill(gateway_pid, signal.SIGCONT)
+        before = len(_done(progress))
+        cut_down_ns = cut_link(cutter, dev, gateway_pid)
         print(f"netns: link {args.link} down for {args.cut_s:g} s after {before} episodes", file=sys.stderr)
         time.sleep(args.cut_s)
         result.done_during_cut = len(_done(progress)) - before
@@ -649,16 +654,7 @@ def run_learner(args: argparse.Namespace, topo: Topology, procs: Processes, data
             time.sleep(0.001)
         gateway_pid = procs.procs["gateway"].pid
         os.kill(gateway_pid, signal.SIGSTOP)
-    try:
-        assert cutter.stdin is not None
-        cutter.stdin.write(f"link set dev {dev} down\n")
-        cutter.stdin.flush()
-        cutter.stdin.close()
-        cutter.wait()
-        cut_down_ns = time.time_ns()
-    finally:
-        if gateway_pid:
-            os.kill(gateway_pid, signal.SIGCONT)
+    cut_down_ns = cut_link(cutter, dev, gateway_pid)
     before = len(accepted())  # asked inside site A, which a cut of either link leaves whole
     print(f"netns: link {args.link} down for {args.cut_s:g} s after {before} episodes", file=sys.stderr)
     time.sleep(args.cut_s)
