@@ -50,7 +50,8 @@ class PolicyDriver:
     (services.learner.observations), so robot and simulator cannot disagree: per step a frame
     [goal distance (clipped), goal angle, features...], the last `history` frames stacked, the first
     frame repeated at the start. On a robot the features are the perception backbone's output for
-    the camera image (`<version>.backbone.onnx`: an image [1, H, W, 3] in [0, 1] in, the features out).
+    the camera image (`<version>.backbone.onnx`, or the registry's live perception version, named by
+    `backbone_version`: an image [1, H, W, 3] in [0, 1] in, the features out).
     `features` replaces the backbone where the features are known without one: a simulated robot gives
     the simulator's floor boundary, as the learner's own training does."""
 
@@ -58,6 +59,7 @@ class PolicyDriver:
     version: str
     backbone: PolicyRunner | None = None
     features: Callable[[], np.ndarray] | None = None
+    backbone_version: str = ""  # recorded with each policy step that the backbone's features drove
 
     def __post_init__(self) -> None:
         name = self.policy.path.name
@@ -78,6 +80,11 @@ class PolicyDriver:
                              f"perception backbone; put {self.version}.backbone.onnx beside it")
         self._history = History(self.spec)
         self._fresh = True
+
+    @property
+    def reads_backbone(self) -> bool:
+        """Its features come from the backbone on the camera image (not from `features`, nor none at all)."""
+        return bool(self.spec.features) and self.features is None and self.backbone is not None
 
     def reset(self) -> None:
         """A new episode: the next frame fills the whole history."""

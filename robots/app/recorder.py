@@ -59,9 +59,12 @@ class Recorder:
         if body.gyro is not None or body.accel is not None:
             self.w.add("/imu", t_ns, {"timestamp": ts, "gyro": list(body.gyro or ()), "accel": list(body.accel or ())})
 
-    def policy_step(self, t_ns: int, observation: Sequence[float], action: Sequence[float], version: str) -> None:
-        self.w.add("/policy", t_ns, {"timestamp": stamp(t_ns), "observation": [float(o) for o in observation],
-                                     "action": [float(a) for a in action], "version": version})
+    def policy_step(self, t_ns: int, observation: Sequence[float], action: Sequence[float], version: str,
+                    backbone: str = "") -> None:
+        """One step of policy mode; `backbone`: the perception version whose features it read, if one did."""
+        msg = {"timestamp": stamp(t_ns), "observation": [float(o) for o in observation],
+               "action": [float(a) for a in action], "version": version}
+        self.w.add("/policy", t_ns, {**msg, "backbone": backbone} if backbone else msg)
 
     def finish(self, ep: Episode, picked_up: bool = False) -> bytes:
         meta = EpisodeMeta(request_id=ep.request_id, claim_id=ep.claim_id, user=self.user, robot=self.robot,

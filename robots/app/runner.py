@@ -133,13 +133,13 @@ class RobotApp:
         if self.ep.mode == "policy":
             driver = self.policies[self.ep.policy_version]
             gx, gy = self.ep.goal[0] - rel.x, self.ep.goal[1] - rel.y
-            if jpeg is not None and driver.backbone is not None:
+            if jpeg is not None and driver.reads_backbone:
                 # OpenCV decodes to BGR; the backbone reads RGB
                 bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
                 self._image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
             obs = driver.observe(math.hypot(gx, gy), wrap(math.atan2(gy, gx) - rel.yaw), self._image)
             command = driver.act(obs)
-            policy_step = (obs, command, driver.version)
+            policy_step = (obs, command, driver.version, driver.backbone_version if driver.reads_backbone else "")
         else:
             command = (op.left, op.right)
         picked_up = self._z - self._start[3] > self.pickup_z_m

@@ -1,13 +1,17 @@
 """python -m robots.sim: many simulated robots in one process, each its worker's robot on the bus.
 
     python -m robots.sim --data DATA --workers FILE --robots-per-user K [--seed S] [--max-episodes N] [--camera]
-        [--only u1,u2] [--max-driving M] [--report FILE] [--bus-config FILE]
+        [--only u1,u2] [--max-driving M] [--report FILE] [--bus-config FILE] [--perception sim|backbone]
 
 FILE is JSON {user: password}; robot k of user u is `u-r<k>`, its outbox DATA/robots/u/u-r<k>/outbox.
 The site (site id, router endpoint) is read from DATA/site.json unless --site-id/--endpoint say otherwise.
 --bus-config FILE (a fleet.session.BusConfig JSON, as `fleet certs robot` describes) gives the endpoints and TLS
 (the site CA, this process's certificate and key) for every worker's session; each worker still logs in as
 themselves (their bus key), whatever user and password the file holds. Relative paths in it are relative to it.
+--perception backbone: in policy mode the control policy reads the floor boundary that the registry's live
+perception version computes from the camera image at each step (the robot's full stack; the camera is on and
+its frames are recorded, depth only with --camera); a new live version is used from the next episode on. The
+default, sim, gives the policy the simulator's boundary (fast: no rendering).
 The robots of one worker share one session (robots/sim/link.py). SIGTERM stops at once (episodes being
 driven are discarded, recordings not yet uploaded stay in the outboxes); SIGUSR1 finishes: no new claims,
 the episodes being driven are finished and uploaded, then the process exits.
@@ -58,6 +62,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--max-episodes", type=int, help="each robot stops after this many recordings, once uploaded")
     p.add_argument("--camera", action="store_true",
                    help="record camera JPEGs and depth (16UC1 mm), for the labeler (costs ~5 ms of CPU per frame)")
+    p.add_argument("--perception", choices=("sim", "backbone"), default="sim",
+                   help="the policy's floor boundary: the simulator's (default) or the live perception backbone's "
+                        "on the camera image (~5 ms more per step)")
     p.add_argument("--speed", type=float, default=0.0,
                    help="sim seconds per real second, each robot (a cap); 0 (default): as fast as the CPU allows")
     p.add_argument("--max-duration", type=float, default=120.0, help="an episode's timeout, sim seconds")
@@ -129,9 +136,11 @@ def main(argv: list[str] | None = None) -> int:
         signal.signal(sig, lambda *_: stop.set())
     signal.signal(signal.SIGUSR1, lambda *_: finishing.set())
     plan = WorldPlan(split=args.split, gaps=Gaps() if args.no_gaps else FIELD_GAPS)
+    backbone = args.perception == "backbone"
     shared_models = Models(args.data / "robots" / "models")
+    shared_backbones = Models(args.data / "robots" / "models", kind="perception") if backbone else None
     loaded = SharedRunners()
-    all_models = [shared_models]
+    all_models = [m for m in (shared_models, shared_backbones) if m is not None]
     stepper = Stepper(args.speed)
     pool = RigPool()
     slots = Slots(args.max_driving) if args.max_driving > 0 else None
@@ -140,21 +149,23 @@ def main(argv: list[str] | None = None) -> int:
     for user, password in sorted(workers.items()):
         cfg = worker_config(base, SimBusConfig, user, password, site_id)
         bus = UserBus(cfg, user)
-        models = shared_models
+        models, backbones = shared_models, shared_backbones
         if args.models_per_worker:
             models = Models(args.data / "robots" / user / "models", shared=loaded)
-            all_models.append(models)
+            backbones = Models(models.folder, kind="perception", shared=loaded) if backbone else None
+            all_models += [m for m in (models, backbones) if m is not None]
         for k in range(args.robots_per_user):
             name = f"{user}-r{k}"
             link = bus.add(name, args.data / "robots" / user / name / "outbox")
-            drive = SimDrive(user, name, len(robots), args.seed, plan, args.camera, args.max_duration, args.std_bound,
-                             pool=pool)
-            robot = SimRobot(drive, link, models, stepper, args.max_episodes, slots)
+            drive = SimDrive(user, name, len(robots), args.seed, plan, args.camera or backbone, args.max_duration,
+                             args.std_bound, pool=pool, depth=args.camera)
+            robot = SimRobot(drive, link, models, stepper, args.max_episodes, slots, backbones)
             robot.finishing = finishing
             robots.append(robot)
         buses.append(bus.start())
     tls = f" (TLS, certificate {base.tls.cert})" if base.tls else ""
-    log.info("%d robots of %d users on %s%s; pid %d", len(robots), len(workers), ", ".join(base.endpoints), tls,
+    log.info("%d robots of %d users on %s%s; policy features: %s; pid %d", len(robots), len(workers),
+             ", ".join(base.endpoints), tls, "the live perception backbone" if backbone else "the simulator's boundary",
              os.getpid())
     t0, cpu0 = time.monotonic(), time.process_time()
     for r in robots:

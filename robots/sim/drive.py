@@ -2,6 +2,10 @@
 adapters, the simulated worker, and the review rule. The sim clock: a step is 100 ms of recording time
 from a wall-clock base taken at the start, however fast the process steps it.
 
+In policy mode the control policy's features are the simulator's floor boundary (ground truth, as in the
+learner's training), or, given a perception backbone, the boundary the backbone computes from the camera
+image the app grabbed (the robot's own stack: camera -> JPEG -> backbone -> boundary -> policy).
+
 The world (env, adapters, sim worker) is a `Rig`, lent by the process's `RigPool` for one episode only: an
 idle robot holds no simulator, so a process of a thousand robots has only as many worlds as drive at once."""
 
@@ -103,10 +107,13 @@ class SimDrive:
             self.pool.give(self.rig)
             self.rig = None
 
-    def begin(self, request_id: str, claim_id: str, policy: str, task: str,
-              network_ok: Callable[[], bool], runner: PolicyRunner | None = None) -> list[str]:
+    def begin(self, request_id: str, claim_id: str, policy: str, task: str, network_ok: Callable[[], bool],
+              runner: PolicyRunner | None = None, backbone: tuple[str, PolicyRunner] | None = None) -> list[str]:
         """Place the robot in the episode's world, pass the checks, start toward the worker's goal.
-        Returns the failed checks (none: driving)."""
+        backbone: (perception version, model) whose boundary on the camera image the policy reads instead of the
+        simulator's (the drive must have the camera). Returns the failed checks (none: driving)."""
+        if backbone is not None and not self.camera:
+            raise ValueError(f"{self.robot}: a perception backbone needs the camera; make the SimDrive with camera")
         n = self.episodes
         self.episodes += 1
         s = episode_seed(self.seed, self.index, n)
@@ -118,7 +125,9 @@ class SimDrive:
         mode = "teleop" if policy == "teleop" else "policy"
         rig.worker.plan(spec, mode, np.random.default_rng(s + 1))
         policies = {}
-        if runner is not None:
+        if runner is not None and backbone is not None:
+            policies[policy] = PolicyDriver(runner, policy, backbone=backbone[1], backbone_version=backbone[0])
+        elif runner is not None:
             policies[policy] = PolicyDriver(runner, policy, features=rig.body.boundary)
         # A new app per episode: the robot is placed anew, so the pose filter starts from the tracker again.
         self.app = app = RobotApp(self.user, self.robot, rig.body, rig.worker, rig.pose, rig.camera, policies,

@@ -1,5 +1,6 @@
-"""The control policies a sim process can run: fetched by hash from the registry's public keys, once per
-process, kept on disk by hash, and shared by all its robots (each robot has its own PolicyDriver).
+"""The models a sim process can run, of one kind (control policies; or perception backbones, for robots in
+backbone mode): fetched by hash from the registry's public keys, once per process, kept on disk by hash, and
+shared by all its robots (each robot has its own PolicyDriver).
 
 A promotion heard on the live key is fetched and loaded at once, on this object's own thread (never in the
 Zenoh callback), before any request names it; `on_loaded` callbacks then hear (version, sha, wall time):
@@ -64,6 +65,7 @@ class Models:
         self.kind = kind
         self.runners: dict[str, PolicyRunner] = {}
         self._heard: dict[str, dict[str, Any]] = {}  # version -> its description, as the registry announced it
+        self._live: str | None = None  # the version last announced live (a promotion or a rollback)
         self._refused: set[str] = set()  # versions whose model this process cannot run
         self._lock = threading.Lock()
         self._watch: Any = None
@@ -85,6 +87,7 @@ class Models:
             log.info("registry: %s is live", description["version"])
             with self._lock:
                 self._heard[description["version"]] = description
+                self._live = description["version"]
             if self.prefetch:
                 self._todo.put(description)
 
@@ -100,6 +103,24 @@ class Models:
                 self.runner(self._session, version)
             except Exception:  # a closed session at shutdown; a broken model is logged in runner()
                 log.exception("prefetch of %s", version)
+
+    def live(self, session: zenoh.Session) -> tuple[str, PolicyRunner] | None:
+        """The live version and its model, as this process last heard it (asking the registry when it has heard
+        nothing yet); None when none is live or it cannot be fetched or run here. A robot asks at each episode's
+        start, so it drives the next episode with a version promoted meanwhile (prefetched when announced)."""
+        with self._lock:
+            version = self._live
+        if version is None:
+            try:
+                desc = policies.live(session, self.kind)
+            except FleetError as e:
+                log.info("no live %s version (%s)", self.kind, e)
+                return None
+            with self._lock:
+                self._heard.setdefault(desc["version"], desc)
+                self._live = version = self._live or desc["version"]
+        runner = self.runner(session, version)
+        return None if runner is None else (version, runner)
 
     def runner(self, session: zenoh.Session, version: str) -> PolicyRunner | None:
         """The model of `version`, fetching it if needed; None when this process cannot get or run it.
