@@ -1,5 +1,6 @@
 """Simulated robots on a real site (fleet up in a subprocess, `python -m robots.sim` in another): a request
-reaches them and the recordings are accepted; a published and promoted policy is what they run; a process
+reaches them and the recordings are accepted; a published and promoted policy is what they run; in backbone mode
+they drive with the live perception version and switch to a new one from their next episode; a process
 killed mid-episode loses nothing acknowledged; a process started while the site is down uploads later."""
 
 from __future__ import annotations
@@ -15,7 +16,9 @@ from fleet import client, keys, recording
 from fleet.testing import LocalSite, free_port, wait_until
 
 PASSWORD = "alice-password"
-POLICY = Path(__file__).resolve().parents[2] / "services" / "learner" / "pretrained" / "policy.onnx"
+ROOT = Path(__file__).resolve().parents[2]
+POLICY = ROOT / "services" / "learner" / "pretrained" / "policy.onnx"
+BACKBONE = ROOT / "services" / "perception" / "pretrained" / "backbone.onnx"
 POLICY_SPEC = {"inputs": {"obs": {"shape": ["N", 170], "dtype": "float32"}},
                "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
 
@@ -102,6 +105,51 @@ def test_the_robots_run_a_version_promoted_while_they_are_up(tmp_path):
         assert steps and {s["version"] for s in steps} == {v["version"]}
         assert f"registry: {v['version']} is live" in sim.text()  # heard in real time (watch_live)
         assert len(list((data / "robots" / "models").glob("*.onnx"))) == 1  # fetched once per process
+
+
+def backbone_variant(note: str) -> bytes:
+    """The shipped backbone with one more metadata entry: the same network, another model (another hash)."""
+    import onnx
+
+    m = onnx.load(str(BACKBONE))
+    m.metadata_props.add(key="note", value=note)
+    return m.SerializeToString()
+
+
+def backbones_of(alice, ep: dict) -> set[str]:
+    data = client.fetch(alice, keys.user("alice", "recording", ep["sha"]))
+    return {m.get("backbone", "") for _, _, m in recording.messages(data, ["/policy"])}
+
+
+def test_in_backbone_mode_the_robots_switch_to_a_newly_promoted_perception_version(tmp_path):
+    from services.perception.fleet_data import publish
+
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        alice = site.add_user("alice", PASSWORD)
+        admin = site.admin()
+        control = client.call(admin, keys.command("registry", "publish"),
+                              {"kind": "control", "spec": POLICY_SPEC, "promote": True}, bulk=POLICY.read_bytes(),
+                              retry_s=10)["version"]
+        first = publish(admin, BACKBONE.read_bytes(), {"miou": 0.9}, promote=True)["version"]
+        sim = SimProcess(data, "--perception", "backbone", "--max-episodes", "2", robots=1)
+        try:
+            def one_episode() -> None:
+                site.gateway("request.create", {"policy": control, "task": "drive to the goal", "users": ["alice"],
+                                                "episodes": 1})
+
+            one_episode()
+            wait(lambda: len(accepted(site)) == 1, timeout=60, what="the first episode accepted")
+            second = publish(admin, backbone_variant("v2"), {"miou": 0.91}, parent=first, promote=True)["version"]
+            wait(lambda: f"policy {second} loaded" in sim.text(), what="the new backbone heard and loaded")
+            one_episode()
+            assert sim.proc.wait(60) == 0, sim.text()
+        finally:
+            sim.stop()
+        eps = sorted(accepted(site), key=lambda e: e["time_ns"])
+        assert [e["policy_version"] for e in eps] == [control, control]
+        assert [backbones_of(alice, e) for e in eps] == [{first}, {second}]
+        assert f"registry: {second} is live" in sim.text() and f"(boundary from {second})" in sim.text()
 
 
 def test_a_robot_killed_mid_episode_loses_nothing_acknowledged(tmp_path):
