@@ -12,7 +12,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=Path, nargs="*", default=[],
                    help="backbone run folders (python -m services.perception.train --out DIR), e.g. 1, 6, 72 envs")
     p.add_argument("--cil", type=Path, default=None, help="a CIL-PilotNet run folder (services.perception.cil)")
-    p.add_argument("--finetuned", type=Path, default=None, help="a fleet fine-tuned control policy (ONNX)")
+    p.add_argument("--finetuned", type=Path, default=None,
+                   help="a fleet fine-tuned control policy: an ONNX file, or a fleet demo's <data>/demo folder "
+                        "(its last promoted version)")
     p.add_argument("--episodes", type=int, default=100, help="eval-split worlds for the navigation figures")
     p.add_argument("--out", type=Path, default=Path("report"))
     p.set_defaults(func=_run)

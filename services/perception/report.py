@@ -8,7 +8,12 @@ backbone -> boundary -> the shipped control policy) on the same eval-split world
 Table 2 (the comparison, paper Table I, in simulation): CIL-PilotNet (services.perception.cil run
 folder), DepthRays (the learner's shipped rays policy, services/learner/pretrained/depthrays), ours
 zero-shot (the shipped policy with the shipped backbone on the camera), the ground-truth boundary
-policy it was trained with, and ours after fleet fine-tuning where a fine-tuned policy file is given.
+policy it was trained with, and ours after fleet fine-tuning where a fine-tuned policy is given
+(`--finetuned`: an ONNX file, or the `<data>/demo` folder of a `fleet demo` run, whose summary.json names
+the last promoted version and the fleet episodes it learned from, and which holds its `<version>.onnx`).
+The fine-tuned policy learned on the fleet's robots (robots.sim.world: a weak left motor, actuation delay,
+noisy tracking), so it is measured twice, as zero-shot is beside it: in the eval worlds of the other rows,
+and in the same worlds driven by the fleet's robots (the distribution it was fine-tuned for).
 
 Every figure is read from a run's own files or measured here (stack figures are measured on demand
 and kept in each run folder as stack-<episodes>.json, so a second report reuses them). Nothing is
@@ -17,6 +22,7 @@ typed in by hand; a row whose run is missing says so.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -36,9 +42,10 @@ def _json(p: Path) -> dict[str, Any] | None:
 
 
 def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Path = LEARNER / "policy.onnx",
-                  say=print) -> dict[str, Any]:
+                  say=print, fleet_robots: bool = False) -> dict[str, Any]:
     """The navigation figures of `policy` on eval-split worlds, features from `backbone` on the
-    camera (None: the simulator's boundary); kept in `cache`."""
+    camera (None: the simulator's boundary), driven by ideal robots or by the fleet's
+    (`fleet_robots`: robots.sim.world.WorldPlan's rooms and gaps); kept in `cache`."""
     got = _json(cache)
     if got is not None and got.get("episodes") == episodes:
         return got
@@ -46,9 +53,16 @@ def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Pat
     from services.learner.export import OnnxPolicy
     from services.perception import stack
 
-    say(f"measuring {policy.name} with {backbone or 'the ground-truth boundary'} on {episodes} eval worlds ...")
+    say(f"measuring {policy.name} with {backbone or 'the ground-truth boundary'} on {episodes} eval worlds"
+        f"{' (the fleet robots)' if fleet_robots else ''} ...")
     feats = stack.backbone_features(backbone) if backbone else stack.gt_features
-    res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes))
+    where: dict[str, Any] = {}
+    if fleet_robots:
+        from robots.sim.world import WorldPlan
+
+        plan = WorldPlan()
+        where = {"ranges": plan.ranges, "gaps": plan.gaps}
+    res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes), **where)
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(res, indent=2))
     return res
@@ -70,6 +84,25 @@ def ablation(runs: list[Path], episodes: int, say=print) -> list[dict[str, Any]]
     return rows
 
 
+def finetuned_policy(path: Path) -> tuple[Path, str]:
+    """The fine-tuned policy file and what it is: an ONNX file as given, or a `fleet demo` run's folder
+    (`<data>/demo`, or `<data>`): the version its summary.json names as after fine-tuning."""
+    if path.is_file():
+        return path, path.name
+    folder = path if (path / "summary.json").exists() else path / "demo"
+    summary = _json(folder / "summary.json")
+    if summary is None:
+        raise FileNotFoundError(f"{path} is neither an ONNX file nor a fleet demo folder with summary.json; "
+                                "run `fleet demo --data DIR` and give DIR/demo")
+    after = summary.get("test", {}).get("after fine-tuning")
+    if after is None:
+        raise ValueError(f"{folder / 'summary.json'} names no promoted version (the demo promoted none)")
+    onnx = folder / f"{after['version']}.onnx"
+    if not onnx.exists():
+        raise FileNotFoundError(f"{onnx} is missing; fleet demo writes it at its end (run it again)")
+    return onnx, f"{after['version']} after {after['episodes']} fleet episodes"
+
+
 def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: Path, say=print) -> list[dict]:
     rows: list[dict[str, Any]] = []
     m = _json(cil / "meta.json") if cil else None
@@ -88,13 +121,20 @@ def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: P
     rows.append({"method": "Ours (zero-shot, RGB -> backbone)", "source": "measured", **{k: rgb[k] for k in NAV}})
     gt = stack_figures(None, episodes, cache / f"ours-gt-{episodes}.json", say=say)
     rows.append({"method": "Ours, ground-truth boundary", "source": "measured", **{k: gt[k] for k in NAV}})
-    if finetuned is not None and finetuned.exists():
-        ft = stack_figures(PERCEPTION / "backbone.onnx", episodes, cache / f"ours-finetuned-{episodes}.json",
-                           policy=finetuned, say=say)
-        rows.append({"method": "Ours (fleet fine-tuned, RGB)", "source": str(finetuned), **{k: ft[k] for k in NAV}})
-    else:
-        rows.append({"method": "Ours (<= 200 fleet episodes)", "missing": "give --finetuned POLICY.onnx "
-                     "(the online learner's policy)"})
+    if finetuned is None or not finetuned.exists():
+        rows.append({"method": "Ours (<= 200 fleet episodes)", "missing": "give --finetuned POLICY.onnx or a fleet "
+                     "demo's <data>/demo folder (the online learner's last promoted policy)"})
+        return rows
+    policy, what = finetuned_policy(finetuned)
+    backbone = PERCEPTION / "backbone.onnx"
+    tag = hashlib.sha256(policy.read_bytes()).hexdigest()[:12]  # its measurements are kept by its content
+    ft = stack_figures(backbone, episodes, cache / f"ours-finetuned-{tag}-{episodes}.json", policy=policy, say=say)
+    rows.append({"method": f"Ours (fleet fine-tuned: {what}; RGB)", "source": str(policy), **{k: ft[k] for k in NAV}})
+    for name, p, key in (("zero-shot", LEARNER / "policy.onnx", "ours-rgb-fleet"),
+                         (f"fleet fine-tuned: {what}", policy, f"ours-finetuned-{tag}-fleet")):
+        f = stack_figures(backbone, episodes, cache / f"{key}-{episodes}.json", policy=p, say=say, fleet_robots=True)
+        rows.append({"method": f"Ours ({name}; RGB), the fleet's robots", "source": str(p),
+                     **{k: f[k] for k in NAV}})
     return rows
 
 
@@ -148,7 +188,9 @@ def write(runs: list[Path], out: Path, episodes: int = 100, cil: Path | None = N
     md = [
         "# Perception report (ProceduralSim)", "",
         f"Navigation figures: one episode in each of the first {episodes} eval-split worlds, the shipped "
-        "control policy (services/learner/pretrained/policy.onnx) unless the row says otherwise.", "",
+        "control policy (services/learner/pretrained/policy.onnx) unless the row says otherwise. Rows of "
+        "\"the fleet's robots\": the same world seeds driven by the robots fleet demo fine-tunes on "
+        "(robots.sim.world.WorldPlan: its rooms, a weak left motor, actuation delay, noisy tracking).", "",
         "## Backbone ablation: training worlds", "",
         markdown_table(abl, ["run", "envs", "train_frames", "labels", "depth_noise", "miou", "boundary_mae_px",
                              *NAV]), "",

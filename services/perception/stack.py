@@ -25,7 +25,8 @@ from services.learner import evaluate as E
 from services.learner.export import OnnxPolicy
 from services.learner.observations import History, ObsSpec
 from sim.env import ProceduralSimEnv
-from sim.envspec import split_seeds
+from sim.envspec import Ranges, split_seeds
+from sim.gaps import Gaps
 
 ROOT = Path(__file__).resolve().parents[2]
 POLICY = ROOT / "services" / "learner" / "pretrained" / "policy.onnx"
@@ -85,7 +86,8 @@ def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[
     """services.learner.evaluate.run_episode, the wheels from `driver` (which may look at the camera)."""
     if hasattr(driver, "reset"):
         driver.reset()
-    obs_dict, _ = env.reset(options={"world_seed": world_seed})
+    # seeded as the learner's evaluation is: with the sim's gaps, their noise is the same for every driver
+    obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
     while True:
         obs_dict, _, terminated, truncated, info = env.step(np.asarray(driver(env, obs_dict), np.float32))
         if terminated or truncated:
@@ -98,10 +100,13 @@ def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[
             "spl": float(success) * shortest / max(driven, shortest, 1e-9)}
 
 
-def evaluate_driver(driver: Driver, seeds: list[int]) -> dict[str, float]:
+def evaluate_driver(driver: Driver, seeds: list[int], ranges: Ranges = E.EVAL_RANGES,
+                    gaps: Gaps | None = None) -> dict[str, float]:
     """The learner's metrics over one episode per eval world, in the learner's eval env (its
-    rooms, goals and observations for a 32-column boundary policy) with the camera on."""
-    env = ProceduralSimEnv(E.sim_config(ObsSpec("boundary", 32)), render_mode="rgb_array")
+    rooms, goals and observations for a 32-column boundary policy) with the camera on; `ranges` and
+    `gaps` for another distribution (the fleet's: robots.sim.world.WorldPlan's)."""
+    extra = {"gaps": gaps} if gaps is not None else {}
+    env = ProceduralSimEnv(E.sim_config(ObsSpec("boundary", 32), ranges, **extra), render_mode="rgb_array")
     try:
         eps = [run_episode(env, driver, s) for s in seeds]
     finally:

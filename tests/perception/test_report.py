@@ -3,10 +3,14 @@
 import json
 from pathlib import Path
 
-from fleet.cli import build_parser
-from services.perception.report import write
+import pytest
 
-PRETRAINED = Path(__file__).resolve().parents[2] / "services" / "perception" / "pretrained"
+from fleet.cli import build_parser
+from services.perception.report import finetuned_policy, write
+
+ROOT = Path(__file__).resolve().parents[2]
+PRETRAINED = ROOT / "services" / "perception" / "pretrained"
+POLICY = ROOT / "services" / "learner" / "pretrained" / "policy.onnx"
 
 
 def test_report_reads_runs_and_measures(tmp_path):
@@ -38,3 +42,25 @@ def test_report_reads_runs_and_measures(tmp_path):
 def test_fleet_report_is_a_command():
     args = build_parser().parse_args(["report", "--runs", "a", "b", "--episodes", "3"])
     assert args.episodes == 3 and [str(r) for r in args.runs] == ["a", "b"]
+
+
+def test_the_finetuned_row_takes_a_fleet_demo_folder(tmp_path):
+    demo = tmp_path / "data" / "demo"  # what fleet demo leaves: summary.json and the promoted versions' ONNX
+    demo.mkdir(parents=True)
+    (demo / "summary.json").write_text(json.dumps({"test": {"after fine-tuning": {"version": "control-v3",
+                                                                                  "episodes": 140}}}))
+    with pytest.raises(FileNotFoundError, match="fleet demo writes it"):
+        finetuned_policy(demo)
+    (demo / "control-v3.onnx").write_bytes(POLICY.read_bytes())  # the shipped policy stands in for a tuned one
+    assert finetuned_policy(tmp_path / "data") == (demo / "control-v3.onnx", "control-v3 after 140 fleet episodes")
+    with pytest.raises(FileNotFoundError, match="fleet demo"):
+        finetuned_policy(tmp_path)
+    rows = {r["method"]: r for r in write([], tmp_path / "out", episodes=2, finetuned=demo, say=lambda _: None)
+            ["comparison"]}
+    tuned = rows["Ours (fleet fine-tuned: control-v3 after 140 fleet episodes; RGB)"]
+    nav = ("success_rate", "goal_distance_m", "collision_rate")
+    assert [tuned[k] for k in nav] == [rows["Ours (zero-shot, RGB -> backbone)"][k] for k in nav]  # the same file
+    fleet_zero = rows["Ours (zero-shot; RGB), the fleet's robots"]
+    fleet_tuned = rows["Ours (fleet fine-tuned: control-v3 after 140 fleet episodes; RGB), the fleet's robots"]
+    assert [fleet_zero[k] for k in nav] == [fleet_tuned[k] for k in nav]  # seeded: the same noise for both
+    assert "the fleet's robots" in (tmp_path / "out" / "report.md").read_text()
