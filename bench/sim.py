@@ -1,6 +1,6 @@
 """Benchmark ProceduralSim: env steps/s against raw mj_step, rendering, vectorised envs.
 
-    python bench/sim.py [--quick]
+    python bench/sim.py [--quick] [--out bench/results/sim.json]
 
 Runs on one core (pinned). The env is the default config (goal + 32-column floor boundary + 11
 depth rays, 10 Hz control, 5 physics substeps of 0.02 s) driven by the unicycle model toward the
@@ -26,6 +26,7 @@ import os
 import statistics
 import sys
 import time
+from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 # Run as a script, this file's folder comes first on sys.path and this file would shadow the
@@ -206,6 +207,7 @@ def vec_rate(n_envs: int, steps: int, repeats: int, spread: dict[str, list[float
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true", help="small run (under 60 s)")
+    p.add_argument("--out", type=Path, default=Path("bench/results/sim.json"))
     args = p.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -254,7 +256,10 @@ def main(argv: list[str] | None = None) -> int:
             return {k: rounded(x) for k, x in v.items()}
         return v
 
-    print(json.dumps({k: rounded(v) for k, v in out.items()}))
+    result = {k: rounded(v) for k, v in out.items()}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(result, indent=2))
+    print(json.dumps(result))
     return 0
 
 

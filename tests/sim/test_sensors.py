@@ -149,6 +149,35 @@ def test_fast_floor_boundary_equals_the_first_floor_row_of_every_column(cam):
     assert low_poses >= 10, "the sample must include worlds with obstacles below the camera"
 
 
+def test_depth_rays_equal_mujocos_own_ray_casts():
+    # The compiled 2D casts (sim/prism_rays.py) against mj_multiRay from the camera, ray by ray,
+    # in generated worlds (walls, turned boxes, cylinders, low obstacles).
+    turned = 0
+    for seed in range(10):
+        world = build(generate(seed))
+        turned += sum(o.kind == "box" and o.yaw != 0.0 for o in world.spec.obstacles)
+        caster = RayCaster(world.intrinsics, np.arange(0, 160, 5), n_depth=11, depth_range=5.0)
+        grid = occupancy(world.spec)
+        ii, jj = np.nonzero(grid.free)
+        rng = np.random.default_rng(seed)
+        for k in rng.choice(ii.size, 5, replace=False):
+            _place(world, *grid.centre(ii[k], jj[k]), rng.uniform(-math.pi, math.pi))
+            caster.cast(world)
+            d = world.data
+            rot = d.cam_xmat[world.camera].reshape(3, 3)
+            slopes = caster._rays[0, 32:]
+            dirs = np.outer(slopes, rot[:, 0]) - rot[:, 2]
+            dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+            geom, dist = np.empty(11, dtype=np.int32), np.empty(11)
+            mujoco.mj_multiRay(
+                world.model, d, d.cam_xpos[world.camera], dirs.reshape(-1), WORLD_GROUPS, 1, -1, geom, dist, None,
+                11, 1e6,
+            )  # fmt: skip
+            ref = np.where(dist < 0, 1.0, np.minimum(dist / 5.0, 1.0))
+            np.testing.assert_allclose(caster.depth, ref, atol=1e-6, err_msg=f"seed {seed}")
+    assert turned >= 3, "the sample must include turned boxes"
+
+
 def test_merged_walls_are_the_same_solid_in_fewer_boxes():
     merged_total = walls_total = 0
     for seed in range(40):
