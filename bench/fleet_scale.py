@@ -43,6 +43,7 @@ from pathlib import Path
 import onnx
 
 from fleet import client, keys
+from fleet.benchmark import emit
 from fleet.blobs import sha256
 from fleet.testing import LocalSite
 
@@ -362,10 +363,7 @@ def main() -> int:
           f"site {result['idle_site_cpu_percent']})")
     for k in ("lost", "duplicated"):
         print(f"{k:<28} {result[k]:>10}   target 0  {'ok' if result[k] == 0 else 'MISSED'}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, args.out)
 
 
 if __name__ == "__main__":

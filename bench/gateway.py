@@ -16,7 +16,6 @@ Figures are medians over repeats; the last line printed is one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import statistics
 import subprocess
@@ -29,6 +28,7 @@ from pathlib import Path
 import zenoh
 
 from fleet import client, codec, keys
+from fleet.benchmark import emit
 from fleet.domain import fold
 from fleet.journal import Journal
 from fleet.session import open_session
@@ -189,10 +189,7 @@ def main() -> int:
     print(f"{'raw_zenoh_gets_per_s':<32} {result['raw_zenoh_gets_per_s']:>12,}   (same client, bare queryable)")
     for k in ("upload_mb_per_s_1mb_sequential", "upload_mb_per_s_20mb_sequential"):
         print(f"{k:<32} {result[k]:>12,}   (one upload at a time)")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, args.out)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,6 @@ machine is shared.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -36,6 +35,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from fleet.benchmark import emit  # noqa: E402
 from services.labeler.autolabel import grabcut_refine, gradient_mask, inverse_depth  # noqa: E402
 from services.labeler.labels import frames_of, label_recording  # noqa: E402
 from services.labeler.testing import camera_recording, rendered_frames  # noqa: E402
@@ -135,10 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{'backbone torch ms / frame':34}{tm['median']:10.3f}{tm['min']:10.3f}{tm['max']:10.3f}")
     print(f"backbone: {'shipped' if shipped else 'untrained, same graph'}, {size} bytes, "
           f"{result['backbone']['params']} parameters; {n} frames from {worlds} worlds, {n_rounds} rounds")
-    a.out.parent.mkdir(parents=True, exist_ok=True)
-    a.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, a.out)
 
 
 if __name__ == "__main__":

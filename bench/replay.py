@@ -14,7 +14,6 @@ The last line printed is one JSON object.
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import sys
 import tempfile
@@ -26,6 +25,7 @@ from pathlib import Path
 import zenoh
 
 from fleet import codec
+from fleet.benchmark import emit
 from fleet.envelope import Event
 from fleet.journal import Journal
 from fleet.replay import read_events, rebuild, replay
@@ -139,10 +139,7 @@ def main() -> int:
     }
     for k in ("rebuild_events_per_s", "replay_events_per_s", "raw_zenoh_puts_per_s"):
         print(f"{k:<24} {result[k]:>12,}")
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, args.out)
 
 
 if __name__ == "__main__":

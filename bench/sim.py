@@ -21,7 +21,6 @@ also with episodes_per_world=10).
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import statistics
 import sys
@@ -39,6 +38,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 
 import sim  # noqa: E402
+from fleet.benchmark import emit  # noqa: E402
 from sim.env import ProceduralSimEnv, SimConfig  # noqa: E402
 from sim.render import CameraRenderer  # noqa: E402
 from sim.vec import VecProceduralSim  # noqa: E402
@@ -257,10 +257,7 @@ def main(argv: list[str] | None = None) -> int:
         return v
 
     result = {k: rounded(v) for k, v in out.items()}
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, args.out)
 
 
 if __name__ == "__main__":
