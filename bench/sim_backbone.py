@@ -6,9 +6,10 @@ Drives the same policy episodes (the shipped control policy, the fleet's distrib
 FIELD_GAPS, eval-split worlds, seeds by robot and episode) off the bus on this one thread, twice: with the
 simulator's floor boundary as the policy's features (the default), and with the shipped backbone's boundary
 on the camera frame the app grabbed (render -> JPEG -> decode -> backbone). Per mode: wall ms per step of
-`SimDrive.step` (everything a robot's step does: physics, the app's tick, its recording), and the episodes'
-outcomes. In backbone mode also the parts: the camera grab (render + JPEG encode) and the backbone's
-onnxruntime call (one thread), per step; the rest of the difference is the JPEG decode and the copy to float.
+`SimDrive.step` (everything a robot's step does: physics, the app's tick, its recording), the process's CPU
+ms per step (Mesa's llvmpipe renders on threads of its own), and the episodes' outcomes. In backbone mode
+also the parts: the camera grab (render + JPEG encode) and the backbone's onnxruntime call (one thread), per
+step; the rest of the difference is the JPEG decode and the copy to float.
 The last line printed is one JSON object.
 """
 
@@ -71,13 +72,14 @@ def drive_mode(backbone: bool, episodes: int, max_duration_s: float) -> dict[str
     policy = PolicyRunner(POLICY)
     net = ("perception-shipped", TimedRunner(PolicyRunner(BACKBONE), clock, "backbone")) if backbone else None
     outcomes: collections.Counter[str] = collections.Counter()
-    step_s, steps = 0.0, 0
+    step_s, cpu_s, steps = 0.0, 0.0, 0
     for n in range(episodes):
         assert d.begin("bench", f"bench/c{n}", "control-shipped", "t", lambda: True, policy, net) == []  # type: ignore[arg-type]
         while True:
-            t = time.perf_counter()
+            t, c = time.perf_counter(), time.process_time()
             driving = d.step()
             step_s += time.perf_counter() - t
+            cpu_s += time.process_time() - c
             steps += 1
             if not driving:
                 break
@@ -86,7 +88,7 @@ def drive_mode(backbone: bool, episodes: int, max_duration_s: float) -> dict[str
         d.review()
     pool.close()
     out = {"episodes": episodes, "steps": steps, "ms_per_step": round(1000 * step_s / steps, 3),
-           "outcomes": dict(outcomes)}
+           "cpu_ms_per_step": round(1000 * cpu_s / steps, 3), "outcomes": dict(outcomes)}
     out.update({f"{k}_ms_per_step": round(1000 * v / steps, 3) for k, v in clock.s.items()})
     return out
 
@@ -105,6 +107,7 @@ def main(argv: list[str] | None = None) -> int:
     res = {"sim_boundary": sim, "backbone": net,
            "ms_per_step_sim_boundary": sim["ms_per_step"], "ms_per_step_backbone": net["ms_per_step"],
            "extra_ms_per_step": round(net["ms_per_step"] - sim["ms_per_step"], 3),
+           "extra_cpu_ms_per_step": round(net["cpu_ms_per_step"] - sim["cpu_ms_per_step"], 3),
            "command": "python bench/sim_backbone.py " + " ".join(argv if argv is not None else
                                                                  sys.argv[1:])}
     for k, v in res.items():

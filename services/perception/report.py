@@ -13,7 +13,8 @@ policy it was trained with, and ours after fleet fine-tuning where a fine-tuned 
 the last promoted version and the fleet episodes it learned from, and which holds its `<version>.onnx`).
 The fine-tuned policy learned on the fleet's robots (robots.sim.world: a weak left motor, actuation delay,
 noisy tracking), so it is measured twice, as zero-shot is beside it: in the eval worlds of the other rows,
-and in the same worlds driven by the fleet's robots (the distribution it was fine-tuned for).
+and in the same worlds driven by the fleet's robots (the distribution it was fine-tuned for), there with the
+camera and the backbone and with the simulator's (noisy) boundary that the fleet's episodes gave it.
 
 Every figure is read from a run's own files or measured here (stack figures are measured on demand
 and kept in each run folder as stack-<episodes>.json, so a second report reuses them). Nothing is
@@ -130,11 +131,13 @@ def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: P
     tag = hashlib.sha256(policy.read_bytes()).hexdigest()[:12]  # its measurements are kept by its content
     ft = stack_figures(backbone, episodes, cache / f"ours-finetuned-{tag}-{episodes}.json", policy=policy, say=say)
     rows.append({"method": f"Ours (fleet fine-tuned: {what}; RGB)", "source": str(policy), **{k: ft[k] for k in NAV}})
-    for name, p, key in (("zero-shot", LEARNER / "policy.onnx", "ours-rgb-fleet"),
-                         (f"fleet fine-tuned: {what}", policy, f"ours-finetuned-{tag}-fleet")):
-        f = stack_figures(backbone, episodes, cache / f"{key}-{episodes}.json", policy=p, say=say, fleet_robots=True)
-        rows.append({"method": f"Ours ({name}; RGB), the fleet's robots", "source": str(p),
-                     **{k: f[k] for k in NAV}})
+    for features, b, key in (("RGB", backbone, "rgb"), ("simulator's boundary", None, "gt")):
+        for name, p, who in (("zero-shot", LEARNER / "policy.onnx", "ours"),
+                             (f"fleet fine-tuned: {what}", policy, f"ours-finetuned-{tag}")):
+            f = stack_figures(b, episodes, cache / f"{who}-{key}-fleet-{episodes}.json", policy=p, say=say,
+                              fleet_robots=True)
+            rows.append({"method": f"Ours ({name}; {features}), the fleet's robots", "source": str(p),
+                         **{k: f[k] for k in NAV}})
     return rows
 
 

@@ -63,4 +63,5 @@ def test_the_finetuned_row_takes_a_fleet_demo_folder(tmp_path):
     fleet_zero = rows["Ours (zero-shot; RGB), the fleet's robots"]
     fleet_tuned = rows["Ours (fleet fine-tuned: control-v3 after 140 fleet episodes; RGB), the fleet's robots"]
     assert [fleet_zero[k] for k in nav] == [fleet_tuned[k] for k in nav]  # seeded: the same noise for both
+    assert "success_rate" in rows["Ours (zero-shot; simulator's boundary), the fleet's robots"]
     assert "the fleet's robots" in (tmp_path / "out" / "report.md").read_text()
