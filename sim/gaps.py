@@ -22,6 +22,7 @@ class Gaps:
     wheel_gain_spread: float = 0.0  # each episode, gains *= U(1 - s, 1 + s) per wheel
     dead_band: float = 0.0  # |command| below this gives 0
     delay_s: float = 0.0  # actuation delay, resolved to physics substeps
+    delay_spread_s: float = 0.0  # each episode, delay += U(-s, s) (at least 0)
     pose_noise: tuple[float, float] = (0.0, 0.0)  # white noise std (m, rad) per reading
     pose_drift: tuple[float, float] = (0.0, 0.0)  # random-walk std per sqrt(m driven) (m, rad)
     tracking_loss_rate: float = 0.0  # expected losses per second of driving
@@ -37,7 +38,7 @@ class Gaps:
     def __post_init__(self) -> None:
         if not 0 <= self.dead_band < 1:
             raise ValueError(f"dead_band {self.dead_band} must be in [0, 1)")
-        if self.delay_s < 0 or self.tracking_loss_rate < 0 or self.wheel_gain_spread < 0:
+        if min(self.delay_s, self.delay_spread_s, self.tracking_loss_rate, self.wheel_gain_spread) < 0:
             raise ValueError(f"delay, tracking loss rate and gain spread must be >= 0: {self}")
 
     @property
@@ -55,7 +56,8 @@ class GapState:
         self.dt = timestep * substeps
         s = gaps.wheel_gain_spread
         self.gain = np.asarray(gaps.wheel_gain) * (rng.uniform(1 - s, 1 + s, 2) if s else 1.0)
-        delay = round(gaps.delay_s / timestep)
+        d = gaps.delay_spread_s
+        delay = round(max(0.0, gaps.delay_s + (rng.uniform(-d, d) if d else 0.0)) / timestep)
         # A delay of q control steps and r substeps: the first r substeps of each control step
         # still run the command of q + 1 steps ago, the rest the one of q steps ago.
         self.delay_steps, self.delay_sub = divmod(delay, substeps)

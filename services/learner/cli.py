@@ -78,6 +78,9 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--num-envs", type=int)
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--bf16", action="store_true", help="bf16 matmuls (CPU AMX)")
+    p.add_argument("--gaps", choices=("none", "randomized"),
+                   help="randomized: actuation/tracking/sensor gaps drawn per episode (pretrain.TRAINING_GAPS)")
+    p.add_argument("--init", help="start from this checkpoint's networks (another run's best.pt)")
     p.add_argument("--no-progress", action="store_true")
     return p
 

@@ -2,6 +2,7 @@
 
     python -m services.learner.pretrain --seed 0 --steps 600000 --out runs/ours
     python -m services.learner.pretrain --obs rays --seed 0 --steps 600000 --out runs/depthrays
+    python -m services.learner.pretrain --init runs/ours/best.pt --gaps randomized --steps 150000 --out runs/ours-dr
 
 Each env step the policy's wheel commands (unicycle + residual, as on a robot) drive
 `num_envs` envs; a finished episode becomes an EpisodeLog and its transitions, as an uploaded
@@ -9,7 +10,10 @@ recording would (services.learner.transitions). Every `eval_every` steps the det
 drives validation worlds (train split, seeds never drawn in training in practice, never the
 eval split) and the best one is kept. `--out` holds latest.pt (resumed from when present),
 best.pt, and progress.jsonl; training from a checkpoint resumes its step count, the replay buffer
-refills first (it is not saved: 100s of MB).
+refills first (it is not saved: 100s of MB). `--init CHECKPOINT` starts a new run from another
+run's networks and optimiser (its buffer fills with the new run's episodes first); `--gaps
+randomized` drives (and validates) with the actuation, tracking and sensor gaps of TRAINING_GAPS
+drawn per episode, so that the policy does not rely on an ideal robot.
 """
 
 from __future__ import annotations
@@ -33,11 +37,22 @@ from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import from_sim, transitions
 from sim.envspec import Ranges, split_seeds
+from sim.gaps import Gaps
 from sim.vec import VecProceduralSim
 
 #: Validation worlds: the end of the train split, kept apart from the eval split (only for
 #: choosing the best checkpoint).
 VALIDATION_FIRST = 999_000_000
+
+#: Domain randomisation of `--gaps randomized`: each episode draws wheel gains in 0.75-1.25 of nominal
+#: per wheel and an actuation delay of 0-0.2 s, with a dead band and the phone's tracking and sensor
+#: noise. A robot off the production line is somewhere in there (robots.sim.world.FIELD_GAPS, the
+#: simulated fleet's, is one such point); a policy trained on the ideal robot alone loses a third
+#: of its successes there.
+TRAINING_GAPS = Gaps(wheel_gain_spread=0.25, dead_band=0.03, delay_s=0.1, delay_spread_s=0.1,
+                     pose_noise=(0.01, 0.01), pose_drift=(0.01, 0.005), tracking_loss_rate=0.02,
+                     depth_ray_noise=0.01, boundary_noise=1.0)
+GAPS = {"none": Gaps(), "randomized": TRAINING_GAPS}
 
 
 @dataclass
@@ -55,6 +70,8 @@ class PretrainConfig:
     episodes_per_world: int = 4  # a world build costs ~4 ms; its extra episodes ~0.1 ms each
     ranges: Ranges = field(default_factory=lambda: E.EVAL_RANGES)
     threads: int = 1
+    gaps: str = "none"  # a key of GAPS
+    init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
     sac: SACConfig = field(default_factory=SACConfig)
 
     def obs_spec(self) -> ObsSpec:
@@ -88,11 +105,16 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
         # a resumed run continues with fresh streams; seeded, but not the same as an unbroken run
         torch.manual_seed(cfg.seed + step)
         rng = np.random.default_rng(cfg.seed + step)
+    elif cfg.init is not None:
+        sac = SAC.from_checkpoint(torch.load(cfg.init, weights_only=False)["sac"])
     else:
         sac = SAC(spec.dim, cfg.sac)
     buffer = ReplayBuffer(cfg.buffer_size, spec.dim, seed=cfg.seed + step)
     n = cfg.num_envs
-    envs = VecProceduralSim(n, E.sim_config(spec, cfg.ranges, split="train", episodes_per_world=cfg.episodes_per_world))
+    gaps = GAPS[cfg.gaps]
+    envs = VecProceduralSim(
+        n, E.sim_config(spec, cfg.ranges, split="train", episodes_per_world=cfg.episodes_per_world, gaps=gaps)
+    )
     obs_dict, _ = envs.reset(seed=int(rng.integers(2**31)))
     history = History(spec, n)
     obs = history.reset(spec.sim_frame(obs_dict))
@@ -146,7 +168,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
                             alpha=f"{float(losses['alpha']) if losses else 0:.3f}")
         if step % cfg.eval_every < n or step >= cfg.steps:
             seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
-            val = E.evaluate(policy_of(sac.actor, spec), spec, seeds, cfg.ranges)
+            val = E.evaluate(policy_of(sac.actor, spec), spec, seeds, cfg.ranges, gaps=gaps)
             wall = wall0 + time.monotonic() - start
             row = {"step": step, "wall_s": round(wall, 1), **val,
                    **{k: float(v) for k, v in losses.items()},
@@ -171,13 +193,17 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
 def config_of(args: argparse.Namespace) -> PretrainConfig:
     """The config of `fleet learner pretrain` / `python -m services.learner.pretrain` arguments
     (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
-    given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads")}
+    given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init")}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, sac=SACConfig(bf16=args.bf16))
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
     """The command line that trains `cfg` into `out`."""
     flags = f"--seed {cfg.seed} --steps {cfg.steps} --obs {cfg.obs} --num-envs {cfg.num_envs} --threads {cfg.threads}"
+    if cfg.gaps != "none":
+        flags += f" --gaps {cfg.gaps}"
+    if cfg.init is not None:
+        flags += f" --init {cfg.init}"
     return f"python -m services.learner.pretrain {flags}{' --bf16' if cfg.sac.bf16 else ''} --out {out}"
 
 
