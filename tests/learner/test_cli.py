@@ -33,3 +33,14 @@ def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.Captu
 def test_default_policy_is_the_shipped_one(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["eval", "--episodes", "1", "--json"]) == 0
     assert "success_rate" in json.loads(capsys.readouterr().out)
+
+
+def test_pretrain_command_records_init_and_gaps() -> None:
+    from services.learner import pretrain
+
+    p = cli.add_pretrain_arguments(argparse.ArgumentParser())
+    cfg = pretrain.config_of(p.parse_args(["--out", "r", "--init", "runs/a/best.pt", "--gaps", "randomized"]))
+    assert (cfg.init, cfg.gaps) == ("runs/a/best.pt", "randomized")
+    again = pretrain.config_of(p.parse_args(pretrain.command_of(cfg, "r").split()[3:]))
+    assert again == cfg
+    assert pretrain.config_of(p.parse_args(["--out", "r"])).gaps == "none"

@@ -10,7 +10,7 @@ import sim
 from sim import unicycle
 from sim.env import ProceduralSimEnv, SimConfig
 from sim.envspec import EVAL_SEED_OFFSET, Shape, generate, split_of, validate
-from sim.gaps import Gaps
+from sim.gaps import Gaps, GapState
 from sim.vec import VecProceduralSim
 
 
@@ -254,6 +254,15 @@ def test_actuation_delay(make_room):
     moved_half = env.telemetry().pose[0] + 2.5
     env, _ = _drive(make_room, Gaps(), [1.0, 1.0], 1)
     assert 0 < moved_half < env.telemetry().pose[0] + 2.5
+
+
+def test_delay_spread_draws_a_delay_per_episode():
+    rng = np.random.default_rng(0)
+    states = [GapState(Gaps(delay_s=0.1, delay_spread_s=0.1), rng, 0.02, 5) for _ in range(50)]
+    delays = {s.delay_steps * 5 + s.delay_sub for s in states}  # in 0.02 s substeps
+    assert len(delays) > 3 and min(delays) >= 0 and max(delays) <= 10  # 0 to 0.2 s
+    fixed = GapState(Gaps(delay_s=0.1), rng, 0.02, 5)
+    assert (fixed.delay_steps, fixed.delay_sub) == (1, 0)
 
 
 def test_pose_noise_drift_and_tracking_loss(make_room):
