@@ -1,3 +1,6 @@
+import math
+
+import pytest
 import torch
 
 from services.learner.sac import SAC, SACConfig
@@ -89,3 +92,95 @@ def test_checkpoint_round_trip() -> None:
     obs = torch.randn(4, OBS)
     torch.testing.assert_close(again.actor.deterministic(obs), sac.actor.deterministic(obs))
     assert again.optimizer.state_dict()["state"].keys() == sac.optimizer.state_dict()["state"].keys()
+
+
+def autograd_reference(sac: SAC, batch: tuple[torch.Tensor, ...], noise: torch.Tensor,
+                       train_actor: bool = True) -> list[torch.Tensor | None]:
+    """The gradients of SAC's losses by autograd through Actor and TwinCritic (the losses as
+    `SAC.gradients` documents them), with the same Gaussian draws."""
+    obs, act, rew, next_obs, done = batch
+    cfg, n = sac.config, obs.shape[0]
+
+    def sample(o: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        mean, log_std = sac.actor(o)
+        std = log_std.exp()
+        u = mean + std * eps
+        y = torch.tanh(u)
+        logp = (-0.5 * ((u - mean) / std) ** 2 - log_std - 0.5 * math.log(2 * math.pi)).sum(-1)
+        return cfg.residual_scale * y, logp - torch.log(cfg.residual_scale * (1 - y.pow(2)) + 1e-6).sum(-1)
+
+    alpha = sac.log_alpha.exp().detach()
+    with torch.no_grad():
+        next_a, next_logp = sample(next_obs, noise[:n])
+        target = rew + cfg.gamma * (1 - done) * (sac.target(next_obs, next_a).min(0).values - alpha * next_logp)
+    q_loss = (sac.critic(obs, act) - target).pow(2).mean(1).sum()
+    a, logp = sample(obs, noise[n:])
+    critic_params = list(sac.critic.parameters())
+    frozen = [p.detach().clone() for p in critic_params]
+    # the actor's loss sees the critics as constants
+    q_pi = torch.func.functional_call(sac.critic, dict(zip([k for k, _ in sac.critic.named_parameters()], frozen,
+                                                             strict=True)), (obs, a)).min(0).values
+    actor_loss = (alpha * logp - q_pi).mean() + cfg.bc_weight * (a - act).pow(2).sum(-1).mean()
+    alpha_loss = -(sac.log_alpha * (logp.detach() + cfg.target_entropy)).mean()
+    params = [*critic_params, *sac.actor.parameters(), sac.log_alpha]
+    loss = q_loss + actor_loss + alpha_loss if train_actor else q_loss
+    grads = torch.autograd.grad(loss, params, allow_unused=True)
+    return [None if not train_actor and i >= len(critic_params) else g for i, g in enumerate(grads)]
+
+
+@pytest.mark.parametrize(("bc_weight", "train_actor"), [(0.0, True), (0.5, True), (0.0, False)])
+def test_hand_written_gradients_equal_autograd(bc_weight: float, train_actor: bool) -> None:
+    torch.manual_seed(0)
+    sac = SAC(OBS, SACConfig(hidden=32, bc_weight=bc_weight))
+    with torch.no_grad():  # targets apart from the critics, as after some updates
+        for p in sac.target.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    batch, noise = fixed_batch(), torch.randn(512, 2)
+    expected = autograd_reference(sac, batch, noise, train_actor)
+    _, grads = sac.gradients(*batch, train_actor=train_actor, noise=noise)
+    assert len(grads) == len(expected) == len(list(sac.optimizer.param_groups[0]["params"])) + 8 + 1
+    for g, e in zip(grads, expected, strict=True):
+        if e is None:
+            assert g is None
+        else:
+            assert g is not None and g.shape == e.shape and g.dtype == torch.float32
+            torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
+
+
+def test_bf16_gradients_are_close_to_fp32() -> None:
+    torch.manual_seed(0)
+    sac = SAC(OBS, SACConfig(hidden=64))
+    low = SAC(OBS, SACConfig(hidden=64, bf16=True))
+    low.load_state_dict(sac.state_dict())
+    batch, noise = fixed_batch(), torch.randn(512, 2)
+    _, exact = sac.gradients(*batch, noise=noise)
+    _, approx = low.gradients(*batch, noise=noise)
+    for g, e in zip(approx, exact, strict=True):
+        assert g is not None and e is not None
+        assert float((g - e).norm()) <= 0.1 * float(e.norm()) + 1e-6
+
+
+def test_adam_step_equals_the_optimizer_step() -> None:
+    torch.manual_seed(0)
+    fast = SAC(OBS, SACConfig(hidden=16))
+    slow = SAC(OBS, SACConfig(hidden=16))
+    slow.load_state_dict(fast.state_dict())
+    batch = fixed_batch()
+    for step in range(3):
+        torch.manual_seed(step)
+        fast.update(*batch)  # the first step goes through optimizer.step() (it creates the state)
+        torch.manual_seed(step)
+        _, grads = slow.gradients(*batch)
+        for p, g in zip(slow._params, grads, strict=True):
+            p.grad = g
+        slow.optimizer.step()
+        with torch.no_grad():
+            torch._foreach_lerp_(slow._targets, slow._online, slow.config.tau)
+    for a, b in zip(fast.parameters(), slow.parameters(), strict=True):
+        assert torch.equal(a, b)
+    # critics alone: the actor and the temperature do not move, their Adam steps do not advance
+    actor = [p.clone() for p in fast.actor.parameters()]
+    steps = float(fast.optimizer.state[fast.log_alpha]["step"])
+    fast.update(*batch, train_actor=False)
+    assert all(torch.equal(a, b) for a, b in zip(actor, fast.actor.parameters(), strict=True))
+    assert float(fast.optimizer.state[fast.log_alpha]["step"]) == steps
