@@ -48,7 +48,7 @@ from services.learner.domain import STREAM, Learner
 from services.learner.export import OnnxPolicy, export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.replay import ReplayBuffer
-from services.learner.sac import SAC, SACConfig
+from services.learner.sac import SAC
 from services.learner.transitions import Transitions, of_recording
 from sim.envspec import split_seeds
 
@@ -80,11 +80,7 @@ class Stopped(Exception):
 def load_sac(path: Path) -> tuple[SAC, ObsSpec]:
     """A SAC from a shipped sac.pt (networks only) or the learner's own checkpoint (with its optimiser)."""
     ckpt = torch.load(path, weights_only=False)
-    sac = SAC(ckpt["sac"]["obs_dim"], SACConfig(**ckpt["sac"]["config"]))
-    sac.load_state_dict(ckpt["sac"]["model"])
-    if "optimizer" in ckpt["sac"]:
-        sac.optimizer.load_state_dict(ckpt["sac"]["optimizer"])
-    return sac, ObsSpec(**ckpt["obs"])
+    return SAC.from_checkpoint(ckpt["sac"]), ObsSpec(**ckpt["obs"])
 
 
 def heldout_seeds(cfg: OnlineConfig) -> list[int]:

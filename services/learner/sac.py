@@ -317,7 +317,9 @@ class SAC(nn.Module):
 
     @classmethod
     def from_checkpoint(cls, ckpt: dict) -> SAC:
+        """From `checkpoint()`; a shipped sac.pt has the networks only (a fresh optimiser then)."""
         sac = cls(ckpt["obs_dim"], SACConfig(**ckpt["config"]))
         sac.load_state_dict(ckpt["model"])
-        sac.optimizer.load_state_dict(ckpt["optimizer"])
+        if "optimizer" in ckpt:
+            sac.optimizer.load_state_dict(ckpt["optimizer"])
         return sac
