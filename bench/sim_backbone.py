@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 import os
 import sys
 import time
@@ -28,6 +27,7 @@ from typing import Any
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # before bench/, whose sim.py would shadow the sim package
 
+from fleet.benchmark import emit  # noqa: E402
 from robots.app.policy import PolicyRunner  # noqa: E402
 from robots.sim.drive import RigPool, SimDrive  # noqa: E402
 
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--episodes", type=int, default=20)
     p.add_argument("--max-duration", type=float, default=60.0, help="an episode's timeout, sim seconds")
     p.add_argument("--quick", action="store_true", help="3 episodes of at most 20 sim s")
-    p.add_argument("--out", type=Path)
+    p.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "sim_backbone.json")
     a = p.parse_args(argv)
     episodes, duration = (3, 20.0) if a.quick else (a.episodes, a.max_duration)
     sim = drive_mode(False, episodes, duration)
@@ -114,11 +114,7 @@ def main(argv: list[str] | None = None) -> int:
         if k not in ("sim_boundary", "backbone"):
             print(f"{k}: {v}")
     print(f"sim boundary: {sim}\nbackbone: {net}")
-    if a.out:
-        a.out.parent.mkdir(parents=True, exist_ok=True)
-        a.out.write_text(json.dumps(res, indent=2))
-    print(json.dumps(res))
-    return 0
+    return emit(res, a.out)
 
 
 if __name__ == "__main__":

@@ -64,7 +64,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    help="record camera JPEGs and depth (16UC1 mm), for the labeler (costs ~5 ms of CPU per frame)")
     p.add_argument("--perception", choices=("sim", "backbone"), default="sim",
                    help="the policy's floor boundary: the simulator's (default) or the live perception backbone's "
-                        "on the camera image (~5 ms more per step)")
+                        "on the camera image (~4 ms more per step: bench/sim_backbone.py)")
     p.add_argument("--speed", type=float, default=0.0,
                    help="sim seconds per real second, each robot (a cap); 0 (default): as fast as the CPU allows")
     p.add_argument("--max-duration", type=float, default=120.0, help="an episode's timeout, sim seconds")

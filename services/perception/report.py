@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +41,11 @@ def _json(p: Path) -> dict[str, Any] | None:
         return json.loads(p.read_text())
     except (FileNotFoundError, ValueError):
         return None
+
+
+def _shown(p: Path) -> str:
+    """A path as the report names it: relative to the repository where it is in it."""
+    return str(p.resolve().relative_to(ROOT)) if p.resolve().is_relative_to(ROOT) else str(p)
 
 
 def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Path = LEARNER / "policy.onnx",
@@ -136,7 +142,7 @@ def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: P
                              (f"fleet fine-tuned: {what}", policy, f"ours-finetuned-{tag}")):
             f = stack_figures(b, episodes, cache / f"{who}-{key}-fleet-{episodes}.json", policy=p, say=say,
                               fleet_robots=True)
-            rows.append({"method": f"Ours ({name}; {features}), the fleet's robots", "source": str(p),
+            rows.append({"method": f"Ours ({name}; {features}), the fleet's robots", "source": _shown(p),
                          **{k: f[k] for k in NAV}})
     return rows
 
@@ -164,7 +170,8 @@ def plot(abl: list[dict], comp: list[dict], out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(1, 3, figsize=(14, 3.6), gridspec_kw={"width_ratios": [1, 1, 1.8]})
+    c = [r for r in comp if "missing" not in r]
+    fig, ax = plt.subplots(1, 3, figsize=(16, max(3.6, 0.5 * len(c))), gridspec_kw={"width_ratios": [1, 1, 1.6]})
     a = [r for r in abl if "missing" not in r]
     names = [f"{r['envs']} env\n{r['train_frames']} fr" for r in a]
     ax[0].bar(names, [100 * r["miou"] for r in a], color="#4c72b0")
@@ -172,8 +179,8 @@ def plot(abl: list[dict], comp: list[dict], out: Path) -> Path:
     ax[0].set_title("backbone mIoU [%] (held-out worlds)")
     ax[1].bar(names, [r["boundary_mae_px"] for r in a], color="#dd8452")
     ax[1].set_title("boundary MAE [px]")
-    c = [r for r in comp if "missing" not in r]
-    ax[2].barh([r["method"] for r in c], [100 * r["success_rate"] for r in c], color="#55a868")
+    ax[2].barh([textwrap.fill(r["method"], 44) for r in c], [100 * r["success_rate"] for r in c], color="#55a868")
+    ax[2].tick_params(axis="y", labelsize=7)
     ax[2].set_xlim(0, 100)
     ax[2].set_title("success rate [%] (eval worlds)")
     fig.tight_layout()
