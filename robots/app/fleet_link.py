@@ -1,5 +1,11 @@
 """The robot on the bus, as its worker's authenticated user: presence, requests, claims, uploads.
 
+`UserBus` is one worker's session (the router's ACL authenticates a session as one user), with one
+notification subscriber, one thread that renews every held claim and one that uploads every robot's
+outbox; `RobotLink` is what one robot sees of it. A real robot has a session of its own: `FleetLink`,
+a robot with a `UserBus` of one. A process hosting hundreds of sim robots shares one `UserBus` per
+worker among them (robots/sim), since a session per robot costs a transport, threads and some MB.
+
 A recording is first written to a durable local outbox (atomic and fsynced) and deleted only after
 the gateway acknowledged it, so a robot that loses the network, or is switched off, uploads it when
 it is back; the gateway keys uploads by content hash, so a retry after a lost answer is harmless.
@@ -12,15 +18,15 @@ import contextlib
 import json
 import logging
 import os
-import queue
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from fleet import client, codec, keys
+from fleet import client, keys
 from fleet.blobs import sha256
 from fleet.errors import FleetError
 from fleet.session import BusConfig, open_session
@@ -28,6 +34,8 @@ from fleet.session import BusConfig, open_session
 log = logging.getLogger(__name__)
 
 RETRYABLE = frozenset({"unavailable", "internal"})
+#: An answer to `requests` younger than this, with no notification since, serves every robot of the worker.
+REQUESTS_TTL_S = 1.0
 
 
 def _write_durable(path: Path, data: bytes) -> None:
@@ -92,72 +100,33 @@ class Outbox:
         (self.folder / "failed" / f"{sha}.error").write_text(error + "\n")
 
 
-class FleetLink:
-    def __init__(self, cfg: BusConfig, user: str, robot: str, outbox: Path, renew_s: float = 10.0,
-                 retry_s: float = 2.0):
-        self.cfg, self.user, self.robot = cfg, keys.check_name(user, "user"), keys.check_name(robot, "robot")
+class RobotLink:
+    def __init__(self, bus: UserBus, robot: str, outbox: Path):
+        self.bus, self.user, self.robot = bus, bus.user, keys.check_name(robot, "robot")
         self.outbox = Outbox(outbox)
-        self.renew_s = renew_s
-        self.retry_s = retry_s
-        self.session: zenoh.Session | None = None
-        self.notifications: queue.Queue[dict[str, Any]] = queue.Queue()
+        self._seen = 0  # the worker's notification count when this robot last looked at the requests
         self.results: dict[str, dict[str, Any]] = {}  # sha -> the gateway's answer (or {"error": ...})
-        self._held: set[str] = set()  # claims kept alive: driving, or waiting in the outbox
-        self._lock = threading.Lock()
-        self._wake = threading.Event()
-        self._stop = threading.Event()
-        self._ready = threading.Event()
-        self._threads: list[threading.Thread] = []
         self._token: Any = None
-        self._sub: Any = None
 
-    # ---- lifecycle ----
-    def start(self) -> FleetLink:
-        """Returns at once; the session opens in the background (`open_session` waits for the router,
-        retrying until it answers or the link closes); from then on it reconnects on its own."""
-        for target in (self._connect_loop, self._upload_loop, self._renew_loop):
-            t = threading.Thread(target=target, name=target.__name__, daemon=True)
-            t.start()
-            self._threads.append(t)
-        return self
+    @property
+    def session(self) -> zenoh.Session | None:
+        return self.bus.session
 
     def wait_ready(self, timeout: float) -> bool:
-        return self._ready.wait(timeout)
+        return self.bus.wait_ready(timeout)
 
-    def _connect_loop(self) -> None:
-        try:
-            session = open_session(self.cfg, persistent=True, stop=self._stop)
-        except FleetError:
-            return  # closed before the router ever answered
-        self._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{self.robot}"))
-        self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
-        self.session = session
-        self._ready.set()
-        self._wake.set()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._wake.set()
-        for t in self._threads:
-            t.join(timeout=65)  # an upload in flight finishes or times out (60 s)
-        for thing in (self._sub, self._token):
-            with contextlib.suppress(Exception):
-                thing.undeclare()
-        if self.session is not None:
-            self.session.close()
-
-    def _on_notify(self, sample: zenoh.Sample) -> None:
-        with contextlib.suppress(FleetError):
-            self.notifications.put(codec.unpack(sample.payload.to_bytes()))
-
-    # ---- the worker's commands ----
     def _call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
-        if self.session is None:
-            raise FleetError("unavailable", "the bus is not reachable yet; the robot keeps trying")
-        return client.as_user(self.session, self.user, command, body, timeout=timeout)
+        return self.bus.call(command, body, timeout)
 
     def requests(self) -> list[dict[str, Any]]:
-        return self._call("requests")
+        self._seen = self.bus.news
+        return self.bus.requests()
+
+    def wait_news(self, timeout: float) -> bool:
+        """Until a request notification arrives that this robot has not seen when it last looked at the
+        requests (True), or `timeout` passes (False). The worker's notifications as a count, not a queue per
+        robot: with many robots per worker a queue each costs a put per robot per fleet event."""
+        return self.bus.wait_news(self._seen, timeout)
 
     def network_ok(self) -> bool:
         try:
@@ -168,17 +137,11 @@ class FleetLink:
 
     def claim(self, request_id: str) -> dict[str, Any]:
         answer = self._call("claim", {"request_id": request_id, "robot": self.robot})
-        self.hold(answer["claim_id"])
+        self.bus.hold(answer["claim_id"])
         return answer
 
-    def hold(self, claim_id: str) -> None:
-        """Renew this claim's lease until its recording is acknowledged or it is released."""
-        with self._lock:
-            self._held.add(claim_id)
-
     def release(self, claim_id: str) -> None:
-        with self._lock:
-            self._held.discard(claim_id)
+        self.bus.unhold(claim_id)
         try:
             self._call("release", {"claim_id": claim_id})
         except FleetError as e:
@@ -187,48 +150,186 @@ class FleetLink:
     def submit(self, claim_id: str, recording: bytes) -> str:
         """Durably queues a recording for upload; returns its sha (see `results`)."""
         sha = self.outbox.put(claim_id, recording)
-        self.hold(claim_id)
-        self._wake.set()
+        self.bus.hold(claim_id)
+        self.bus.wake()
         return sha
 
-    # ---- background work ----
+    def leave(self) -> None:
+        """Undeclares the presence token; the session is the UserBus's to close."""
+        if self._token is not None:
+            with contextlib.suppress(Exception):
+                self._token.undeclare()
+            self._token = None
+
+
+class UserBus:
+    def __init__(self, cfg: BusConfig, user: str, renew_s: float = 10.0, retry_s: float = 2.0):
+        self.cfg, self.user = cfg, keys.check_name(user, "user")
+        self.renew_s, self.retry_s = renew_s, retry_s
+        self.session: zenoh.Session | None = None
+        self.robots: list[RobotLink] = []
+        self._held: set[str] = set()
+        self._lock = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._sub: Any = None
+        self.upload_cpu_s = 0.0  # CPU of this worker's upload thread (reading the outbox, sending)
+        # The worker's open requests, asked once for all of their robots here: an answer younger than
+        # REQUESTS_TTL_S, with no notification since, is given again (a stale one costs a refused claim).
+        self._requests: tuple[float, int, list[dict[str, Any]]] | None = None
+        self.news = 0  # request notifications heard so far
+        self._news_cv = threading.Condition()
+        self._requests_lock = threading.Lock()
+        self.requests_asked = 0
+
+    def add(self, robot: str, outbox: Path) -> RobotLink:
+        link = RobotLink(self, robot, outbox)
+        self.robots.append(link)
+        return link
+
+    def start(self) -> UserBus:
+        for target in (self._connect, self._upload_loop, self._renew_loop):
+            t = threading.Thread(target=target, name=f"{self.user}-{target.__name__.strip('_')}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        return self
+
+    def wait_ready(self, timeout: float) -> bool:
+        return self._ready.wait(timeout)
+
+    def _connect(self) -> None:
+        try:
+            session = open_session(self.cfg, persistent=True, stop=self._stop)
+        except FleetError:
+            return  # closed before the router ever answered
+        for r in self.robots:
+            r._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{r.robot}"))
+        self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
+        self.session = session
+        self._ready.set()
+        self._wake.set()
+
+    def requests(self) -> list[dict[str, Any]]:
+        with self._requests_lock:
+            cached, news = self._requests, self.news
+            if cached is not None and cached[1] == news and time.monotonic() - cached[0] < REQUESTS_TTL_S:
+                return list(cached[2])
+            t = time.monotonic()
+            answer = self.call("requests")
+            self.requests_asked += 1
+            self._requests = (t, news, answer)  # stale at once if a notification arrived meanwhile
+            return list(answer)
+
+    def _on_notify(self, sample: zenoh.Sample) -> None:
+        """A request of this worker changed (its body does not matter: the robots ask for the requests)."""
+        with self._news_cv:
+            self.news += 1  # and the cached requests are stale
+            self._news_cv.notify_all()
+
+    def wait_news(self, seen: int, timeout: float) -> bool:
+        with self._news_cv:
+            return self._news_cv.wait_for(lambda: self.news != seen, timeout)
+
+    def call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
+        if self.session is None:
+            raise FleetError("unavailable", "the bus is not reachable yet; the robot keeps trying")
+        return client.as_user(self.session, self.user, command, body, timeout=timeout)
+
+    def hold(self, claim_id: str) -> None:
+        with self._lock:
+            self._held.add(claim_id)
+
+    def unhold(self, claim_id: str) -> None:
+        with self._lock:
+            self._held.discard(claim_id)
+
+    def wake(self) -> None:
+        self._wake.set()
+
+    def pending(self) -> int:
+        return sum(len(r.outbox.pending()) for r in self.robots)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._wake.set()
+        for t in self._threads:
+            t.join(timeout=65)  # an upload in flight finishes or times out (60 s)
+        for r in self.robots:
+            r.leave()
+        if self._sub is not None:
+            with contextlib.suppress(Exception):
+                self._sub.undeclare()
+        if self.session is not None:
+            self.session.close()
+
+    # ---- background work, for all of this worker's robots here ----
     def _upload_loop(self) -> None:
         while not self._stop.is_set():
             if not self._ready.wait(0.5):
                 continue
-            for item in self.outbox.pending():
-                if self._stop.is_set():
-                    return
-                self._upload(item)
-            self._wake.wait(self.retry_s)
             self._wake.clear()
+            for r in self.robots:
+                for item in r.outbox.pending():
+                    if self._stop.is_set():
+                        return
+                    self._upload(r, item)
+            self._wake.wait(self.retry_s)
 
-    def _upload(self, item: OutboxItem) -> None:
+    def _upload(self, r: RobotLink, item: OutboxItem) -> None:
         assert self.session is not None  # set before _ready
+        t = time.thread_time()
+        try:
+            self._send(r, item)
+        finally:
+            self.upload_cpu_s += time.thread_time() - t
+
+    def _send(self, r: RobotLink, item: OutboxItem) -> None:
+        assert self.session is not None
         try:
             answer = client.upload(self.session, self.user, item.claim_id, item.path.read_bytes(), timeout=60.0)
         except FleetError as e:
             if e.code in RETRYABLE:
                 log.info("upload of %s not answered (%s); it stays in the outbox", item.sha[:12], e.code)
                 return
-            log.warning("the gateway refused upload %s: %s; moved to %s/failed", item.sha[:12], e, self.outbox.folder)
-            self.outbox.fail(item.sha, str(e))
-            self.results[item.sha] = {"error": e.to_dict()}
+            log.warning("the gateway refused upload %s: %s; moved to %s/failed", item.sha[:12], e, r.outbox.folder)
+            r.outbox.fail(item.sha, str(e))
+            r.results[item.sha] = {"error": e.to_dict()}
         else:
-            self.outbox.done(item.sha)
-            self.results[item.sha] = answer
-        with self._lock:
-            self._held.discard(item.claim_id)
+            r.outbox.done(item.sha)
+            r.results[item.sha] = answer
+        self.unhold(item.claim_id)
 
     def _renew_loop(self) -> None:
         while not self._stop.wait(self.renew_s):
             with self._lock:
                 held = sorted(self._held)
             for claim_id in held:
+                if self._stop.is_set():
+                    return
                 try:
-                    self._call("renew", {"claim_id": claim_id})
+                    self.call("renew", {"claim_id": claim_id})
                 except FleetError as e:
                     if e.code == "no_claim":
-                        with self._lock:
-                            self._held.discard(claim_id)
+                        self.unhold(claim_id)
                     log.info("renew of %s: %s", claim_id, e)
+
+
+class FleetLink(RobotLink):
+    """A robot with a session of its own (a real robot): a `UserBus` of one."""
+
+    def __init__(self, cfg: BusConfig, user: str, robot: str, outbox: Path, renew_s: float = 10.0,
+                 retry_s: float = 2.0):
+        bus = UserBus(cfg, user, renew_s, retry_s)
+        super().__init__(bus, robot, outbox)
+        bus.robots.append(self)
+
+    def start(self) -> FleetLink:
+        """Returns at once; the session opens in the background (`open_session` waits for the router,
+        retrying until it answers or the link closes); from then on it reconnects on its own."""
+        self.bus.start()
+        return self
+
+    def close(self) -> None:
+        self.bus.close()

@@ -35,8 +35,9 @@ from pathlib import Path
 from fleet.errors import FleetError
 from fleet.session import BusConfig, bus_key
 from fleet.site import Site
+from robots.app.fleet_link import UserBus
 from robots.sim.drive import RigPool, SimDrive
-from robots.sim.link import SimBusConfig, UserBus
+from robots.sim.link import SimBusConfig
 from robots.sim.models import Models, SharedRunners
 from robots.sim.robot import SimRobot
 from robots.sim.stepper import Slots, Stepper

@@ -1,6 +1,6 @@
 """One simulated robot on the bus, as its worker's authenticated user: learn of requests, claim one, drive
 the episode (teleop by the sim worker, or the policy under the dead-man), review it by rule, submit it to
-the durable outbox, repeat. Claims, renewals and uploads run in real time on FleetLink's threads and this
+the durable outbox, repeat. Claims, renewals and uploads run in real time on its worker's UserBus threads and this
 robot's own thread; the stepping of the sim runs on the process's Stepper.
 
 With `backbones` (the process's perception Models: backbone mode), a policy episode is driven with the
@@ -15,7 +15,6 @@ robots finishes episodes at the rate its CPU steps them instead of stepping all 
 from __future__ import annotations
 
 import logging
-import queue
 import random
 import threading
 import time
@@ -23,10 +22,9 @@ from collections import Counter
 from typing import Any
 
 from fleet.errors import FleetError
-from robots.app.fleet_link import FleetLink
+from robots.app.fleet_link import RobotLink
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
-from robots.sim.link import RobotLink
 from robots.sim.models import Models
 from robots.sim.stepper import Slots, Stepper, StepperStopped
 
@@ -39,7 +37,7 @@ POLL_S = 3.0  # look at the requests this often even without a notification (one
 
 
 class SimRobot:
-    def __init__(self, drive: SimDrive, link: FleetLink | RobotLink, models: Models, stepper: Stepper,
+    def __init__(self, drive: SimDrive, link: RobotLink, models: Models, stepper: Stepper,
                  max_episodes: int | None = None, slots: Slots | None = None, backbones: Models | None = None):
         self.drive, self.link, self.models, self.stepper = drive, link, models, stepper
         self.backbones = backbones
@@ -101,7 +99,7 @@ class SimRobot:
                     if self.slots is not None:
                         self.slots.release()
                 if found is None and not quitting():
-                    self._wait_for_news(stop)  # without the slot: another robot may drive meanwhile
+                    self._wait_for_news()  # without the slot: another robot may drive meanwhile
         except StepperStopped:
             pass  # the process stops
         except Exception:
@@ -141,23 +139,9 @@ class SimRobot:
             return req, claim, runner, backbone
         return None
 
-    def _wait_for_news(self, stop: threading.Event) -> None:
-        """Until a request notification arrives (or POLL_S passes), then drains the others."""
-        timeout = POLL_S * (0.8 + 0.4 * self._rng.random())
-        if isinstance(self.link, RobotLink):
-            self.link.wait_news(timeout)
-            return
-        try:
-            self.link.notifications.get(timeout=timeout)
-        except queue.Empty:
-            return
-        while True:
-            try:
-                self.link.notifications.get_nowait()
-            except queue.Empty:
-                return
-            if stop.is_set():
-                return
+    def _wait_for_news(self) -> None:
+        """Until a request notification arrives (or about POLL_S passes)."""
+        self.link.wait_news(POLL_S * (0.8 + 0.4 * self._rng.random()))
 
     # ---- one episode ----
     def _episode(self, stop: threading.Event, req: dict[str, Any], claim: dict[str, Any],

@@ -90,8 +90,7 @@ def test_presence_notifications_and_the_lease_renewed_while_held(tmp_path):
             time.sleep(0.5)
             rid = site.gateway("request.create", {"policy": "teleop", "task": "t", "users": ["alice"],
                                                   "episodes": 1, "lease_s": 1.5})["request_id"]
-            note = link.notifications.get(timeout=10)
-            assert note["request_id"] == rid
+            assert link.wait_news(10), "the request's notification"
             assert [r["request_id"] for r in link.requests()] == [rid]
             claim = link.claim(rid)
             time.sleep(4.0)  # well past the 1.5 s lease: only the renewals keep it

@@ -93,7 +93,7 @@ def test_sim_worker_sessions_have_no_shared_memory_pool():
 
 
 def test_a_workers_robots_share_one_look_at_the_requests_until_news():
-    from robots.sim.link import UserBus
+    from robots.app.fleet_link import UserBus
 
     bus = UserBus(SimBusConfig(user="alice", password="k"), "alice")
     calls: list[str] = []
