@@ -56,7 +56,7 @@ def site(tmp_path_factory) -> Iterator[tuple[LocalSite, str]]:
         s.start()
         # Where it serves: the port asked for, unless something took it in between (then a free one).
         url = wait_for(lambda: json.loads((s.data / "run" / "dashboard.json").read_text())["url"])
-        wait_for(lambda: {"gateway", "registry", "dashboard"} <= {x["name"] for x in get_view(url)["services"]})
+        wait_for(lambda: {"gateway", "registry", "dashboard"} <= {x["name"] for x in get_view(url).get("services", [])})
         yield s, url
     finally:
         s.stop()

@@ -39,7 +39,9 @@ def test_gateway_sigkill_during_uploads(tmp_path):
         worker = threading.Thread(target=upload_all)
         worker.start()
         kills = 0
-        for at in (3, 15, 28):  # kill it three times, each in the middle of the stream of uploads
+        # Kill it three times, each in the middle of the stream of uploads; the last well before its end (on a
+        # loaded machine this thread may look only every ~0.1 s, while uploads go on at ~100/s).
+        for at in (3, 12, 21):
             while worker.is_alive() and len(acked) < at:
                 time.sleep(0.01)
             if worker.is_alive():
