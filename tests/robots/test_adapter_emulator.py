@@ -15,7 +15,6 @@ from pathlib import Path
 
 import pytest
 from cable import CabledRobot
-from fw_emu import build, missing_tools
 from models import tiny_policy
 
 from fleet import client, keys, recording
@@ -24,21 +23,6 @@ from robots.geometry import OPENBOT
 
 REPO = Path(__file__).resolve().parents[2]
 PASSWORD = "alice-password"
-
-
-@pytest.fixture(scope="module")
-def firmware():
-    reason = missing_tools()
-    if reason:
-        pytest.skip(f"emulator tests need the AVR toolchain and simavr: {reason}")
-    build()
-
-
-@pytest.fixture
-def robot(firmware, tmp_path):
-    r = CabledRobot(tmp_path / "ttyROBOT", "--sonar", "none", "--battery", "12.0")
-    yield r
-    r.close()
 
 
 @pytest.fixture

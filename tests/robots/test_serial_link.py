@@ -5,8 +5,6 @@ from __future__ import annotations
 import time
 
 import pytest
-from cable import CabledRobot
-from fw_emu import build, missing_tools
 
 from fleet.testing import wait_until
 from robots.real import serial_link as sl
@@ -55,21 +53,6 @@ def test_format_commands():
 
 
 # ---- against the firmware in the emulator ----
-
-
-@pytest.fixture(scope="module")
-def firmware():
-    reason = missing_tools()
-    if reason:
-        pytest.skip(f"emulator tests need the AVR toolchain and simavr: {reason}")
-    build()
-
-
-@pytest.fixture
-def robot(firmware, tmp_path):
-    r = CabledRobot(tmp_path / "ttyROBOT", "--sonar", "none", "--battery", "12.0")
-    yield r
-    r.close()
 
 
 @pytest.fixture
