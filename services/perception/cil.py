@@ -22,7 +22,6 @@ worlds, the camera rendered at each step.
 from __future__ import annotations
 
 import argparse
-import copy
 import json
 import math
 import os
@@ -38,6 +37,7 @@ from fleet.recording import messages
 from services.labeler.labels import decode_jpeg
 from services.learner.observations import MAX_GOAL_DISTANCE
 from services.perception.dataset import HEIGHT, WIDTH
+from services.perception.fit import fit
 
 
 class CILPilotNet(nn.Module):
@@ -172,29 +172,15 @@ def train(d: Demos, cfg: CILConfig = CILConfig(), log=print) -> tuple[CILPilotNe
     tr, va = d.take(~is_val), d.take(is_val)
     model = CILPilotNet()
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    best, best_state, history = math.inf, copy.deepcopy(model.state_dict()), []
-    started = time.perf_counter()
-    for epoch in range(cfg.epochs):
-        model.train()
+
+    def batch_losses():
         order = rng.permutation(len(tr))
-        losses = []
         for i in range(0, len(order), cfg.batch):
             x, g, y = _tensors(tr, order[i:i + cfg.batch])
-            loss = nn.functional.mse_loss(model(x, g), y)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            losses.append(loss.item())
-        val = loss_on(model, va)
-        if val < best:
-            best, best_state = val, copy.deepcopy(model.state_dict())
-        history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val,
-                        "wall_s": time.perf_counter() - started})
-        log(json.dumps(history[-1]))
-    model.load_state_dict(best_state)
-    model.eval()
-    return model, {"best_val_loss": best, "history": history, "train_frames": len(tr), "val_frames": len(va),
-                   "best_epoch": int(np.argmin([h["val_loss"] for h in history])) + 1}
+            yield nn.functional.mse_loss(model(x, g), y)
+
+    summary = fit(model, opt, cfg.epochs, batch_losses, lambda m: loss_on(m, va), log)
+    return model, {**summary, "train_frames": len(tr), "val_frames": len(va)}
 
 
 class CILDriver:

@@ -10,9 +10,6 @@ Training on rendered worlds, with figures on held-out ones: services/perception/
 
 from __future__ import annotations
 
-import copy
-import json
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -22,6 +19,7 @@ from torch import nn
 
 from services.perception import metrics
 from services.perception.dataset import HEIGHT, WIDTH, FrameSet
+from services.perception.fit import fit
 
 INPUT_HW = (32, 64)
 
@@ -116,33 +114,18 @@ def train(train_set: FrameSet, val_set: FrameSet, cfg: UNetConfig = UNetConfig()
     model = UNet(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     x_all, y_all = to_tensor(train_set.rgb), torch.from_numpy(train_set.floor).unsqueeze(1)
-    best, best_state, history = float("inf"), copy.deepcopy(model.state_dict()), []
-    started = time.perf_counter()
-    for epoch in range(cfg.epochs):
-        model.train()
+
+    def batch_losses():
         order = torch.from_numpy(rng.permutation(len(train_set)))
-        losses = []
         for i in range(0, len(order), cfg.batch):
             idx = order[i:i + cfg.batch]
             x, y = x_all[idx], y_all[idx]
             if cfg.flip:
                 flip = torch.from_numpy(rng.random(len(idx)) < 0.5)
                 x[flip], y[flip] = x[flip].flip(-1), y[flip].flip(-1)
-            loss = dice_loss(model(x), y)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            losses.append(loss.item())
-        val = validation_loss(model, val_set)
-        if val < best:
-            best, best_state = val, copy.deepcopy(model.state_dict())
-        history.append({"epoch": epoch + 1, "train_loss": float(np.mean(losses)), "val_loss": val,
-                        "wall_s": time.perf_counter() - started})
-        log(json.dumps(history[-1]))
-    model.load_state_dict(best_state)
-    model.eval()
-    best_epoch = int(np.argmin([h["val_loss"] for h in history])) + 1
-    return model, {"best_val_loss": best, "history": history, "best_epoch": best_epoch}
+            yield dice_loss(model(x), y)
+
+    return model, fit(model, opt, cfg.epochs, batch_losses, lambda m: validation_loss(m, val_set), log)
 
 
 def evaluate(model: nn.Module, test_set: FrameSet) -> dict[str, float]:
