@@ -26,10 +26,9 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from fleet import onnx_export
 from services.learner.observations import ObsSpec
 from services.learner.sac import Actor, SACConfig
-
-OPSET = 17
 
 
 class DeployedPolicy(nn.Module):
@@ -64,21 +63,10 @@ def _spec_of(checkpoint: dict) -> dict:
 
 
 def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "") -> Path:
-    import onnx
-
-    model = DeployedPolicy(actor, spec).eval()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    example = torch.zeros(1, spec.dim)
-    torch.onnx.export(model, (example,), str(out), input_names=["obs"], output_names=["wheels"],
-                      dynamic_axes={"obs": {0: "N"}, "wheels": {0: "N"}}, opset_version=OPSET, dynamo=False)
-    m = onnx.load(str(out))
     meta = {"policy": name, "version": version, "obs_kind": spec.kind, "obs_features": str(spec.features),
             "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim)}
-    for k, v in meta.items():
-        m.metadata_props.add(key=k, value=v)
-    m.doc_string = __doc__.split("\n\n")[1]
-    onnx.save(m, str(out))
-    return out
+    return onnx_export.export(DeployedPolicy(actor, spec), torch.zeros(1, spec.dim), out, ["obs"], ["wheels"], meta,
+                              __doc__.split("\n\n")[1])
 
 
 class OnnxPolicy:

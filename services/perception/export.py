@@ -14,17 +14,16 @@ input_hw (32x64), image_hw (90x160), columns.
 
 from __future__ import annotations
 
-import warnings
 from pathlib import Path
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from fleet import onnx_export
 from services.perception.dataset import HEIGHT, WIDTH
 from services.perception.unet import INPUT_HW, UNet
 
-OPSET = 17
 COLUMNS = 32
 #: The policy's columns, as sim.env.ProceduralSimEnv computes them.
 COLUMN_INDEX = np.round(np.linspace(0, WIDTH - 1, COLUMNS)).astype(np.int64)
@@ -56,24 +55,10 @@ class DeployedBackbone(nn.Module):
 
 
 def export_onnx(unet: UNet, out: Path, version: str = "", name: str = "unet") -> Path:
-    import onnx
-
-    model = DeployedBackbone(unet.eval()).eval()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    example = torch.zeros(1, HEIGHT, WIDTH, 3)
-    with warnings.catch_warnings():  # the TorchScript exporter's deprecation notice: it is the one that folds BN
-        warnings.simplefilter("ignore", DeprecationWarning)
-        torch.onnx.export(model, (example,), str(out), input_names=["image"], output_names=["boundary", "floor"],
-                          dynamic_axes={"image": {0: "N"}, "boundary": {0: "N"}, "floor": {0: "N"}},
-                          opset_version=OPSET, dynamo=False)
-    m = onnx.load(str(out))
     meta = {"backbone": name, "version": version, "input_hw": f"{INPUT_HW[0]}x{INPUT_HW[1]}",
             "image_hw": f"{HEIGHT}x{WIDTH}", "columns": ",".join(str(int(c)) for c in COLUMN_INDEX)}
-    for k, v in meta.items():
-        m.metadata_props.add(key=k, value=v)
-    m.doc_string = __doc__.split("\n\n")[0]
-    onnx.save(m, str(out))
-    return out
+    return onnx_export.export(DeployedBackbone(unet.eval()), torch.zeros(1, HEIGHT, WIDTH, 3), out, ["image"],
+                              ["boundary", "floor"], meta, __doc__.split("\n\n")[0])
 
 
 class OnnxBackbone:
