@@ -92,7 +92,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     meta.json (the command and seed that trained it, its steps and wall time, and its
     figures on `episodes` eval-split worlds, measured here on the exported ONNX model)."""
     from services.learner import evaluate as E
-    from services.learner.pretrain import PretrainConfig, command_of
+    from services.learner.pretrain import command_of
     from sim.envspec import split_seeds
 
     ckpt = torch.load(checkpoint, weights_only=False)
@@ -105,8 +105,8 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     wall = ckpt.get("wall_s") or next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
     # the issue's target, as the run saw it on its validation worlds
     reached = next(({"step": r["step"], "wall_s": r["wall_s"]} for r in rows if r["success_rate"] >= 0.9), None)
-    sac_cfg = SACConfig(**config.pop("sac"))
-    cfg = PretrainConfig(**{k: v for k, v in config.items() if k != "ranges"}, sac=sac_cfg)
+    cfg = _pretrain_config(config)
+    sac_cfg = cfg.sac
     actor, spec = actor_of(ckpt)
     out.mkdir(parents=True, exist_ok=True)
     version = f"{name}-pretrain-seed{cfg.seed}-step{ckpt['step']}"
@@ -131,8 +131,24 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
         "eval_seeds": f"eval split {seeds[0]}..{seeds[-1]}",
         "eval_command": f"fleet eval --policy {onnx_path} --episodes {episodes} --seed 0 --json",
     }
+    if cfg.init is not None:
+        # a run started from another run's checkpoint (pretrain --init): that one's command too, and the
+        # pretraining wall time of both together
+        first = torch.load(cfg.init, weights_only=False)
+        meta["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
+                        "command": command_of(_pretrain_config(first["config"]), "<its run folder>")}
+        meta["wall_s_with_init"] = wall + (first.get("wall_s") or 0.0)
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
+
+
+def _pretrain_config(config: dict):
+    """The PretrainConfig of a checkpoint's saved config (ranges at their default)."""
+    from services.learner.pretrain import PretrainConfig
+
+    config = dict(config)
+    sac = SACConfig(**config.pop("sac"))
+    return PretrainConfig(**{k: v for k, v in config.items() if k != "ranges"}, sac=sac)
 
 
 def main(argv: list[str] | None = None) -> int:
