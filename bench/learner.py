@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fleet.benchmark import emit
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import Transitions
@@ -136,13 +137,10 @@ def main() -> int:
     }
     if META.exists():
         meta = json.loads(META.read_text())
-        result["pretrain_wall_s"] = meta["wall_s"]
+        result["pretrain_wall_s"] = meta.get("wall_s_with_init", meta["wall_s"])  # all of its pretraining
         result["pretrain_steps"] = meta["steps"]
         result["pretrain_eval_success_rate"] = meta["eval"]["success_rate"]
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(result, indent=2))
-    print(json.dumps(result))
-    return 0
+    return emit(result, args.out)
 
 
 if __name__ == "__main__":
