@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import pytest
-from fw_emu import Emulator, build, missing_tools
+from fw_emu import Emulator, build_or_skip
 
 
 @pytest.fixture(scope="session")
 def firmware_built():
-    reason = missing_tools()
-    if reason:
-        pytest.skip(f"firmware emulator tests need the AVR toolchain and simavr: {reason}")
-    build()
+    build_or_skip()
 
 
 @pytest.fixture

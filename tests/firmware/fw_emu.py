@@ -37,6 +37,16 @@ def missing_tools() -> str | None:
     return None
 
 
+def build_or_skip() -> None:
+    """Build, or skip the calling test (a fixture's) with the reason where the toolchain is missing."""
+    import pytest
+
+    reason = missing_tools()
+    if reason:
+        pytest.skip(f"emulator tests need the AVR toolchain and simavr: {reason}")
+    build()
+
+
 def build() -> None:
     """Build the ELF and the harness (make is incremental: cheap when done)."""
     proc = subprocess.run(["make", "-C", str(FIRMWARE), "all"], capture_output=True, text=True, timeout=300)
@@ -219,4 +229,4 @@ def wheel(line: str) -> tuple[float, float]:
     return pair(line[1:])
 
 
-__all__ = ["BUILD", "ELF", "OBEMU", "Emulator", "build", "missing_tools", "pair", "wheel"]
+__all__ = ["BUILD", "ELF", "OBEMU", "Emulator", "build", "build_or_skip", "missing_tools", "pair", "wheel"]

@@ -13,15 +13,12 @@ for p in (HERE, HERE.parent / "firmware"):
 
 import pytest  # noqa: E402  (after the paths above)
 from cable import CabledRobot  # noqa: E402
-from fw_emu import build, missing_tools  # noqa: E402
+from fw_emu import build_or_skip  # noqa: E402
 
 
 @pytest.fixture(scope="session")
 def firmware():
-    reason = missing_tools()
-    if reason:
-        pytest.skip(f"emulator tests need the AVR toolchain and simavr: {reason}")
-    build()
+    build_or_skip()
 
 
 @pytest.fixture
