@@ -475,6 +475,10 @@ def run(args: argparse.Namespace) -> Result:
         # The next policy goes out after the cut, once the robot has done an episode since (so the
         # links are healed, routes and subscriptions redeclared): it must hear of it live.
         wait_for("an episode after the cut", lambda: len(_done(progress)) > args.cut_after, 120, procs)
+        # An announcement is a put: it reaches the subscribers the publishing router knows of at that moment. On
+        # a loaded machine the healed link's routers may still be re-exchanging their declarations after the
+        # first episode goes through (seen in a full test run beside a training job): give them one lease.
+        time.sleep(args.lease_ms / 1000)
         v2 = publish_policy(topo.site_a, data, work, 2.0, parent=v1["version"])
         r2 = fleet_cli(topo.site_a, data, "requests", "create", "--task", "drive to the goal", "--users", USER,
                        "--episodes", str(args.episodes - first), "--lease-s", "600", "--policy", v2["version"])
