@@ -52,9 +52,12 @@ def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Pat
                   say=print, fleet_robots: bool = False) -> dict[str, Any]:
     """The navigation figures of `policy` on eval-split worlds, features from `backbone` on the
     camera (None: the simulator's boundary), driven by ideal robots or by the fleet's
-    (`fleet_robots`: robots.sim.world.WorldPlan's rooms and gaps); kept in `cache`."""
+    (`fleet_robots`: robots.sim.world.WorldPlan's rooms and gaps); kept in `cache`, and reused
+    only for the same policy and backbone files (by hash: a newly shipped policy is measured again)."""
+    models = {"policy_sha": hashlib.sha256(policy.read_bytes()).hexdigest(),
+              "backbone_sha": hashlib.sha256(backbone.read_bytes()).hexdigest() if backbone else None}
     got = _json(cache)
-    if got is not None and got.get("episodes") == episodes:
+    if got is not None and got.get("episodes") == episodes and all(got.get(k) == v for k, v in models.items()):
         return got
     os.environ.setdefault("MUJOCO_GL", "egl")
     from services.learner.export import OnnxPolicy
@@ -70,6 +73,7 @@ def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Pat
         plan = WorldPlan()
         where = {"ranges": plan.ranges, "gaps": plan.gaps}
     res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes), **where)
+    res.update(models)
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(res, indent=2))
     return res
