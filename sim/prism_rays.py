@@ -48,10 +48,10 @@ def prisms(model: mujoco.MjModel, data: mujoco.MjData, groups: np.ndarray) -> np
         rot = data.geom_xmat[g].reshape(3, 3)
         size = model.geom_size[g]
         if kind == _MJ_BOX:
-            hx, hy, hz, k = size[0], size[1], size[2], BOX
+            hx, hy, hz, k, radius = size[0], size[1], size[2], BOX, math.hypot(size[0], size[1])
         else:
-            hx, hy, hz, k = size[0], size[0], size[1], CYLINDER
-        rows.append((x, y, rot[0, 0], rot[1, 0], hx, hy, z + hz, math.hypot(hx, hy), k))
+            hx, hy, hz, k, radius = size[0], size[0], size[1], CYLINDER, size[0]
+        rows.append((x, y, rot[0, 0], rot[1, 0], hx, hy, z + hz, radius, k))
     return np.array(rows, dtype=np.float64).reshape(-1, 9)
 
 
