@@ -193,6 +193,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
 def config_of(args: argparse.Namespace) -> PretrainConfig:
     """The config of `fleet learner pretrain` / `python -m services.learner.pretrain` arguments
     (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
+    if args.init is not None and not Path(args.init).is_file():
+        raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
     given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init")}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, sac=SACConfig(bf16=args.bf16))
 

@@ -39,8 +39,11 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     from services.learner import pretrain
 
     p = cli.add_pretrain_arguments(argparse.ArgumentParser())
-    cfg = pretrain.config_of(p.parse_args(["--out", "r", "--init", "runs/a/best.pt", "--gaps", "randomized"]))
-    assert (cfg.init, cfg.gaps) == ("runs/a/best.pt", "randomized")
+    with pytest.raises(SystemExit, match="no such checkpoint"):
+        pretrain.config_of(p.parse_args(["--out", "r", "--init", "runs/none/best.pt"]))
+    init = str(Path(pretrain.__file__).parent / "pretrained" / "sac.pt")
+    cfg = pretrain.config_of(p.parse_args(["--out", "r", "--init", init, "--gaps", "randomized"]))
+    assert (cfg.init, cfg.gaps) == (init, "randomized")
     again = pretrain.config_of(p.parse_args(pretrain.command_of(cfg, "r").split()[3:]))
     assert again == cfg
     assert pretrain.config_of(p.parse_args(["--out", "r"])).gaps == "none"
