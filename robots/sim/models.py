@@ -111,16 +111,24 @@ class Models:
         with self._lock:
             version = self._live
         if version is None:
-            try:
-                desc = policies.live(session, self.kind)
-            except FleetError as e:
-                log.info("no live %s version (%s)", self.kind, e)
+            desc = self._ask_live(session)
+            if desc is None:
                 return None
             with self._lock:
-                self._heard.setdefault(desc["version"], desc)
                 self._live = version = self._live or desc["version"]
         runner = self.runner(session, version)
         return None if runner is None else (version, runner)
+
+    def _ask_live(self, session: zenoh.Session) -> dict | None:
+        """The registry's live version now (recorded as heard); None when none is live or none answers."""
+        try:
+            desc = policies.live(session, self.kind)
+        except FleetError as e:
+            log.info("no live %s version (%s)", self.kind, e)
+            return None
+        with self._lock:
+            self._heard.setdefault(desc["version"], desc)
+        return desc
 
     def runner(self, session: zenoh.Session, version: str) -> PolicyRunner | None:
         """The model of `version`, fetching it if needed; None when this process cannot get or run it.
@@ -132,14 +140,8 @@ class Models:
                 return self.runners.get(version)
             desc = self._heard.get(version)
         if desc is None:
-            try:
-                desc = policies.live(session, self.kind)
-            except FleetError as e:
-                log.info("no live %s policy to fetch (%s)", self.kind, e)
-                return None
-            with self._lock:
-                self._heard[desc["version"]] = desc
-            if desc["version"] != version:
+            desc = self._ask_live(session)
+            if desc is None or desc["version"] != version:
                 return None
         with self._fetch_lock:
             with self._lock:
