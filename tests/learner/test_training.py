@@ -39,3 +39,17 @@ def test_training_resumes_from_its_checkpoint(tmp_path: Path) -> None:
     more = PretrainConfig(**{**cfg.__dict__, "steps": 600})
     assert train(more, tmp_path, progress=False)["step"] == 600
     assert torch.load(tmp_path / "latest.pt", weights_only=False)["step"] == 600
+
+
+def test_a_run_started_from_a_checkpoint_starts_from_its_networks(tmp_path: Path) -> None:
+    # --init with the shipped sac.pt (networks only): before any update the run's actor is the shipped one,
+    # and it drives with the randomised gaps
+    shipped = Path(E.__file__).parent / "pretrained" / "sac.pt"
+    cfg = PretrainConfig(seed=2, steps=8, num_envs=4, learning_starts=10**6, buffer_size=1000, eval_every=10**9,
+                         eval_episodes=1, checkpoint_every=10**9, ranges=EASY, gaps="randomized", init=str(shipped))
+    assert train(cfg, tmp_path, progress=False)["step"] == 8
+    run = torch.load(tmp_path / "latest.pt", weights_only=False)
+    start = torch.load(shipped, weights_only=False)
+    assert run["config"]["init"] == str(shipped) and run["config"]["gaps"] == "randomized"
+    for k, v in start["sac"]["model"].items():
+        assert torch.equal(run["sac"]["model"][k], v), k

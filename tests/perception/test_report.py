@@ -33,10 +33,18 @@ def test_report_reads_runs_and_measures(tmp_path):
     md = (tmp_path / "out" / "report.md").read_text()
     assert f"{meta['figures']['test_miou']:.4g}" in md and "not measured" in md
     assert (tmp_path / "out" / "report.png").stat().st_size > 1000
-    # A second report measures nothing again.
+    # A second report measures nothing again...
     said.clear()
     write([run], tmp_path / "out", episodes=2, say=said.append)
     assert not said
+    # ...unless a model changed: another backbone file in the run is measured again (by hash).
+    import onnx
+
+    other = onnx.load(str(run / "backbone.onnx"))
+    other.doc_string += " (another file, the same net)"
+    onnx.save(other, str(run / "backbone.onnx"))
+    write([run], tmp_path / "out", episodes=2, say=said.append)
+    assert len(said) == 1 and "p72/backbone.onnx" in said[0]
 
 
 def test_fleet_report_is_a_command():
