@@ -389,6 +389,12 @@ class Result:
     failed: list[str] = field(default_factory=list)  # the checks that did not hold
     ok: bool = False
 
+    def judged(self, checks: dict[str, bool]) -> Result:
+        """This result with its verdict: the checks (what -> whether it held) that failed, ok when none did."""
+        self.failed = [what for what, good in checks.items() if not good]
+        self.ok = not self.failed
+        return self
+
 
 def run(args: argparse.Namespace) -> Result:
     why = netns_unavailable()
@@ -534,9 +540,7 @@ def run(args: argparse.Namespace) -> Result:
             "v2's promotion heard live": v2["version"] in result.heard_live,
             "none lost": not result.lost, "none duplicated": not result.duplicated,
             "listeners on namespace addresses only": not result.stray_listeners}
-        result.failed = [what for what, good in checks.items() if not good]
-        result.ok = not result.failed
-        return result
+        return result.judged(checks)
     finally:
         procs.stop_all()
         teardown(topo.tag, None)
@@ -598,9 +602,7 @@ def run_sim(args: argparse.Namespace, topo: Topology, procs: Processes, data: Pa
               "the request exactly filled": audit[req["request_id"]]["done"] == args.episodes,
               "none lost": not result.lost, "none duplicated": not result.duplicated,
               "listeners on namespace addresses only": not result.stray_listeners}
-    result.failed = [what for what, good in checks.items() if not good]
-    result.ok = not result.failed
-    return result
+    return result.judged(checks)
 
 
 def robot_host(work: Path, data: Path, endpoint: str) -> Path:
@@ -740,9 +742,7 @@ def run_learner(args: argparse.Namespace, topo: Topology, procs: Processes, data
         "the learner learned each accepted episode once": result.learned_once,
         "none lost": not result.lost, "none duplicated": not result.duplicated,
         "listeners on namespace addresses only": not result.stray_listeners}
-    result.failed = [what for what, good in checks.items() if not good]
-    result.ok = not result.failed
-    return result
+    return result.judged(checks)
 
 
 def ask(ns: str, data: Path, what: str) -> Any:
