@@ -1,8 +1,8 @@
 """Compose the MuJoCo model of one world: the OpenBot MJCF plus a procedural room (mjSpec).
 
 Geom groups: 0 = floor, walls and obstacles at least as tall as the camera; 1 = obstacles lower
-than the camera (the horizontal camera rays pass over them, so the floor boundary needs a second
-look there, see sim/sensors.py); 2, 3 = the robot (never seen by its own camera or rays).
+than the camera (the camera sees floor beyond them; `World.has_low_obstacles` says whether a world
+has any); 2, 3 = the robot (never seen by its own camera or rays).
 """
 
 from __future__ import annotations
@@ -22,7 +22,6 @@ FLOOR_BITS, OBSTACLE_BITS = 1, 2
 GROUP_TALL, GROUP_LOW = 0, 1
 #: Rays and camera renders see these groups (world only).
 WORLD_GROUPS = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
-LOW_GROUPS = np.array([0, 1, 0, 0, 0, 0], dtype=np.uint8)
 #: Margin (m) under which an obstacle counts as low: the camera sits a little lower than its
 #: nominal 0.1 m on soft contacts.
 LOW_MARGIN = 0.01
