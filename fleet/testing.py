@@ -63,6 +63,24 @@ def synthetic_recording(user: str, claim_id: str, request_id: str, *, robot: str
     return w.finish(meta)
 
 
+class LoggedProcess:
+    """`python <argv>` as a test starts a service or a robot process: stdout and stderr in `log`."""
+
+    def __init__(self, log: Path, argv: list[str]):
+        self.log = log
+        with open(log, "w") as f:  # the child keeps its own copy of the descriptor
+            self.proc = subprocess.Popen([sys.executable, *argv], stdout=f, stderr=subprocess.STDOUT)
+
+    def text(self) -> str:
+        return self.log.read_text()
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
+        """Signal it (unless it has ended) and wait; its exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        return self.proc.wait(timeout)
+
+
 class LocalSite:
     """`fleet up` in a subprocess on a free loopback port, as a user would start it."""
 

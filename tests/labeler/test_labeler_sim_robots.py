@@ -12,15 +12,11 @@ from __future__ import annotations
 
 import base64
 import json
-import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 
 from fleet import client, keys, recording
-from fleet.testing import LocalSite, wait_until
+from fleet.testing import LocalSite, LoggedProcess, wait_until
 from robots.sim.drive import SimDrive
 from robots.sim.world import WorldPlan
 from services.labeler.labels import LabelSet
@@ -33,21 +29,6 @@ SEED = 0
 
 def wait(pred, timeout=60.0, what="condition"):
     return wait_until(pred, timeout, what, interval=0.3)
-
-
-class Process:
-    def __init__(self, log: Path, argv: list[str]):
-        self.log = log
-        with open(log, "w") as f:  # the child keeps its own copy of the descriptor
-            self.proc = subprocess.Popen([sys.executable, *argv], stdout=f, stderr=subprocess.STDOUT)
-
-    def text(self) -> str:
-        return self.log.read_text()
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        return self.proc.wait(timeout)
 
 
 def replay(robot: str, index: int, recorded_jpegs: list[bytes],
@@ -79,11 +60,11 @@ def test_sim_robots_with_a_camera_record_depth_that_the_labeler_labels(tmp_path)
     data = tmp_path / "site"
     with LocalSite(data) as site:
         alice = site.add_user("alice", PASSWORD)
-        lab = Process(tmp_path / "labeler.log", ["-m", "services.labeler", "--data", str(data)])
+        lab = LoggedProcess(tmp_path / "labeler.log", ["-m", "services.labeler", "--data", str(data)])
         workers = tmp_path / "workers.json"
         workers.write_text(json.dumps({"alice": PASSWORD}))
         report = tmp_path / "report.json"
-        sim = Process(tmp_path / "sim.log", [
+        sim = LoggedProcess(tmp_path / "sim.log", [
             "-m", "robots.sim", "--data", str(data), "--workers", str(workers), "--robots-per-user", "2",
             "--max-duration", str(MAX_DURATION_S), "--max-episodes", "1", "--seed", str(SEED), "--camera",
             "--report", str(report)])

@@ -7,13 +7,11 @@ from __future__ import annotations
 
 import json
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
 from fleet import client, keys, recording
-from fleet.testing import LocalSite, free_port, wait_until
+from fleet.testing import LocalSite, LoggedProcess, free_port, wait_until
 
 PASSWORD = "alice-password"
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,25 +25,15 @@ def wait(pred, timeout=40.0, what="condition"):
     return wait_until(pred, timeout, what, interval=0.2)
 
 
-class SimProcess:
+class SimProcess(LoggedProcess):
     """`python -m robots.sim` as the demo starts it; its log goes to a file beside the data."""
 
     def __init__(self, data: Path, *extra: str, robots: int = 2):
         workers = data.parent / "workers.json"
         workers.write_text(json.dumps({"alice": PASSWORD}))
-        self.log = data.parent / f"sim-{time.monotonic_ns()}.log"
-        argv = [sys.executable, "-m", "robots.sim", "--data", str(data), "--workers", str(workers),
-                "--robots-per-user", str(robots), "--max-duration", "20", *extra]
-        with open(self.log, "w") as log:  # the child keeps its own copy of the descriptor
-            self.proc = subprocess.Popen(argv, stderr=log, stdout=subprocess.DEVNULL)
-
-    def text(self) -> str:
-        return self.log.read_text()
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-        return self.proc.wait(timeout)
+        super().__init__(data.parent / f"sim-{time.monotonic_ns()}.log", [
+            "-m", "robots.sim", "--data", str(data), "--workers", str(workers), "--robots-per-user", str(robots),
+            "--max-duration", "20", *extra])
 
 
 def accepted(site: LocalSite) -> list[dict]:
