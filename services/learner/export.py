@@ -92,7 +92,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     meta.json (the command and seed that trained it, its steps and wall time, and its
     figures on `episodes` eval-split worlds, measured here on the exported ONNX model)."""
     from services.learner import evaluate as E
-    from services.learner.pretrain import command_of
+    from services.learner.pretrain import PretrainConfig, command_of
     from sim.envspec import split_seeds
 
     ckpt = torch.load(checkpoint, weights_only=False)
@@ -105,8 +105,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
     wall = ckpt.get("wall_s") or next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
     # the issue's target, as the run saw it on its validation worlds
     reached = next(({"step": r["step"], "wall_s": r["wall_s"]} for r in rows if r["success_rate"] >= 0.9), None)
-    cfg = _pretrain_config(config)
-    sac_cfg = cfg.sac
+    cfg = PretrainConfig.from_saved(config)
     actor, spec = actor_of(ckpt)
     out.mkdir(parents=True, exist_ok=True)
     version = f"{name}-pretrain-seed{cfg.seed}-step{ckpt['step']}"
@@ -124,7 +123,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
         "run_steps": last["step"],  # where the run was when this was shipped
         "wall_s": wall,
         "validation_0.9_reached": reached,
-        "sac": sac_cfg.__dict__,
+        "sac": cfg.sac.__dict__,
         "obs": spec.__dict__,
         "validation": ckpt.get("validation"),
         "eval": figures,
@@ -136,19 +135,10 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -
         # pretraining wall time of both together
         first = torch.load(cfg.init, weights_only=False)
         meta["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
-                        "command": command_of(_pretrain_config(first["config"]), "<its run folder>")}
+                        "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
         meta["wall_s_with_init"] = wall + (first.get("wall_s") or 0.0)
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
     return meta
-
-
-def _pretrain_config(config: dict):
-    """The PretrainConfig of a checkpoint's saved config (ranges at their default)."""
-    from services.learner.pretrain import PretrainConfig
-
-    config = dict(config)
-    sac = SACConfig(**config.pop("sac"))
-    return PretrainConfig(**{k: v for k, v in config.items() if k != "ranges"}, sac=sac)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -74,6 +74,13 @@ class PretrainConfig:
     init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
     sac: SACConfig = field(default_factory=SACConfig)
 
+    @classmethod
+    def from_saved(cls, config: dict) -> PretrainConfig:
+        """The config of a checkpoint (its `asdict` form; ranges at their default)."""
+        saved = dict(config)
+        sac = SACConfig(**saved.pop("sac"))
+        return cls(**{k: v for k, v in saved.items() if k != "ranges"}, sac=sac)
+
     def obs_spec(self) -> ObsSpec:
         return ObsSpec("boundary", 32) if self.obs == "boundary" else ObsSpec("rays", 11)
 
