@@ -13,8 +13,8 @@ Three threads around the pure core of services/learner/domain.py:
            starts from the shipped pretrained networks (critic included), the critic alone for
            `critic_warmup` updates (the fleet's dynamics are not the pretraining's). Every
            `publish_every` learned episodes: export to ONNX, evaluate on held-out worlds of the
-           fleet's distribution, publish to the registry with those figures, promote it when it is
-           not worse than the live version on the same worlds, and open a request for it.
+           fleet's distribution, publish to the registry with those figures, promote it when it
+           succeeds on more of the same worlds than the live version, and open a request for it.
   worker   the ServiceShell's: the journal, `fleet/cmd/learner/status`, the journal queryable.
 
 On a site with no live control policy it first publishes the shipped pretrained one (version 0 of
@@ -65,10 +65,10 @@ class OnlineConfig:
     bc_weight: float = 2.0  # SACConfig.bc_weight: without it the first fine-tuned versions fall well below the live one
     min_transitions: int = 1000  # in the buffer before any update
     buffer_size: int = 200_000
-    eval_episodes: int = 50  # held-out worlds per version
+    eval_episodes: int = 100  # held-out worlds per version (~0.05 s each)
     eval_first: int = 900_000_000  # offset in the eval split: the fleet draws its worlds at random from all of it
     request_episodes: int = 10_000  # per request; a new version opens a new one
-    promote: str = "better"  # better: when not worse than the live version on the held-out worlds; always
+    promote: str = "better"  # better: when it succeeds on more held-out worlds than the live version; always
     seed: int = 0
     threads: int = 1
 
@@ -95,7 +95,9 @@ def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> dict[str, flo
 
 
 def better(new: dict[str, float], live: dict[str, float]) -> bool:
-    return (new["success_rate"], new["spl"]) >= (live["success_rate"], live["spl"])
+    """More successes on the same held-out worlds. A tie keeps the live version: promoting ties
+    (on SPL, or not worse) let the live version drift through noise, down as often as up."""
+    return new["success_rate"] > live["success_rate"]
 
 
 class LearnerShell(ServiceShell):

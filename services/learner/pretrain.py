@@ -65,13 +65,17 @@ class PretrainConfig:
     updates_per_step: float = 0.5  # gradient updates per env step
     buffer_size: int = 300_000
     eval_every: int = 25_000
-    eval_episodes: int = 50
+    # validation worlds per check: ~0.05 s each; at 50, two checks of one policy differ by 10-20 points
+    eval_episodes: int = 200
     checkpoint_every: int = 10_000
     episodes_per_world: int = 4  # a world build costs ~4 ms; its extra episodes ~0.1 ms each
     ranges: Ranges = field(default_factory=lambda: E.EVAL_RANGES)
     threads: int = 1
     gaps: str = "none"  # a key of GAPS
     init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
+    # learning rates linearly down to 0 at the last step: SAC's policy swings by 10-20 points of
+    # validation success between checks at constant rates; a run that anneals ends where it settled
+    anneal: bool = False
     sac: SACConfig = field(default_factory=SACConfig)
 
     @classmethod
@@ -96,6 +100,20 @@ def policy_of(actor: torch.nn.Module, spec: ObsSpec) -> E.Policy:
     return act
 
 
+def validate(actor: torch.nn.Module, cfg: PretrainConfig) -> dict[str, float]:
+    """The deterministic policy on the validation worlds, with the run's gaps; a run with gaps is
+    validated on the ideal robot as well (`ideal_*`: the evaluation's robot). `score`, which picks
+    best.pt, is the success rate, or the mean of both where there are two."""
+    spec = cfg.obs_spec()
+    seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
+    val = E.evaluate(policy_of(actor, spec), spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps])
+    if cfg.gaps == "none":
+        return {**val, "score": val["success_rate"]}
+    ideal = E.evaluate(policy_of(actor, spec), spec, seeds, cfg.ranges)
+    return {**val, **{f"ideal_{k}": v for k, v in ideal.items() if k != "episodes"},
+            "score": (val["success_rate"] + ideal["success_rate"]) / 2}
+
+
 def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     """Train (or resume) into `out`; returns the summary also written to out/summary.json."""
     torch.set_num_threads(cfg.threads)
@@ -113,7 +131,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
         torch.manual_seed(cfg.seed + step)
         rng = np.random.default_rng(cfg.seed + step)
     elif cfg.init is not None:
-        sac = SAC.from_checkpoint(torch.load(cfg.init, weights_only=False)["sac"])
+        # the networks and optimiser state of the start, this run's SAC config (learning rates)
+        sac = SAC.from_checkpoint(torch.load(cfg.init, weights_only=False)["sac"], cfg.sac)
     else:
         sac = SAC(spec.dim, cfg.sac)
     buffer = ReplayBuffer(cfg.buffer_size, spec.dim, seed=cfg.seed + step)
@@ -136,7 +155,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True)
     scale = cfg.sac.residual_scale
     while step < cfg.steps:
-        if len(buffer) < cfg.learning_starts and fresh == 0:
+        if len(buffer) < cfg.learning_starts and fresh == 0 and cfg.init is None:
+            # a fresh actor's residuals are all but uniform anyway; a started one (--init) collects its own
             residual = rng.uniform(-scale, scale, (n, 2)).astype(np.float32)
         else:
             with torch.inference_mode():
@@ -165,6 +185,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             fresh += n
         if len(buffer) >= min(cfg.learning_starts, cfg.buffer_size) and fresh >= cfg.learning_starts:
             updates_owed += n * cfg.updates_per_step
+            if cfg.anneal:
+                sac.scale_learning_rates(max(0.0, 1.0 - step / cfg.steps))
             while updates_owed >= 1:
                 losses = sac.update(*buffer.sample(cfg.sac.batch_size))
                 updates_owed -= 1
@@ -174,8 +196,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
                             collision=f"{recent.count('collision') / len(recent):.2f}",
                             alpha=f"{float(losses['alpha']) if losses else 0:.3f}")
         if step % cfg.eval_every < n or step >= cfg.steps:
-            seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
-            val = E.evaluate(policy_of(sac.actor, spec), spec, seeds, cfg.ranges, gaps=gaps)
+            val = validate(sac.actor, cfg)
             wall = wall0 + time.monotonic() - start
             row = {"step": step, "wall_s": round(wall, 1), **val,
                    **{k: float(v) for k, v in losses.items()},
@@ -183,8 +204,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             log.write(json.dumps(row) + "\n")
             log.flush()
             tqdm.write(json.dumps(row))
-            if val["success_rate"] > best:
-                best = val["success_rate"]
+            if val["score"] > best:
+                best = val["score"]
                 torch.save({"sac": sac.checkpoint(), "step": step, "validation": val, "obs": asdict(spec),
                             "wall_s": wall, "config": asdict(cfg)}, out / "best.pt")
         if step % cfg.checkpoint_every < n or step >= cfg.steps:
@@ -202,18 +223,25 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
     (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
     if args.init is not None and not Path(args.init).is_file():
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
-    given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init")}
-    return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, sac=SACConfig(bf16=args.bf16))
+    given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init",
+                                           "eval_every", "eval_episodes", "learning_starts")}
+    rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr") if getattr(args, k) is not None}
+    return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
+                          sac=SACConfig(bf16=args.bf16, **rates))
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
-    """The command line that trains `cfg` into `out`."""
+    """The command line that trains `cfg` into `out` (the inverse of config_of)."""
     flags = f"--seed {cfg.seed} --steps {cfg.steps} --obs {cfg.obs} --num-envs {cfg.num_envs} --threads {cfg.threads}"
-    if cfg.gaps != "none":
-        flags += f" --gaps {cfg.gaps}"
-    if cfg.init is not None:
-        flags += f" --init {cfg.init}"
-    return f"python -m services.learner.pretrain {flags}{' --bf16' if cfg.sac.bf16 else ''} --out {out}"
+    default, default_sac = PretrainConfig(), SACConfig()
+    for name in ("gaps", "init", "learning_starts", "eval_every", "eval_episodes"):
+        if getattr(cfg, name) != getattr(default, name):
+            flags += f" --{name.replace('_', '-')} {getattr(cfg, name)}"
+    for name in ("policy_lr", "q_lr"):
+        if getattr(cfg.sac, name) != getattr(default_sac, name):
+            flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
+    flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16
+    return f"python -m services.learner.pretrain {flags} --out {out}"
 
 
 def main(argv: list[str] | None = None) -> int:

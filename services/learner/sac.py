@@ -316,10 +316,19 @@ class SAC(nn.Module):
         }
 
     @classmethod
-    def from_checkpoint(cls, ckpt: dict) -> SAC:
-        """From `checkpoint()`; a shipped sac.pt has the networks only (a fresh optimiser then)."""
-        sac = cls(ckpt["obs_dim"], SACConfig(**ckpt["config"]))
+    def from_checkpoint(cls, ckpt: dict, config: SACConfig | None = None) -> SAC:
+        """From `checkpoint()`; a shipped sac.pt has the networks only (a fresh optimiser then).
+        `config` replaces the saved one (same network sizes), learning rates included."""
+        config = config or SACConfig(**ckpt["config"])
+        sac = cls(ckpt["obs_dim"], config)
         sac.load_state_dict(ckpt["model"])
         if "optimizer" in ckpt:
-            sac.optimizer.load_state_dict(ckpt["optimizer"])
+            sac.optimizer.load_state_dict(ckpt["optimizer"])  # its learning rates too: back to the config's
+            sac.scale_learning_rates(1.0)
         return sac
+
+    def scale_learning_rates(self, factor: float) -> None:
+        """Set the optimiser's learning rates to `factor` times the config's."""
+        cfg = self.config
+        for group, lr in zip(self.optimizer.param_groups, (cfg.q_lr, cfg.policy_lr, cfg.alpha_lr), strict=True):
+            group["lr"] = lr * factor

@@ -47,3 +47,8 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     again = pretrain.config_of(p.parse_args(pretrain.command_of(cfg, "r").split()[3:]))
     assert again == cfg
     assert pretrain.config_of(p.parse_args(["--out", "r"])).gaps == "none"
+    tuned = pretrain.config_of(p.parse_args(["--out", "r", "--init", init, "--anneal", "--policy-lr", "1e-4",
+                                             "--q-lr", "3e-4", "--learning-starts", "500", "--eval-episodes", "20"]))
+    assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes) == (
+        True, 1e-4, 3e-4, 500, 20)
+    assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned

@@ -3,11 +3,12 @@ so the same run every time (about 30 s)."""
 
 from pathlib import Path
 
+import pytest
 import torch
 
 from services.learner import evaluate as E
 from services.learner.export import actor_of
-from services.learner.pretrain import PretrainConfig, policy_of, train
+from services.learner.pretrain import PretrainConfig, policy_of, train, validate
 from services.learner.sac import SACConfig
 from services.learner.unicycle_policy import UnicyclePolicy
 from sim.envspec import Ranges, split_seeds
@@ -53,3 +54,23 @@ def test_a_run_started_from_a_checkpoint_starts_from_its_networks(tmp_path: Path
     assert run["config"]["init"] == str(shipped) and run["config"]["gaps"] == "randomized"
     for k, v in start["sac"]["model"].items():
         assert torch.equal(run["sac"]["model"][k], v), k
+
+
+def test_a_started_run_takes_its_own_learning_rates_and_anneals_them_to_zero(tmp_path: Path) -> None:
+    shipped = Path(E.__file__).parent / "pretrained" / "sac.pt"
+    cfg = PretrainConfig(seed=3, steps=400, num_envs=4, learning_starts=200, buffer_size=1000, eval_every=10**9,
+                         eval_episodes=1, checkpoint_every=10**9, ranges=EASY, init=str(shipped), anneal=True,
+                         sac=SACConfig(policy_lr=1e-4, q_lr=2e-4))
+    train(cfg, tmp_path, progress=False)
+    run = torch.load(tmp_path / "latest.pt", weights_only=False)
+    assert run["sac"]["config"]["policy_lr"] == 1e-4
+    assert [g["lr"] for g in run["sac"]["optimizer"]["param_groups"]] == [0.0, 0.0, 0.0]
+
+
+def test_a_run_with_gaps_is_validated_on_the_ideal_robot_too() -> None:
+    shipped = torch.load(Path(E.__file__).parent / "pretrained" / "sac.pt", weights_only=False)
+    actor, _ = actor_of(shipped)
+    ideal = validate(actor, PretrainConfig(eval_episodes=4, ranges=EASY))
+    both = validate(actor, PretrainConfig(eval_episodes=4, ranges=EASY, gaps="randomized"))
+    assert ideal["score"] == ideal["success_rate"] == both["ideal_success_rate"]
+    assert both["score"] == pytest.approx((both["success_rate"] + both["ideal_success_rate"]) / 2)
