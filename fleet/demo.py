@@ -146,7 +146,7 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
         path = site.data / "demo" / f"{v['version']}.onnx"
         path.write_bytes(blobs.get(shas[v["version"]]))
         policy = OnnxPolicy(path)
-        figures = heldout(policy, policy.spec, cfg)
+        figures = heldout(policy, policy.spec, cfg).figures
         out[role] = {**figures, "version": v["version"], "episodes": v["episodes"], "worlds": figures["episodes"]}
     return out
 

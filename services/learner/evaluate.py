@@ -83,14 +83,18 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     }
 
 
-def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
-             **overrides: object) -> dict[str, float]:
-    """The metrics over one episode per world seed; `overrides`: SimConfig fields (e.g. gaps)."""
+def episodes(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
+             **overrides: object) -> list[dict[str, float]]:
+    """One episode per world seed, each as `run_episode` gives it; `overrides`: SimConfig fields (e.g. gaps)."""
     env = ProceduralSimEnv(sim_config(spec, ranges, **overrides))
     try:
-        eps = [run_episode(env, policy, spec, s) for s in seeds]
+        return [run_episode(env, policy, spec, s) for s in seeds]
     finally:
         env.close()
+
+
+def summary(eps: list[dict[str, float]]) -> dict[str, float]:
+    """The metrics of a list of `episodes`."""
     mean = {k: float(np.mean([e[k] for e in eps])) for k in eps[0]}
     return {
         "success_rate": mean["success"],
@@ -100,6 +104,12 @@ def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = E
         "return": mean["return"],  # the learner's reward (services.learner.rewards), per episode
         "episodes": len(eps),
     }
+
+
+def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
+             **overrides: object) -> dict[str, float]:
+    """The metrics over one episode per world seed; `overrides`: SimConfig fields (e.g. gaps)."""
+    return summary(episodes(policy, spec, seeds, ranges, **overrides))
 
 
 def plot(results: dict[str, dict[str, float]], out: Path) -> Path:

@@ -14,7 +14,8 @@ Three threads around the pure core of services/learner/domain.py:
            `critic_warmup` updates (the fleet's dynamics are not the pretraining's). Every
            `publish_every` learned episodes: export to ONNX, evaluate on held-out worlds of the
            fleet's distribution, publish to the registry with those figures, promote it when it
-           succeeds on more of the same worlds than the live version, and open a request for it.
+           is significantly better than the live version on the same worlds (a sign test on the
+           worlds where they differ, `improves`), and open a request for it.
   worker   the ServiceShell's: the journal, `fleet/cmd/learner/status`, the journal queryable.
 
 On a site with no live control policy it first publishes the shipped pretrained one (version 0 of
@@ -25,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import threading
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -68,7 +70,8 @@ class OnlineConfig:
     eval_episodes: int = 100  # held-out worlds per version (~0.05 s each)
     eval_first: int = 900_000_000  # offset in the eval split: the fleet draws its worlds at random from all of it
     request_episodes: int = 10_000  # per request; a new version opens a new one
-    promote: str = "better"  # better: when it succeeds on more held-out worlds than the live version; always
+    promote: str = "better"  # better: when it is significantly better than the live version (`improves`); always
+    promote_p: float = 0.1  # the sign test's level
     seed: int = 0
     threads: int = 1
 
@@ -87,17 +90,31 @@ def heldout_seeds(cfg: OnlineConfig) -> list[int]:
     return split_seeds("eval", cfg.eval_episodes, first=cfg.eval_first)
 
 
-def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> dict[str, float]:
-    """Figures on held-out worlds of the fleet's distribution (robots.sim.world: unseen layouts,
-    noisy actuation and tracking)."""
+@dataclass(frozen=True)
+class Heldout:
+    """A version on the held-out worlds of the fleet's distribution (robots.sim.world: unseen
+    layouts, noisy actuation and tracking): its figures, and which worlds it succeeded on."""
+
+    figures: dict[str, float]
+    successes: tuple[bool, ...]
+
+
+def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> Heldout:
     plan = WorldPlan()
-    return E.evaluate(policy, spec, heldout_seeds(cfg), plan.ranges, gaps=plan.gaps)
+    eps = E.episodes(policy, spec, heldout_seeds(cfg), plan.ranges, gaps=plan.gaps)
+    return Heldout(E.summary(eps), tuple(e["success"] == 1.0 for e in eps))
 
 
-def better(new: dict[str, float], live: dict[str, float]) -> bool:
-    """More successes on the same held-out worlds. A tie keeps the live version: promoting ties
-    (on SPL, or not worse) let the live version drift through noise, down as often as up."""
-    return new["success_rate"] > live["success_rate"]
+def improves(new: Heldout, live: Heldout, p: float) -> bool:
+    """A one-sided sign test on the held-out worlds that the two versions decide differently (the
+    worlds and their gap noise are the same for both): the new version wins significantly more of
+    them than it loses (probability at most `p` under "as good as the live one"). A few more
+    successes than the live version is no evidence: versions promoted on that alone were as often
+    worse as better on other worlds."""
+    wins = sum(n and not o for n, o in zip(new.successes, live.successes, strict=True))
+    losses = sum(o and not n for n, o in zip(new.successes, live.successes, strict=True))
+    n = wins + losses
+    return wins > losses and sum(math.comb(n, k) for k in range(wins, n + 1)) / 2**n <= p
 
 
 class LearnerShell(ServiceShell):
@@ -121,7 +138,7 @@ class LearnerShell(ServiceShell):
         self.episodes, self.transitions = s.episodes_with_transitions, s.transitions
         self.last_version_episodes = self.episodes - s.since_last_version()
         self.updates = s.versions[-1]["updates"] if s.versions else 0
-        self.live: tuple[str, dict[str, float]] | None = None
+        self.live: tuple[str, Heldout] | None = None
         self.request = s.request
         self._threads: list[threading.Thread] = []
 
@@ -220,42 +237,40 @@ class LearnerShell(ServiceShell):
                 self._publish(losses)
 
     def _bootstrap(self) -> None:
-        """The live version and its held-out figures; on an empty site, the shipped policy made live."""
-        mine = {v["version"]: v for v in self.state.versions}
+        """The live version and its held-out figures (measured again, for the paired promotion
+        test); on an empty site, the shipped policy made live."""
         try:
             live = policies.live(self.session, "control", timeout=10)
         except FleetError:
             live = None
         if live is None:
             model = (PRETRAINED / "policy.onnx").read_bytes()
-            figures = heldout(OnnxPolicy(PRETRAINED / "policy.onnx"), self.spec, self.cfg)
-            v = self._publish_model(model, figures, parent="", note="the shipped pretrained policy", promote=True)
+            held = heldout(OnnxPolicy(PRETRAINED / "policy.onnx"), self.spec, self.cfg)
+            v = self._publish_model(model, held.figures, parent="", note="the shipped pretrained policy", promote=True)
             live = {"version": v}
-        elif live["version"] in mine:
-            figures = mine[live["version"]]["figures"]
         else:
             path = self.folder / "live.onnx"
             path.write_bytes(policies.fetch_model(self.session, live["sha"]))
-            figures = heldout(OnnxPolicy(path), self.spec, self.cfg)
-        self.live = (live["version"], figures)
-        log.info("live %s: held-out success %.2f", live["version"], figures["success_rate"])
+            held = heldout(OnnxPolicy(path), self.spec, self.cfg)
+        self.live = (live["version"], held)
+        log.info("live %s: held-out success %.2f", live["version"], held.figures["success_rate"])
         self._open_request(live["version"])
 
     def _publish(self, losses: dict[str, torch.Tensor]) -> None:
         path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours")
         self.sac.actor.train()
-        figures = heldout(OnnxPolicy(path), self.spec, self.cfg)
+        held = heldout(OnnxPolicy(path), self.spec, self.cfg)
         assert self.live is not None
-        promote = self.cfg.promote == "always" or better(figures, self.live[1])
+        promote = self.cfg.promote == "always" or improves(held, self.live[1], self.cfg.promote_p)
         note = f"fine-tuned online on {self.episodes} fleet episodes, {self.updates} updates" + (
             f"; q_loss {float(losses['q_loss']):.3f}" if losses else "")
-        v = self._publish_model(path.read_bytes(), figures, parent=self.live[0], note=note, promote=promote)
+        v = self._publish_model(path.read_bytes(), held.figures, parent=self.live[0], note=note, promote=promote)
         torch.save({"sac": self.sac.checkpoint(), "obs": self.spec.__dict__}, self.folder / "sac.pt")
         self.last_version_episodes = self.episodes
-        log.info("%s: held-out success %.2f (live %s %.2f) -> %s", v, figures["success_rate"], self.live[0],
-                 self.live[1]["success_rate"], "promoted" if promote else "kept unpromoted")
+        log.info("%s: held-out success %.2f (live %s %.2f) -> %s", v, held.figures["success_rate"], self.live[0],
+                 self.live[1].figures["success_rate"], "promoted" if promote else "kept unpromoted")
         if promote:
-            self.live = (v, figures)
+            self.live = (v, held)
             self._open_request(v)
 
     def _publish_model(self, model: bytes, figures: dict[str, float], parent: str, note: str, promote: bool) -> str:
