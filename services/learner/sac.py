@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import warnings
 from dataclasses import asdict, dataclass
 
 import torch
@@ -24,6 +25,9 @@ from torch import Tensor, nn
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _FUSED_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
+#: Whether this CPU multiplies bf16 natively (AVX-512 BF16 or AMX). Without it oneDNN refuses bf16
+#: and PyTorch's fallback is ~20x slower than fp32, so `SACConfig.bf16` then runs in fp32.
+BF16_NATIVE = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkldnn_bf16_supported()
 
 
 @dataclass
@@ -38,7 +42,8 @@ class SACConfig:
     init_alpha: float = 0.2
     target_entropy: float = -2.0  # -action_dim, as the SAC paper
     residual_scale: float = 1.0  # residual = residual_scale * tanh(actor output)
-    bf16: bool = False  # matmuls in bf16 autocast (CPU AMX); weights and losses stay fp32
+    # matmuls in bf16 (CPU AMX) where the CPU has it (BF16_NATIVE), else fp32; weights and losses stay fp32
+    bf16: bool = False
     # Fine-tuning on a fleet's few, deterministic episodes: a behaviour-cloning pull of the actor's
     # actions toward the logged ones (TD3+BC, Fujimoto & Gu 2021) keeps it where the critic has data.
     bc_weight: float = 0.0
@@ -122,6 +127,10 @@ class SAC(nn.Module):
         super().__init__()
         cfg = self.config = config or SACConfig()
         self.obs_dim, self.act_dim = obs_dim, act_dim
+        self.bf16 = cfg.bf16 and BF16_NATIVE  # what the matmuls run in here
+        if cfg.bf16 and not BF16_NATIVE:
+            warnings.warn("SACConfig.bf16: this CPU has no native bf16 matmuls (AVX-512 BF16 or AMX); "
+                          "running in fp32", stacklevel=2)
         self.actor = Actor(obs_dim, cfg.hidden, cfg.residual_scale, act_dim)
         self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.target = TwinCritic(obs_dim, act_dim, cfg.hidden)
@@ -144,7 +153,7 @@ class SAC(nn.Module):
         # per update (the output layers stay fp32)
         self._hidden = [a.net[0].weight, a.net[0].bias, a.net[2].weight, a.net[2].bias, *self.critic.weights[:2],
                         *self.critic.biases[:2], *self.target.weights[:2], *self.target.biases[:2]]
-        self._lowp = [torch.empty_like(p, dtype=torch.bfloat16) for p in self._hidden] if cfg.bf16 else self._hidden
+        self._lowp = [torch.empty_like(p, dtype=torch.bfloat16) for p in self._hidden] if self.bf16 else self._hidden
 
     def update(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, done: Tensor,
                train_actor: bool = True) -> dict[str, Tensor]:
@@ -203,10 +212,10 @@ class SAC(nn.Module):
         [2B, act_dim] (s' rows, then s rows), for tests.
         """
         cfg, B, D = self.config, obs.shape[0], self.obs_dim
-        dt = torch.bfloat16 if cfg.bf16 else torch.float32
+        dt = torch.bfloat16 if self.bf16 else torch.float32
         relu_grad = torch.ops.aten.threshold_backward
         actor = self.actor
-        if cfg.bf16:
+        if self.bf16:
             torch._foreach_copy_(self._lowp, self._hidden)
         aw1, ab1, aw2, ab2, cw0, cw1, cb0, cb1, tw0, tw1, tb0, tb1 = self._lowp
         # the output layers (actor heads, critics' last layer) in fp32: they are tiny, and Q is

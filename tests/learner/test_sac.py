@@ -3,7 +3,7 @@ import math
 import pytest
 import torch
 
-from services.learner.sac import SAC, SACConfig
+from services.learner.sac import BF16_NATIVE, SAC, SACConfig
 
 OBS = 12
 
@@ -73,6 +73,7 @@ def test_residuals_are_bounded_and_log_probs_finite() -> None:
     assert sac.actor.deterministic(torch.randn(3, OBS)).abs().max() <= 0.5
 
 
+@pytest.mark.skipif(not BF16_NATIVE, reason="this CPU has no native bf16 matmuls: SACConfig.bf16 runs in fp32")
 def test_bf16_update_keeps_fp32_weights_and_learns() -> None:
     torch.manual_seed(0)
     sac = SAC(OBS, SACConfig(hidden=64, bf16=True))
@@ -82,6 +83,14 @@ def test_bf16_update_keeps_fp32_weights_and_learns() -> None:
         sac.update(*batch)
     assert all(p.dtype == torch.float32 for p in sac.parameters())
     assert critic_loss(sac, batch) < before
+
+
+@pytest.mark.skipif(BF16_NATIVE, reason="this CPU has native bf16 matmuls")
+def test_bf16_without_native_support_runs_in_fp32_and_says_so() -> None:
+    with pytest.warns(UserWarning, match="no native bf16"):
+        sac = SAC(OBS, SACConfig(hidden=16, bf16=True))
+    assert not sac.bf16
+    sac.update(*fixed_batch())  # oneDNN would refuse a bf16 matmul here
 
 
 def test_checkpoint_round_trip() -> None:
@@ -147,6 +156,7 @@ def test_hand_written_gradients_equal_autograd(bc_weight: float, train_actor: bo
             torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
 
 
+@pytest.mark.skipif(not BF16_NATIVE, reason="this CPU has no native bf16 matmuls: SACConfig.bf16 runs in fp32")
 def test_bf16_gradients_are_close_to_fp32() -> None:
     torch.manual_seed(0)
     sac = SAC(OBS, SACConfig(hidden=64))
