@@ -42,6 +42,7 @@
 #include <unistd.h>
 
 #include <avr_adc.h>
+#include <avr_extint.h>
 #include <avr_ioport.h>
 #include <avr_uart.h>
 #include <sim_avr.h>
@@ -309,6 +310,13 @@ static void after_reset(void)
     avr_ioctl(avr, AVR_IOCTL_UART_GET_FLAGS('0'), &flags);
     flags &= ~(uint32_t)(AVR_UART_FLAG_STDIO | AVR_UART_FLAG_POLL_SLEEP);
     avr_ioctl(avr, AVR_IOCTL_UART_SET_FLAGS('0'), &flags);
+    /* simavr's strict level triggering of INT0/INT1 re-runs a poll every
+     * cycle (it reads the pin through avr_ioctl): here it took 40 % of the
+     * run and held the emulation to 0.44x real time on a 2 GHz Zen 1 core
+     * (9x without it). The firmware uses INT0 on any edge only, which the
+     * poll does not serve. */
+    avr_extint_set_strict_lvl_trig(avr, 0, 0);
+    avr_extint_set_strict_lvl_trig(avr, 1, 0);
     uart_xoff = false;
     restore_inputs();
     avr_cycle_timer_cancel(avr, hw_tick, NULL);
