@@ -1,9 +1,11 @@
 """`fleet eval` and `fleet learner ...`.
 
 fleet eval [--policy P ...] [--episodes N] [--seed S] [--json] [--plot PNG]
-    P: unicycle | ours | depthrays | a .onnx file; no --policy: the shipped pretrained policy
-    (ours); --policy all: unicycle, depthrays and ours side by side. Episodes on the eval split
-    of sim.envspec (seeds S .. S+N-1 of it), never seen in training.
+    P: unicycle | ours | depthrays | a .onnx file | a pretraining checkpoint .pt; no --policy: the
+    shipped pretrained policy (ours); --policy all: unicycle, depthrays and ours side by side.
+    Episodes on the eval split of sim.envspec (seeds S .. S+N-1 of it), never seen in training.
+    --compare: each policy against the first, paired, on the same worlds (sign test);
+    --worlds selection: train-split worlds for picking a checkpoint, leaving the eval split unseen.
 fleet learner pretrain --seed S --steps N --out DIR [--obs rays] [--bf16]
 fleet learner ship --checkpoint RUN/best.pt --out DIR   ONNX + sac.pt + meta.json with eval figures
 fleet learner offline --data DATA --out DIR [--updates N]  learn from a site's logged episodes, no bus
@@ -19,29 +21,60 @@ PRETRAINED = Path(__file__).parent / "pretrained"
 SHIPPED = {"ours": PRETRAINED / "policy.onnx", "depthrays": PRETRAINED / "depthrays" / "policy.onnx"}
 
 
+#: `--worlds selection`: train-split worlds kept for choosing among checkpoints, past the
+#: pretraining validation's (from 999,000,000): neither validated on nor the evaluation's.
+SELECTION_FIRST = 999_001_000
+
+
+def _policy(name: str):  # -> a policy with .spec
+    from services.learner.export import CheckpointPolicy, OnnxPolicy
+    from services.learner.unicycle_policy import UnicyclePolicy
+
+    if name == "unicycle":
+        return UnicyclePolicy()
+    path = SHIPPED.get(name, Path(name))
+    if not path.is_file():
+        raise SystemExit(f"eval: --policy {name}: no such policy; give unicycle, ours, depthrays, all, "
+                         "an .onnx file or a pretraining checkpoint (.pt)")
+    return CheckpointPolicy(path) if path.suffix == ".pt" else OnnxPolicy(path)
+
+
 def _eval(args: argparse.Namespace) -> int:
     from services.learner import evaluate as E
-    from services.learner.export import OnnxPolicy
-    from services.learner.unicycle_policy import UnicyclePolicy
     from sim.envspec import split_seeds
 
     names = args.policy or ["ours"]
     if names == ["all"]:
         names = ["unicycle", "depthrays", "ours"]
-    seeds = split_seeds("eval", args.episodes, first=args.seed)
-    results: dict[str, dict[str, float]] = {}
+    if args.compare and len(names) < 2:
+        raise SystemExit("eval: --compare needs two or more --policy; the first is the baseline")
+    if args.worlds == "eval":
+        seeds = split_seeds("eval", args.episodes, first=args.seed)
+    else:
+        seeds = split_seeds("train", args.episodes, first=SELECTION_FIRST + args.seed)
+    episodes: dict[str, list[dict[str, float]]] = {}
     for name in names:
-        policy = UnicyclePolicy() if name == "unicycle" else OnnxPolicy(SHIPPED.get(name, Path(name)))
-        results[name] = E.evaluate(policy, policy.spec, seeds)
+        policy = _policy(name)
+        episodes[name] = E.episodes(policy, policy.spec, seeds)
+    results = {name: E.summary(eps) for name, eps in episodes.items()}
+    if args.compare:
+        base = [e["success"] for e in episodes[names[0]]]
+        for name in names[1:]:
+            results[name]["vs_first"] = E.paired([e["success"] for e in episodes[name]], base)
     if args.plot:
         E.plot(results, args.plot)
     if args.json:
         print(json.dumps(results[names[0]] if len(names) == 1 else results))
-    else:
-        print(f"{args.episodes} eval-split worlds, seeds {seeds[0]}..{seeds[-1]}")
-        print(E.table(results))
-        if args.plot:
-            print(f"plot: {args.plot}")
+        return 0
+    print(f"{args.episodes} {args.worlds}-split worlds, seeds {seeds[0]}..{seeds[-1]}")
+    print(E.table(results))
+    if args.compare:
+        for name in names[1:]:
+            t = results[name]["vs_first"]
+            print(f"{name} vs {names[0]}: wins {t['wins']}, losses {t['losses']} (worlds only one of them "
+                  f"succeeds on); sign test p = {t['p_better']:.3f} that it is better")
+    if args.plot:
+        print(f"plot: {args.plot}")
     return 0
 
 
@@ -97,6 +130,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="unicycle | ours | depthrays | all | PATH.onnx (repeatable; default: the shipped policy)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=0, help="first seed of the eval split (offset)")
+    p.add_argument("--worlds", choices=("eval", "selection"), default="eval",
+                   help="eval: the evaluation's worlds (the default); selection: train-split worlds kept for "
+                        "choosing among checkpoints (from 999,001,000), so that the eval worlds stay unseen")
+    p.add_argument("--compare", action="store_true",
+                   help="paired: each policy against the first on the same worlds (wins, losses, sign test)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", type=Path, help="write a PNG bar chart of the metrics")
     p.set_defaults(func=_eval)

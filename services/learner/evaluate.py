@@ -10,6 +10,7 @@ Metrics of the paper plus SPL (success weighted by path length, Anderson et al. 
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -106,6 +107,23 @@ def summary(eps: list[dict[str, float]]) -> dict[str, float]:
     }
 
 
+def sign_test(wins: int, losses: int) -> float:
+    """One-sided sign test: the probability of at least `wins` wins among the `wins + losses`
+    worlds that two policies decide differently, were they equally good (1.0 with none)."""
+    n = wins + losses
+    return sum(math.comb(n, k) for k in range(wins, n + 1)) / 2**n
+
+
+def paired(new: list[float], base: list[float]) -> dict[str, float]:
+    """`new` against `base` on the same worlds (successes, 1 or 0 per world, in the same order):
+    the worlds only `new` wins, those only `base` wins, and the sign test's p that `new` is better."""
+    if len(new) != len(base):
+        raise ValueError(f"paired: {len(new)} and {len(base)} episodes; compare on the same worlds")
+    wins = sum(bool(n) and not bool(b) for n, b in zip(new, base, strict=True))
+    losses = sum(bool(b) and not bool(n) for n, b in zip(new, base, strict=True))
+    return {"wins": wins, "losses": losses, "p_better": sign_test(wins, losses)}
+
+
 def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
              **overrides: object) -> dict[str, float]:
     """The metrics over one episode per world seed; `overrides`: SimConfig fields (e.g. gaps)."""
@@ -136,9 +154,9 @@ def plot(results: dict[str, dict[str, float]], out: Path) -> Path:
 
 
 def table(results: dict[str, dict[str, float]]) -> str:
-    head = f"{'policy':<22}" + "".join(f"{m:>17}" for m in METRICS)
-    rows = [head]
+    width = max(22, *(len(name) + 2 for name in results))
+    rows = [f"{'policy':<{width}}" + "".join(f"{m:>17}" for m in METRICS)]
     for name, r in results.items():
-        rows.append(f"{name:<22}" + "".join(f"{r[m]:>17.3f}" for m in METRICS))
+        rows.append(f"{name:<{width}}" + "".join(f"{r[m]:>17.3f}" for m in METRICS))
     return "\n".join(rows)
 

@@ -86,6 +86,19 @@ class OnnxPolicy:
         return self.session.run(["wheels"], {"obs": np.asarray(obs, np.float32)})[0]
 
 
+class CheckpointPolicy:
+    """A pretraining checkpoint's deterministic policy, as its ONNX export would run it."""
+
+    def __init__(self, path: Path | str) -> None:
+        actor, self.spec = actor_of(torch.load(path, weights_only=False))
+        self.name = Path(path).stem
+        self._deployed = DeployedPolicy(actor, self.spec)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        with torch.inference_mode():
+            return self._deployed(torch.from_numpy(np.asarray(obs, np.float32))).numpy()
+
+
 def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -> dict:
     """The shipped form of a pretrain checkpoint in `out`: policy.onnx, sac.pt (actor, critics and
     temperature, without optimiser state: online fine-tuning starts from a trained critic) and

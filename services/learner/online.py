@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import threading
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
@@ -111,10 +110,8 @@ def improves(new: Heldout, live: Heldout, p: float) -> bool:
     them than it loses (probability at most `p` under "as good as the live one"). A few more
     successes than the live version is no evidence: versions promoted on that alone were as often
     worse as better on other worlds."""
-    wins = sum(n and not o for n, o in zip(new.successes, live.successes, strict=True))
-    losses = sum(o and not n for n, o in zip(new.successes, live.successes, strict=True))
-    n = wins + losses
-    return wins > losses and sum(math.comb(n, k) for k in range(wins, n + 1)) / 2**n <= p
+    test = E.paired(list(new.successes), list(live.successes))
+    return test["wins"] > test["losses"] and test["p_better"] <= p
 
 
 class LearnerShell(ServiceShell):

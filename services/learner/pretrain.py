@@ -9,11 +9,12 @@ Each env step the policy's wheel commands (unicycle + residual, as on a robot) d
 recording would (services.learner.transitions). Every `eval_every` steps the deterministic policy
 drives validation worlds (train split, seeds never drawn in training in practice, never the
 eval split) and the best one is kept. `--out` holds latest.pt (resumed from when present),
-best.pt, and progress.jsonl; training from a checkpoint resumes its step count, the replay buffer
-refills first (it is not saved: 100s of MB). `--init CHECKPOINT` starts a new run from another
-run's networks and optimiser (its buffer fills with the new run's episodes first); `--gaps
-randomized` drives (and validates) with the actuation, tracking and sensor gaps of TRAINING_GAPS
-drawn per episode, so that the policy does not rely on an ideal robot.
+best.pt, every validated checkpoint in validated/, and progress.jsonl; training from a checkpoint
+resumes its step count, the replay buffer refills first (it is not saved: 100s of MB).
+`--init CHECKPOINT` starts a new run from another run's networks and optimiser (its buffer fills
+with the new run's episodes first); `--gaps randomized` drives (and validates) with the actuation,
+tracking and sensor gaps of TRAINING_GAPS drawn per episode, so that the policy does not rely on
+an ideal robot.
 """
 
 from __future__ import annotations
@@ -204,10 +205,15 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             log.write(json.dumps(row) + "\n")
             log.flush()
             tqdm.write(json.dumps(row))
+            validated = {"sac": sac.checkpoint(), "step": step, "validation": val, "obs": asdict(spec),
+                         "wall_s": wall, "config": asdict(cfg)}
+            # every validated checkpoint is kept: the validation worlds pick best.pt, so a fair
+            # choice among them needs other worlds (fleet eval --compare)
+            (out / "validated").mkdir(exist_ok=True)
+            torch.save(validated, out / "validated" / f"step-{step:07d}.pt")
             if val["score"] > best:
                 best = val["score"]
-                torch.save({"sac": sac.checkpoint(), "step": step, "validation": val, "obs": asdict(spec),
-                            "wall_s": wall, "config": asdict(cfg)}, out / "best.pt")
+                torch.save(validated, out / "best.pt")
         if step % cfg.checkpoint_every < n or step >= cfg.steps:
             torch.save({"sac": sac.checkpoint(), "step": step, "best": best,
                         "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}, latest)

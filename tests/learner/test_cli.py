@@ -52,3 +52,39 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes) == (
         True, 1e-4, 3e-4, 500, 20)
     assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned
+
+
+def test_eval_compare_is_paired_on_the_selection_worlds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from services.learner import evaluate as E
+    from services.learner.unicycle_policy import UnicyclePolicy
+    from sim.envspec import split_seeds
+
+    argv = ["eval", "--policy", "unicycle", "--policy", "ours", "--compare", "--worlds", "selection",
+            "--episodes", "4"]
+    assert run([*argv, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    test = out["ours"]["vs_first"]
+    assert test["wins"] + test["losses"] <= 4 and 0 < test["p_better"] <= 1
+    # the worlds are the selection's, not the eval split's
+    seeds = split_seeds("train", 4, first=cli.SELECTION_FIRST)
+    assert out["unicycle"]["success_rate"] == E.evaluate(UnicyclePolicy(), UnicyclePolicy().spec, seeds)["success_rate"]
+    assert run(argv) == 0
+    assert "ours vs unicycle: wins" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="two or more"):
+        run(["eval", "--policy", "ours", "--compare"])
+    with pytest.raises(SystemExit, match="no such policy"):
+        run(["eval", "--policy", str(tmp_path / "none.onnx")])
+
+
+def test_eval_runs_a_pretraining_checkpoint_as_its_onnx_export(capsys: pytest.CaptureFixture[str]) -> None:
+    from services.learner import evaluate as E
+    from services.learner.export import CheckpointPolicy, OnnxPolicy
+    from sim.envspec import split_seeds
+
+    ckpt, onnx = cli.PRETRAINED / "sac.pt", cli.SHIPPED["ours"]
+    seeds = split_seeds("eval", 2)
+    torch_eps = E.episodes(CheckpointPolicy(ckpt), CheckpointPolicy(ckpt).spec, seeds)
+    onnx_eps = E.episodes(OnnxPolicy(onnx), OnnxPolicy(onnx).spec, seeds)
+    assert [e["success"] for e in torch_eps] == [e["success"] for e in onnx_eps]
+    assert run(["eval", "--policy", str(ckpt), "--episodes", "1", "--json"]) == 0
+    assert "success_rate" in json.loads(capsys.readouterr().out)

@@ -29,3 +29,10 @@ def test_the_level_is_the_configs() -> None:
 def test_versions_on_different_worlds_cannot_be_compared() -> None:
     with pytest.raises(ValueError):
         improves(held("11"), held("110"), 0.1)
+
+
+def test_paired_counts_the_worlds_only_one_policy_wins() -> None:
+    from services.learner.evaluate import paired, sign_test
+
+    assert paired([1, 1, 0, 0], [0, 1, 1, 0]) == {"wins": 1, "losses": 1, "p_better": 0.75}
+    assert sign_test(3, 0) == 1 / 8 and sign_test(0, 0) == 1.0
