@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
 from collections.abc import Callable
 from pathlib import Path
+from typing import NoReturn
 
 import zenoh
 
@@ -21,6 +23,17 @@ from fleet.site import Site, default_data_dir
 def setup_logging(name: str) -> None:
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format=f"%(asctime)s {name} %(levelname)s %(message)s")
+
+
+def exit_process(code: int) -> NoReturn:
+    """End the process with `code` once its work is closed and flushed, skipping the interpreter's
+    teardown: there the native libraries' threads (Zenoh's, ONNX Runtime's, the renderer's) at times
+    aborted a process that had finished cleanly ("terminate called without an active exception",
+    SIGABRT), under load."""
+    logging.shutdown()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Namespace], ServiceShell],

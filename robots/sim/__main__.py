@@ -33,6 +33,7 @@ from collections import Counter
 from pathlib import Path
 
 from fleet.errors import FleetError
+from fleet.runner import exit_process
 from fleet.session import BusConfig, bus_key
 from fleet.site import Site
 from robots.app.fleet_link import UserBus
@@ -206,4 +207,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())
