@@ -3,7 +3,8 @@
 Metrics of the paper plus SPL (success weighted by path length, Anderson et al. 2018):
   success_rate     episodes that reach the goal (within the env's goal radius, no collision)
   goal_distance_m  mean distance to the goal at the last step
-  collision_rate   episodes ended by a bump
+  collision_rate   episodes ended by a bump (rear_collision_rate: by the rear bumper, driving
+                   backwards, blind: the camera looks ahead)
   spl              mean of success * shortest / max(driven, shortest), the shortest path planned
                    on the world's occupancy grid (sim.envspec.plan_path)
 """
@@ -78,6 +79,7 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
         "success": float(success),
         "goal_distance_m": float(obs_dict["goal"][0]),
         "collision": float(info["reason"] == "collision"),
+        "rear_collision": float(info["reason"] == "collision" and env.telemetry().bump_back),
         "spl": float(success) * shortest / max(driven, shortest, 1e-9),
         "steps": float(len(env.trajectory()) - 1),
         "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum()),
@@ -101,6 +103,7 @@ def summary(eps: list[dict[str, float]]) -> dict[str, float]:
         "success_rate": mean["success"],
         "goal_distance_m": mean["goal_distance_m"],
         "collision_rate": mean["collision"],
+        "rear_collision_rate": mean["rear_collision"],
         "spl": mean["spl"],
         "return": mean["return"],  # the learner's reward (services.learner.rewards), per episode
         "episodes": len(eps),
