@@ -129,7 +129,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--policy", action="append",
                    help="unicycle | ours | depthrays | all | PATH.onnx (repeatable; default: the shipped policy)")
     p.add_argument("--episodes", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0, help="first seed of the eval split (offset)")
+    p.add_argument("--seed", type=int, default=0, help="first seed of the worlds (an offset into --worlds)")
     p.add_argument("--worlds", choices=("eval", "selection"), default="eval",
                    help="eval: the evaluation's worlds (the default); selection: train-split worlds kept for "
                         "choosing among checkpoints (from 999,001,000), so that the eval worlds stay unseen")

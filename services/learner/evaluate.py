@@ -12,7 +12,7 @@ Metrics of the paper plus SPL (success weighted by path length, Anderson et al. 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -117,7 +117,7 @@ def sign_test(wins: int, losses: int) -> float:
     return sum(math.comb(n, k) for k in range(wins, n + 1)) / 2**n
 
 
-def paired(new: list[float], base: list[float]) -> dict[str, float]:
+def paired(new: Sequence[float], base: Sequence[float]) -> dict[str, float]:
     """`new` against `base` on the same worlds (successes, 1 or 0 per world, in the same order):
     the worlds only `new` wins, those only `base` wins, and the sign test's p that `new` is better."""
     if len(new) != len(base):

@@ -91,7 +91,6 @@ class CheckpointPolicy:
 
     def __init__(self, path: Path | str) -> None:
         actor, self.spec = actor_of(torch.load(path, weights_only=False))
-        self.name = Path(path).stem
         self._deployed = DeployedPolicy(actor, self.spec)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:

@@ -110,7 +110,7 @@ def improves(new: Heldout, live: Heldout, p: float) -> bool:
     them than it loses (probability at most `p` under "as good as the live one"). A few more
     successes than the live version is no evidence: versions promoted on that alone were as often
     worse as better on other worlds."""
-    test = E.paired(list(new.successes), list(live.successes))
+    test = E.paired(new.successes, live.successes)
     return test["wins"] > test["losses"] and test["p_better"] <= p
 
 

@@ -81,10 +81,11 @@ def test_eval_runs_a_pretraining_checkpoint_as_its_onnx_export(capsys: pytest.Ca
     from services.learner.export import CheckpointPolicy, OnnxPolicy
     from sim.envspec import split_seeds
 
-    ckpt, onnx = cli.PRETRAINED / "sac.pt", cli.SHIPPED["ours"]
+    ckpt = cli.PRETRAINED / "sac.pt"
+    torch_policy, onnx_policy = CheckpointPolicy(ckpt), OnnxPolicy(cli.SHIPPED["ours"])
     seeds = split_seeds("eval", 2)
-    torch_eps = E.episodes(CheckpointPolicy(ckpt), CheckpointPolicy(ckpt).spec, seeds)
-    onnx_eps = E.episodes(OnnxPolicy(onnx), OnnxPolicy(onnx).spec, seeds)
+    torch_eps = E.episodes(torch_policy, torch_policy.spec, seeds)
+    onnx_eps = E.episodes(onnx_policy, onnx_policy.spec, seeds)
     assert [e["success"] for e in torch_eps] == [e["success"] for e in onnx_eps]
     assert run(["eval", "--policy", str(ckpt), "--episodes", "1", "--json"]) == 0
     assert "success_rate" in json.loads(capsys.readouterr().out)
