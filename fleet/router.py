@@ -24,7 +24,7 @@ import zenoh
 from fleet import acl, keys
 from fleet.certs import NAME_RE, ROUTER_CN, CertStore, is_ip
 from fleet.errors import FleetError
-from fleet.runner import setup_logging
+from fleet.runner import exit_process, setup_logging
 from fleet.site import DEFAULT_PORT, SERVICES, Site, default_data_dir, write_private
 
 log = logging.getLogger("router")
@@ -153,4 +153,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    exit_process(main())

@@ -40,7 +40,7 @@ from fleet import client, keys, policies
 from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.journal import Journal
-from fleet.runner import service_main
+from fleet.runner import exit_process, service_main
 from fleet.service import ServiceShell
 from fleet.site import Site
 from robots.sim.world import WorldPlan
@@ -331,4 +331,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    exit_process(main())

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -210,18 +212,32 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             # every validated checkpoint is kept: the validation worlds pick best.pt, so a fair
             # choice among them needs other worlds (fleet eval --compare)
             (out / "validated").mkdir(exist_ok=True)
-            torch.save(validated, out / "validated" / f"step-{step:07d}.pt")
+            kept = out / "validated" / f"step-{step:07d}.pt"
+            _save(validated, kept)
             if val["score"] > best:
                 best = val["score"]
-                torch.save(validated, out / "best.pt")
+                _copy(kept, out / "best.pt")
         if step % cfg.checkpoint_every < n or step >= cfg.steps:
-            torch.save({"sac": sac.checkpoint(), "step": step, "best": best,
-                        "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}, latest)
+            _save({"sac": sac.checkpoint(), "step": step, "best": best,
+                   "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}, latest)
     bar.close()
     envs.close()
     summary = {"step": step, "best_validation_success": best, "wall_s": round(wall0 + time.monotonic() - start, 1)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def _save(checkpoint: dict, path: Path) -> None:
+    # through a temporary file and a rename, so that a run killed while saving keeps the previous file
+    tmp = path.with_name(f".{path.name}.tmp")
+    torch.save(checkpoint, tmp)
+    os.replace(tmp, path)
+
+
+def _copy(src: Path, dst: Path) -> None:
+    tmp = dst.with_name(f".{dst.name}.tmp")
+    shutil.copyfile(src, tmp)
+    os.replace(tmp, dst)
 
 
 def config_of(args: argparse.Namespace) -> PretrainConfig:

@@ -1,5 +1,4 @@
-import sys
-
+from fleet.runner import exit_process
 from services.registry.shell import main
 
-sys.exit(main())
+exit_process(main())
