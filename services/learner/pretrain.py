@@ -248,8 +248,11 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
     given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init",
                                            "eval_every", "eval_episodes", "learning_starts")}
     rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr", "reverse_limit") if getattr(args, k) is not None}
-    return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
-                          sac=SACConfig(bf16=args.bf16, **rates))
+    try:
+        return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
+                              sac=SACConfig(bf16=args.bf16, **rates))
+    except ValueError as e:
+        raise SystemExit(f"pretrain: {e}") from None
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
