@@ -116,9 +116,6 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--init", help="start from this checkpoint's networks (another run's best.pt)")
     p.add_argument("--policy-lr", type=float, help="actor learning rate (SACConfig.policy_lr)")
     p.add_argument("--q-lr", type=float, help="critic learning rate (SACConfig.q_lr)")
-    p.add_argument("--reverse-limit", type=float,
-                   help="floor of the command's forward speed, as a fraction of full speed backwards "
-                        "(SACConfig.reverse_limit; 0: never backwards, blind; default 1: no floor)")
     p.add_argument("--anneal", action="store_true", help="learning rates linearly down to 0 at the last step")
     p.add_argument("--learning-starts", type=int, help="env steps collected before the first update")
     p.add_argument("--eval-every", type=int, help="env steps between validations")

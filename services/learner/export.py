@@ -5,11 +5,10 @@ robot needs nothing but the file.
                   HISTORY frames oldest first, a frame = [goal distance m (clipped to 5),
                   goal angle rad (+ = left), features...]; obs_dim = HISTORY * (2 + features)
   output  wheels  [N, 2] float32 in [-1, 1], (left, right) =
-                  clip(unicycle(angle of the newest frame) + actor residual, -1, 1), its
-                  forward speed (left + right) / 2 floored at -reverse_limit (the turn kept)
+                  clip(unicycle(angle of the newest frame) + actor residual, -1, 1)
 
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
-(boundary | rays), obs_features, history, angle_index, reverse_limit, plus the policy's name and version.
+(boundary | rays), obs_features, history, angle_index, plus the policy's name and version.
 `OnnxPolicy` runs a file with onnxruntime, as the robots and `fleet eval` do.
 
     python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained
@@ -44,14 +43,7 @@ class DeployedPolicy(nn.Module):
         a = obs[:, self.angle_index]
         c, s = torch.cos(a), torch.sin(a)
         base = torch.stack((c - s, c + s), dim=-1) / math.sqrt(2.0)
-        wheels = torch.clamp(base + self.actor.deterministic(obs), -1.0, 1.0)
-        if self.actor.reverse_limit >= 1.0:
-            return wheels
-        # unicycle_policy.command's guard: the forward speed floored, the turn kept
-        left, right = wheels[:, 0], wheels[:, 1]
-        forward = torch.clamp((left + right) / 2, min=-self.actor.reverse_limit)
-        turn = (right - left) / 2
-        return torch.stack((forward - turn, forward + turn), dim=-1)
+        return torch.clamp(base + self.actor.deterministic(obs), -1.0, 1.0)
 
 
 def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec]:
@@ -59,7 +51,7 @@ def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec]:
     sac = checkpoint["sac"]
     cfg = SACConfig(**sac["config"])
     spec = ObsSpec(**checkpoint["obs"]) if "obs" in checkpoint else ObsSpec(**_spec_of(checkpoint))
-    actor = Actor(sac["obs_dim"], cfg.hidden, cfg.residual_scale, reverse_limit=cfg.reverse_limit)
+    actor = Actor(sac["obs_dim"], cfg.hidden, cfg.residual_scale)
     prefix = "actor."
     actor.load_state_dict({k[len(prefix):]: v for k, v in sac["model"].items() if k.startswith(prefix)})
     return actor.eval(), spec
@@ -72,8 +64,7 @@ def _spec_of(checkpoint: dict) -> dict:
 
 def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "") -> Path:
     meta = {"policy": name, "version": version, "obs_kind": spec.kind, "obs_features": str(spec.features),
-            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim),
-            "reverse_limit": f"{actor.reverse_limit:g}"}
+            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim)}
     return onnx_export.export(DeployedPolicy(actor, spec), torch.zeros(1, spec.dim), out, ["obs"], ["wheels"], meta,
                               __doc__.split("\n\n")[1])
 

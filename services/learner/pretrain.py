@@ -37,7 +37,7 @@ from services.learner import unicycle_policy
 from services.learner.cli import add_pretrain_arguments
 from services.learner.observations import History, ObsSpec
 from services.learner.replay import ReplayBuffer
-from services.learner.sac import SAC, Actor, SACConfig
+from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import from_sim, transitions
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
@@ -92,13 +92,13 @@ class PretrainConfig:
         return ObsSpec("boundary", 32) if self.obs == "boundary" else ObsSpec("rays", 11)
 
 
-def policy_of(actor: Actor, spec: ObsSpec) -> E.Policy:
-    """The deterministic policy as the robot runs it: unicycle_policy.command."""
+def policy_of(actor: torch.nn.Module, spec: ObsSpec) -> E.Policy:
+    """The deterministic policy as the robot runs it: clip(unicycle + residual)."""
 
     def act(obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             res = actor.deterministic(torch.from_numpy(obs)).numpy()
-        return unicycle_policy.command(obs[:, spec.angle_index], res, actor.reverse_limit)
+        return np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + res, -1.0, 1.0)
 
     return act
 
@@ -164,7 +164,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
         else:
             with torch.inference_mode():
                 residual = sac.actor.sample(torch.from_numpy(obs))[0].numpy()
-        wheels = unicycle_policy.command(obs[:, spec.angle_index], residual, cfg.sac.reverse_limit)
+        wheels = np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + residual, -1.0, 1.0)
         obs_dict, _, term, trunc, infos = envs.step(wheels)
         frames = spec.sim_frame(obs_dict)
         dist = obs_dict["goal"][:, 0].astype(np.float64)
@@ -247,12 +247,9 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
     given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init",
                                            "eval_every", "eval_episodes", "learning_starts")}
-    rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr", "reverse_limit") if getattr(args, k) is not None}
-    try:
-        return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
-                              sac=SACConfig(bf16=args.bf16, **rates))
-    except ValueError as e:
-        raise SystemExit(f"pretrain: {e}") from None
+    rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr") if getattr(args, k) is not None}
+    return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
+                          sac=SACConfig(bf16=args.bf16, **rates))
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
@@ -262,7 +259,7 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
     for name in ("gaps", "init", "learning_starts", "eval_every", "eval_episodes"):
         if getattr(cfg, name) != getattr(default, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg, name)}"
-    for name in ("policy_lr", "q_lr", "reverse_limit"):
+    for name in ("policy_lr", "q_lr"):
         if getattr(cfg.sac, name) != getattr(default_sac, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
     flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16

@@ -42,19 +42,11 @@ class SACConfig:
     init_alpha: float = 0.2
     target_entropy: float = -2.0  # -action_dim, as the SAC paper
     residual_scale: float = 1.0  # residual = residual_scale * tanh(actor output)
-    # The camera looks ahead: the command's forward speed, (left + right) / 2, is kept >= -reverse_limit
-    # (1: no limit, eq. 1 plus the residual as is; 0: never backwards, turning in place where eq. 1 reverses).
-    reverse_limit: float = 1.0
     # matmuls in bf16 (CPU AMX) where the CPU has it (BF16_NATIVE), else fp32; weights and losses stay fp32
     bf16: bool = False
     # Fine-tuning on a fleet's few, deterministic episodes: a behaviour-cloning pull of the actor's
     # actions toward the logged ones (TD3+BC, Fujimoto & Gu 2021) keeps it where the critic has data.
     bc_weight: float = 0.0
-
-    def __post_init__(self) -> None:
-        if not 0.0 <= self.reverse_limit <= 1.0:
-            raise ValueError(f"SACConfig.reverse_limit {self.reverse_limit} must lie in [0, 1] (0: never backwards, "
-                             "1: no floor)")
 
 
 def _linear_relu(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
@@ -74,14 +66,12 @@ def _uniform_(t: Tensor, fan_in: int) -> Tensor:
 class Actor(nn.Module):
     """obs -> squashed Gaussian over the residual (dv_l, dv_r)."""
 
-    def __init__(self, obs_dim: int, hidden: int = 256, residual_scale: float = 1.0, act_dim: int = 2,
-                 reverse_limit: float = 1.0) -> None:
+    def __init__(self, obs_dim: int, hidden: int = 256, residual_scale: float = 1.0, act_dim: int = 2) -> None:
         super().__init__()
         self.net = nn.Sequential(nn.Linear(obs_dim, hidden), nn.ReLU(), nn.Linear(hidden, hidden), nn.ReLU())
         self.mean = nn.Linear(hidden, act_dim)
         self.log_std = nn.Linear(hidden, act_dim)
         self.residual_scale = residual_scale
-        self.reverse_limit = reverse_limit  # not a weight: where the command's guard sits (SACConfig)
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         h = self.net(obs)
@@ -141,7 +131,7 @@ class SAC(nn.Module):
         if cfg.bf16 and not BF16_NATIVE:
             warnings.warn("SACConfig.bf16: this CPU has no native bf16 matmuls (AVX-512 BF16 or AMX); "
                           "running in fp32", stacklevel=2)
-        self.actor = Actor(obs_dim, cfg.hidden, cfg.residual_scale, act_dim, cfg.reverse_limit)
+        self.actor = Actor(obs_dim, cfg.hidden, cfg.residual_scale, act_dim)
         self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.target = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.target.load_state_dict(self.critic.state_dict())

@@ -52,11 +52,6 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes) == (
         True, 1e-4, 3e-4, 500, 20)
     assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned
-    floored = pretrain.config_of(p.parse_args(["--out", "r", "--reverse-limit", "0"]))
-    assert floored.sac.reverse_limit == 0.0
-    assert pretrain.config_of(p.parse_args(pretrain.command_of(floored, "r").split()[3:])) == floored
-    with pytest.raises(SystemExit, match=r"reverse_limit 2\.0 must lie in"):
-        pretrain.config_of(p.parse_args(["--out", "r", "--reverse-limit", "2"]))
 
 
 def test_eval_compare_is_paired_on_the_selection_worlds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -3,21 +3,19 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-import pytest
 import torch
 
 from services.learner.cli import PRETRAINED, SHIPPED
 from services.learner.export import DeployedPolicy, OnnxPolicy, export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.sac import Actor
-from services.learner.unicycle_policy import command
+from services.learner.unicycle_policy import wheels
 
 
-@pytest.mark.parametrize("reverse_limit", [1.0, 0.0])
-def test_onnx_equals_torch(tmp_path: Path, reverse_limit: float) -> None:
+def test_onnx_equals_torch(tmp_path: Path) -> None:
     torch.manual_seed(0)
     spec = ObsSpec("boundary", 32)
-    actor = Actor(spec.dim, 64, reverse_limit=reverse_limit).eval()
+    actor = Actor(spec.dim, 64).eval()
     path = export_onnx(actor, spec, tmp_path / "p.onnx", "ours", "v-test")
     obs = np.random.default_rng(0).uniform(0, 1, (17, spec.dim)).astype(np.float32)
     obs[:, spec.angle_index] = np.linspace(-np.pi, np.pi, 17)
@@ -27,16 +25,14 @@ def test_onnx_equals_torch(tmp_path: Path, reverse_limit: float) -> None:
         want = DeployedPolicy(actor, spec)(torch.from_numpy(obs)).numpy()
     assert got.shape == (17, 2)
     np.testing.assert_allclose(got, want, atol=1e-5)
-    # the graph is the unicycle plus the residual, clipped (and, with a reverse limit, never backwards)
+    # the graph is the unicycle plus the residual, clipped
     with torch.no_grad():
         res = actor.deterministic(torch.from_numpy(obs)).numpy()
-    np.testing.assert_allclose(got, command(obs[:, spec.angle_index], res, reverse_limit), atol=1e-5)
-    assert got.mean(axis=1).min() >= -reverse_limit - 1e-6
+    np.testing.assert_allclose(got, np.clip(wheels(obs[:, spec.angle_index]) + res, -1, 1), atol=1e-5)
     assert policy.spec == spec
     m = onnx.load(str(path))
     meta = {p.key: p.value for p in m.metadata_props}
     assert meta["obs_kind"] == "boundary" and meta["angle_index"] == str(spec.angle_index)
-    assert float(meta["reverse_limit"]) == reverse_limit
     assert [i.name for i in m.graph.input] == ["obs"] and [o.name for o in m.graph.output] == ["wheels"]
 
 

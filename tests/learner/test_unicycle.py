@@ -3,7 +3,7 @@ import math
 import numpy as np
 
 from services.learner.observations import History, ObsSpec
-from services.learner.unicycle_policy import UnicyclePolicy, command, wheels
+from services.learner.unicycle_policy import UnicyclePolicy, wheels
 from sim import unicycle
 
 
@@ -12,22 +12,6 @@ def test_eq1_at_known_headings() -> None:
     # straight ahead: both forward; goal to the left: turn left on the spot; behind: backward
     np.testing.assert_allclose(wheels(np.array([0.0, math.pi / 2, -math.pi / 2, math.pi])),
                                [[r, r], [-r, r], [r, -r], [-r, -r]], atol=1e-6)
-
-
-def test_command_floors_the_forward_speed_and_keeps_the_turn() -> None:
-    r = 1 / math.sqrt(2)
-    behind, ahead_left = np.array([math.pi, 3 * math.pi / 4]), np.zeros((2, 2), np.float32)
-    # no limit: eq. 1 plus the residual, clipped
-    np.testing.assert_allclose(command(behind, ahead_left), [[-r, -r], [-1, 0]], atol=1e-6)
-    np.testing.assert_allclose(command(np.zeros(1), np.array([[0.5, 0.5]])), [[1, 1]], atol=1e-6)
-    # never backwards: a goal behind stops the wheels, one behind and left turns left on the spot
-    np.testing.assert_allclose(command(behind, ahead_left, 0.0), [[0, 0], [-0.5, 0.5]], atol=1e-6)
-    # a partial floor: forward speed -0.25 at most backwards, the turn as it was
-    np.testing.assert_allclose(command(behind[1:], ahead_left[1:], 0.25), [[-0.75, 0.25]], atol=1e-6)
-    # forward commands are left alone
-    rng = np.random.default_rng(0)
-    alpha, res = rng.uniform(-0.5, 0.5, 50), rng.uniform(0, 0.2, (50, 2))
-    np.testing.assert_allclose(command(alpha, res, 0.0), command(alpha, res), atol=1e-6)
 
 
 def test_vectorised_equals_sim_unicycle() -> None:
