@@ -25,7 +25,9 @@ import os
 import shutil
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -213,13 +215,14 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             # choice among them needs other worlds (fleet eval --compare)
             (out / "validated").mkdir(exist_ok=True)
             kept = out / "validated" / f"step-{step:07d}.pt"
-            _save(validated, kept)
+            _replace(kept, partial(torch.save, validated))
             if val["score"] > best:
                 best = val["score"]
-                _copy(kept, out / "best.pt")
+                _replace(out / "best.pt", partial(shutil.copyfile, kept))
         if step % cfg.checkpoint_every < n or step >= cfg.steps:
-            _save({"sac": sac.checkpoint(), "step": step, "best": best,
-                   "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}, latest)
+            state = {"sac": sac.checkpoint(), "step": step, "best": best,
+                     "wall_s": wall0 + time.monotonic() - start, "config": asdict(cfg)}
+            _replace(latest, partial(torch.save, state))
     bar.close()
     envs.close()
     summary = {"step": step, "best_validation_success": best, "wall_s": round(wall0 + time.monotonic() - start, 1)}
@@ -227,17 +230,11 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     return summary
 
 
-def _save(checkpoint: dict, path: Path) -> None:
-    # through a temporary file and a rename, so that a run killed while saving keeps the previous file
+def _replace(path: Path, write: Callable[[Path], object]) -> None:
+    """`write` a temporary file, then rename it to `path`: a run killed while saving keeps the previous file."""
     tmp = path.with_name(f".{path.name}.tmp")
-    torch.save(checkpoint, tmp)
+    write(tmp)
     os.replace(tmp, path)
-
-
-def _copy(src: Path, dst: Path) -> None:
-    tmp = dst.with_name(f".{dst.name}.tmp")
-    shutil.copyfile(src, tmp)
-    os.replace(tmp, dst)
 
 
 def config_of(args: argparse.Namespace) -> PretrainConfig:
