@@ -18,7 +18,8 @@ def call(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, c
 
     `bulk`: the bytes of a bulk command (an upload), sent as the payload with the envelope as the
     attachment. Silence is retried with the same command_id for `retry_s` (a router reload takes
-    about a second): that is safe, since a repeated command returns the first answer.
+    about a second): that is safe, since a repeated command returns the first answer. Each try waits
+    `timeout`, so a retry happens only when `retry_s` exceeds it.
     """
     envelope = codec.pack({"command_id": command_id or new_command_id(), "body": body or {}})
     payload, attachment = (envelope, None) if bulk is None else (bulk, envelope)

@@ -57,7 +57,7 @@ def add_workers(session: zenoh.Session, site: Site, cfg: DemoConfig) -> list[Pat
     for name in worker_names(cfg.robots):
         workers.setdefault(name, secrets.token_urlsafe(16))
         if name not in known:
-            client.gateway(session, "user.add", {"name": name, "password": workers[name]}, retry_s=10)
+            client.gateway(session, "user.add", {"name": name, "password": workers[name]}, timeout=5, retry_s=30)
     write_private(path, json.dumps(workers, indent=2))
     names = worker_names(cfg.robots)
     per = -(-cfg.robots // cfg.processes)

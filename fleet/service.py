@@ -184,12 +184,15 @@ class ServiceShell:
                              congestion_control=zenoh.CongestionControl.BLOCK)
             for n in self.notices(self.state, ev):
                 self.session.put(n.key, codec.pack(n.body), congestion_control=zenoh.CongestionControl.BLOCK)
-        if events:
-            self.on_events(self.state, events)
         for r in replies:
             r()
         for item in batch:
             item.query.drop()
+        # Side effects of the events come after the replies: the gateway's users file makes the router
+        # reload, and a reply still on its way through the router would be lost. (A crash before this
+        # line is mended at start, when the shell redoes them from the folded state.)
+        if events:
+            self.on_events(self.state, events)
 
     def _guarded(self, item: Inbound, step: Callable[[], Any]) -> Any:
         """Runs one step of a query; a refusal or a bug becomes its error reply, never a hang."""

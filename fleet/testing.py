@@ -162,7 +162,7 @@ class LocalSite:
 
     def add_user(self, user: str, password: str) -> zenoh.Session:
         """Adds the user, waits for the router to let them in, and returns their session."""
-        client.gateway(self.admin(), "user.add", {"name": user, "password": password}, retry_s=10)
+        client.gateway(self.admin(), "user.add", {"name": user, "password": password}, timeout=5, retry_s=30)
         deadline = time.monotonic() + 15
         while True:
             try:
@@ -175,7 +175,7 @@ class LocalSite:
                 time.sleep(0.3)
 
     def gateway(self, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:
-        return client.gateway(self.admin(), command, body, **{"retry_s": 10, **kw})
+        return client.gateway(self.admin(), command, body, **{"timeout": 5.0, "retry_s": 30, **kw})
 
 
 def tiny_policy_onnx(obs_dim: int = 4, scale: float = 0.5) -> tuple[bytes, dict[str, Any]]:

@@ -113,6 +113,9 @@ class GatewayState:
     users: dict[str, User] = field(default_factory=dict)
     requests: dict[str, Request] = field(default_factory=dict)
     claims: dict[str, str] = field(default_factory=dict)  # active claim id -> request id
+    # Claims that ended without an upload or a release (the lease ran out, the request closed or was
+    # cancelled): a recording made on one still arrives, from a robot that was offline or killed.
+    lapsed: dict[str, Claim] = field(default_factory=dict)
     episodes: dict[str, Episode] = field(default_factory=dict)
     stats: dict[str, WorkerStats] = field(default_factory=dict)
 
@@ -146,8 +149,10 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
         s.claims[c.claim_id] = c.request_id
     elif t == "claim.renewed":
         s.requests[s.claims[b["claim_id"]]].claims[b["claim_id"]].lease_until_ns = b["lease_until_ns"]
-    elif t in ("claim.released", "claim.expired"):
+    elif t == "claim.released":
         _release(s, b["claim_id"])
+    elif t == "claim.expired":
+        _lapse(s, s.requests[b["request_id"]], b["claim_id"])
     elif t in ("episode.accepted", "episode.rejected"):
         accepted = t == "episode.accepted"
         ep = Episode(**{k: b[k] for k in Episode.__dataclass_fields__ if k not in ("accepted", "time_ns")},
@@ -155,6 +160,7 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
         s.episodes[ep.sha] = ep
         st = s.stats.setdefault(ep.user, WorkerStats())
         _release(s, ep.claim_id)
+        s.lapsed.pop(ep.claim_id, None)
         if accepted:
             st.accepted += 1
             st.recordings += 1
@@ -177,10 +183,16 @@ def _release(s: GatewayState, claim_id: str) -> None:
         s.requests[rid].claims.pop(claim_id, None)
 
 
+def _lapse(s: GatewayState, req: Request, claim_id: str) -> None:
+    claim = req.claims.pop(claim_id, None)
+    s.claims.pop(claim_id, None)
+    if claim is not None:
+        s.lapsed[claim_id] = claim
+
+
 def _drop_claims(s: GatewayState, req: Request) -> None:
-    for cid in req.claims:
-        s.claims.pop(cid, None)
-    req.claims.clear()
+    for cid in list(req.claims):
+        _lapse(s, req, cid)
 
 
 def answer(s: GatewayState, ev: Event) -> Any:
@@ -349,7 +361,8 @@ def _upload(s: GatewayState, c: Command) -> Decision:
     if known is not None and known.user == c.user:
         return Answer({**episode_answer(known, s), "duplicate": True})
     _active_user(s, c)
-    claim = _own_claim(s, c)
+    lapsed = s.lapsed.get(b["claim_id"])
+    claim = lapsed if lapsed is not None and lapsed.user == c.user else _own_claim(s, c)
     if known is not None:
         raise _refuse("duplicate", "another worker uploaded this very recording; record your own episode")
     meta = b["meta"]
@@ -361,6 +374,10 @@ def _upload(s: GatewayState, c: Command) -> Decision:
     req = s.requests[claim.request_id]
     if not reason and req.policy != "teleop" and meta["policy_version"] != req.policy:
         reason = f"the request asks for policy {req.policy!r}, the recording ran {meta['policy_version']!r}"
+    if not reason and claim is lapsed and req.free() <= 0:
+        # Kept (it is stored), not counted: the request went on without this claim.
+        reason = (f"late: claim {claim.claim_id!r} had lapsed (its lease ran out, or the request ended) and request "
+                  f"{req.request_id!r} ({req.status}) has no free episode left for it")
     body = {
         "sha": b["sha"], "user": c.user, "robot": claim.robot, "request_id": claim.request_id,
         "claim_id": claim.claim_id, "reason": reason, "mode": meta["mode"],

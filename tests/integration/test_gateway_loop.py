@@ -95,10 +95,14 @@ def test_expired_lease_puts_the_request_back(site: LocalSite):
     assert e.value.code == "taken"
     time.sleep(2.0)
     assert client.as_user(bob, "bob", "claim", {"request_id": rid, "robot": "r2"})["claim_id"]
-    # Alice's lease is gone: her upload is refused and changes nothing.
+    # Alice's lease is gone: her late recording is kept, rejected, and takes nothing from Bob's claim.
     rec = synthetic_recording("alice", claim["claim_id"], rid)
-    with pytest.raises(FleetError) as e:
-        client.upload(alice, "alice", claim["claim_id"], rec)
+    res = client.upload(alice, "alice", claim["claim_id"], rec)
+    assert not res["accepted"] and res["reason"].startswith("late:")
+    (req,) = [r for r in site.gateway("request.list", {}) if r["request_id"] == rid]
+    assert (req["status"], req["done"], req["claims"]) == ("open", 0, 1)
+    with pytest.raises(FleetError) as e:  # and her lapsed claim renews nothing
+        client.as_user(alice, "alice", "renew", {"claim_id": claim["claim_id"]})
     assert e.value.code == "no_claim"
 
 

@@ -164,7 +164,11 @@ def test_a_robot_killed_mid_episode_loses_nothing_acknowledged(tmp_path):
             assert sim.stop() == 0
         after = [e["sha"] for e in accepted(site)]
         assert len(after) == len(set(after)) == 6  # nothing twice
-        assert before <= set(after) and queued <= set(after)  # nothing lost
+        # Nothing lost: a recording left in an outbox is stored when the robot is back, accepted, or
+        # rejected as late when its claim lapsed in the meantime and the others filled the request.
+        stored = {e["sha"]: e for e in site.gateway("episodes", {"user": "alice"})}
+        assert before <= set(after) and queued <= set(stored)
+        assert all(stored[sha]["accepted"] or stored[sha]["reason"].startswith("late:") for sha in queued)
         assert not list((data / "robots" / "alice").glob("*/outbox/failed/*"))
 
 

@@ -119,14 +119,51 @@ def test_lease_expiry_and_request_expiry_by_tick(h):
     assert h.f.state.requests[rid].status == "expired"
 
 
+def test_a_recording_on_a_lapsed_claim_is_kept_and_fills_a_free_episode(h):
+    # A robot killed (or offline) past its lease uploads later, from its outbox: nothing is lost.
+    rid = req(h, episodes=2, lease_s=10.0)
+    late = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=0)
+    h.run("tick", {}, now=11 * S)
+    assert late["claim_id"] not in h.f.state.claims and h.f.state.requests[rid].free() == 2
+    with pytest.raises(FleetError) as e:  # renewing it is too late: the robot stops holding it
+        h.run("renew", {"claim_id": late["claim_id"]}, user="alice", now=12 * S)
+    assert e.value.code == "no_claim"
+    rec = synthetic_recording("alice", late["claim_id"], rid)
+    with pytest.raises(FleetError) as e:  # a lapsed claim is still only its owner's
+        h.run("upload", {"claim_id": late["claim_id"], "recording": rec}, user="bob", now=12 * S)
+    assert e.value.code == "no_claim"
+    res = h.run("upload", {"claim_id": late["claim_id"], "recording": rec}, user="alice", now=12 * S)
+    assert res["accepted"] and h.f.state.requests[rid].done == 1 and h.f.state.lapsed == {}
+    replayed = fold(G, h.events)
+    assert replayed.state == h.f.state
+
+
+def test_a_recording_on_a_lapsed_claim_of_a_full_request_is_kept_as_rejected(h):
+    rid = req(h, episodes=1, lease_s=10.0, users=("*",))
+    late = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=0)
+    h.run("tick", {}, now=11 * S)
+    c = h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob", now=12 * S)
+    h.run("upload", {"claim_id": c["claim_id"], "recording": synthetic_recording("bob", c["claim_id"], rid)},
+          user="bob", now=13 * S)
+    assert h.f.state.requests[rid].status == "closed"
+    rec = synthetic_recording("alice", late["claim_id"], rid)
+    res = h.run("upload", {"claim_id": late["claim_id"], "recording": rec}, user="alice", now=14 * S)
+    assert not res["accepted"] and res["reason"].startswith("late:") and "no free episode" in res["reason"]
+    assert h.f.state.requests[rid].done == 1 and h.f.state.stats["alice"].rejected == 1
+    assert res["sha"] in h.f.state.episodes  # stored, and listed with the reason
+
+
 def test_cancel_releases_claims(h):
     rid = req(h)
-    h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
+    c = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
     h.run("request.cancel", {"request_id": rid})
     assert h.f.state.claims == {} and h.f.state.requests[rid].status == "cancelled"
     with pytest.raises(FleetError) as e:
         h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice")
     assert e.value.code == "closed"
+    rec = synthetic_recording("alice", c["claim_id"], rid)  # driven before the cancel, uploaded after it
+    res = h.run("upload", {"claim_id": c["claim_id"], "recording": rec}, user="alice")
+    assert not res["accepted"] and "(cancelled) has no free episode" in res["reason"]
 
 
 def test_a_drained_request_takes_no_claims_but_its_active_ones_upload_or_expire(h):
