@@ -89,7 +89,7 @@ def _pretrain(args: argparse.Namespace) -> int:
 def _ship(args: argparse.Namespace) -> int:
     from services.learner import export
 
-    print(json.dumps(export.ship(args.checkpoint, args.out, args.name, args.episodes)))
+    print(json.dumps(export.ship(args.checkpoint, args.out, args.name, args.episodes, args.reverse_to_turn)))
     return 0
 
 
@@ -117,6 +117,8 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--policy-lr", type=float, help="actor learning rate (SACConfig.policy_lr)")
     p.add_argument("--q-lr", type=float, help="critic learning rate (SACConfig.q_lr)")
     p.add_argument("--anneal", action="store_true", help="learning rates linearly down to 0 at the last step")
+    p.add_argument("--reverse-to-turn", action="store_true",
+                   help="drive with the command that turns where it would reverse (SACConfig.reverse_to_turn)")
     p.add_argument("--learning-starts", type=int, help="env steps collected before the first update")
     p.add_argument("--eval-every", type=int, help="env steps between validations")
     p.add_argument("--eval-episodes", type=int, help="validation worlds per validation")
@@ -148,6 +150,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     sh.add_argument("--out", type=Path, required=True)
     sh.add_argument("--name", default="ours")
     sh.add_argument("--episodes", type=int, default=100)
+    sh.add_argument("--reverse-to-turn", action=argparse.BooleanOptionalAction,
+                    help="the output stage: turn where the policy would reverse (default: the checkpoint's)")
     sh.set_defaults(func=_ship)
     off = sub.add_parser("offline", help="learn from a site's logged episodes (gateway journal and recordings)")
     off.add_argument("--data", type=Path, required=True, help="the site's data folder")

@@ -5,7 +5,9 @@ robot needs nothing but the file.
                   HISTORY frames oldest first, a frame = [goal distance m (clipped to 5),
                   goal angle rad (+ = left), features...]; obs_dim = HISTORY * (2 + features)
   output  wheels  [N, 2] float32 in [-1, 1], (left, right) =
-                  clip(unicycle(angle of the newest frame) + actor residual, -1, 1)
+                  clip(unicycle(angle of the newest frame) + actor residual, -1, 1); a policy with
+                  reverse_to_turn (metadata) never drives backwards: a negative forward speed
+                  is turned into turning toward the goal (unicycle_policy.command)
 
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
 (boundary | rays), obs_features, history, angle_index, plus the policy's name and version.
@@ -32,29 +34,37 @@ from services.learner.sac import Actor, SACConfig
 
 
 class DeployedPolicy(nn.Module):
-    """What the ONNX graph computes: the unicycle (eq. 1) plus the deterministic residual."""
+    """What the ONNX graph computes: the unicycle (eq. 1) plus the deterministic residual, as
+    unicycle_policy.command."""
 
-    def __init__(self, actor: Actor, spec: ObsSpec) -> None:
+    def __init__(self, actor: Actor, spec: ObsSpec, reverse_to_turn: bool = False) -> None:
         super().__init__()
         self.actor = actor
         self.angle_index = spec.angle_index
+        self.reverse_to_turn = reverse_to_turn
 
     def forward(self, obs: Tensor) -> Tensor:
         a = obs[:, self.angle_index]
         c, s = torch.cos(a), torch.sin(a)
         base = torch.stack((c - s, c + s), dim=-1) / math.sqrt(2.0)
-        return torch.clamp(base + self.actor.deterministic(obs), -1.0, 1.0)
+        w = torch.clamp(base + self.actor.deterministic(obs), -1.0, 1.0)
+        if not self.reverse_to_turn:
+            return w
+        f, t = (w[:, 0] + w[:, 1]) / 2, (w[:, 1] - w[:, 0]) / 2
+        t = t + torch.sign(a) * torch.clamp(-f, min=0.0)
+        f = torch.clamp(f, min=0.0)
+        return torch.clamp(torch.stack((f - t, f + t), dim=-1), -1.0, 1.0)
 
 
-def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec]:
-    """The actor and observation spec of a pretrain checkpoint (best.pt / latest.pt)."""
+def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec, SACConfig]:
+    """The actor, observation spec and SAC config of a pretrain checkpoint (best.pt / latest.pt)."""
     sac = checkpoint["sac"]
     cfg = SACConfig(**sac["config"])
     spec = ObsSpec(**checkpoint["obs"]) if "obs" in checkpoint else ObsSpec(**_spec_of(checkpoint))
     actor = Actor(sac["obs_dim"], cfg.hidden, cfg.residual_scale)
     prefix = "actor."
     actor.load_state_dict({k[len(prefix):]: v for k, v in sac["model"].items() if k.startswith(prefix)})
-    return actor.eval(), spec
+    return actor.eval(), spec, cfg
 
 
 def _spec_of(checkpoint: dict) -> dict:
@@ -62,11 +72,13 @@ def _spec_of(checkpoint: dict) -> dict:
     return {"kind": "boundary", "features": 32} if obs == "boundary" else {"kind": "rays", "features": 11}
 
 
-def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "") -> Path:
+def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "",
+                reverse_to_turn: bool = False) -> Path:
     meta = {"policy": name, "version": version, "obs_kind": spec.kind, "obs_features": str(spec.features),
-            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim)}
-    return onnx_export.export(DeployedPolicy(actor, spec), torch.zeros(1, spec.dim), out, ["obs"], ["wheels"], meta,
-                              __doc__.split("\n\n")[1])
+            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim),
+            "reverse_to_turn": str(reverse_to_turn).lower()}
+    return onnx_export.export(DeployedPolicy(actor, spec, reverse_to_turn), torch.zeros(1, spec.dim), out, ["obs"],
+                              ["wheels"], meta, __doc__.split("\n\n")[1])
 
 
 class OnnxPolicy:
@@ -90,67 +102,90 @@ class CheckpointPolicy:
     """A pretraining checkpoint's deterministic policy, as its ONNX export would run it."""
 
     def __init__(self, path: Path | str) -> None:
-        actor, self.spec = actor_of(torch.load(path, weights_only=False))
-        self._deployed = DeployedPolicy(actor, self.spec)
+        actor, self.spec, cfg = actor_of(torch.load(path, weights_only=False))
+        self._deployed = DeployedPolicy(actor, self.spec, cfg.reverse_to_turn)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             return self._deployed(torch.from_numpy(np.asarray(obs, np.float32))).numpy()
 
 
-def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100) -> dict:
+def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
+         reverse_to_turn: bool | None = None) -> dict:
     """The shipped form of a pretrain checkpoint in `out`: policy.onnx, sac.pt (actor, critics and
     temperature, without optimiser state: online fine-tuning starts from a trained critic) and
     meta.json (the command and seed that trained it, its steps and wall time, and its
-    figures on `episodes` eval-split worlds, measured here on the exported ONNX model)."""
+    figures on `episodes` eval-split worlds, measured here on the exported ONNX model).
+
+    `checkpoint` is a run's best.pt (or any of its checkpoints), or a shipped sac.pt with its
+    meta.json beside it, shipped again (its training record kept). `reverse_to_turn` sets the
+    output stage (SACConfig.reverse_to_turn) in place of the checkpoint's."""
     from services.learner import evaluate as E
-    from services.learner.pretrain import PretrainConfig, command_of
     from sim.envspec import split_seeds
 
     ckpt = torch.load(checkpoint, weights_only=False)
+    shipped = checkpoint.parent / "meta.json"
+    again = checkpoint.name == "sac.pt" and shipped.exists()
+    record = _shipped_record(shipped) if again else _run_record(ckpt, checkpoint)
+    if reverse_to_turn is not None:
+        ckpt["sac"]["config"] = {**ckpt["sac"]["config"], "reverse_to_turn": reverse_to_turn}
+    actor, spec, cfg = actor_of(ckpt)
+    out.mkdir(parents=True, exist_ok=True)
+    version = f"{name}-pretrain-seed{record['seed']}-step{ckpt['step']}" + "-reverse-to-turn" * cfg.reverse_to_turn
+    onnx_path = export_onnx(actor, spec, out / "policy.onnx", name, version, cfg.reverse_to_turn)
+    torch.save({"sac": {k: ckpt["sac"][k] for k in ("config", "obs_dim", "model")}, "obs": spec.__dict__,
+                "step": ckpt["step"]}, out / "sac.pt")
+    seeds = split_seeds("eval", episodes)
+    flag = {None: "", True: " --reverse-to-turn", False: " --no-reverse-to-turn"}[reverse_to_turn]
+    meta = {"policy": name, **record, "ship_command": f"fleet learner ship --checkpoint {checkpoint} --out {out}{flag}",
+            "sac": cfg.__dict__, "obs": spec.__dict__,
+            "eval": E.evaluate(OnnxPolicy(onnx_path), spec, seeds),
+            "eval_seeds": f"eval split {seeds[0]}..{seeds[-1]}",
+            "eval_command": f"fleet eval --policy {onnx_path} --episodes {episodes} --seed 0 --json"}
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+    return meta
+
+
+#: meta.json's keys that say how a policy was trained (the rest it measures, or says what it is)
+TRAINING_RECORD = ("command", "seed", "steps_requested", "steps", "run_steps", "wall_s", "validation_0.9_reached",
+                   "validation", "init", "wall_s_with_init")
+
+
+def _shipped_record(meta: Path) -> dict:
+    return {k: v for k, v in json.loads(meta.read_text()).items() if k in TRAINING_RECORD}
+
+
+def _run_record(ckpt: dict, checkpoint: Path) -> dict:
+    """How a run's checkpoint was trained: its command and seed, its steps and wall time."""
+    from services.learner.pretrain import PretrainConfig, command_of
+
     run = checkpoint.parent
     # the config and wall time of the run, from the checkpoint or, for checkpoints that lack
     # them, from the run's latest.pt and progress.jsonl
     last = torch.load(run / "latest.pt", weights_only=False)
-    config = ckpt.get("config") or last["config"]
+    cfg = PretrainConfig.from_saved(ckpt.get("config") or last["config"])
     rows = [json.loads(x) for x in (run / "progress.jsonl").read_text().splitlines()]
     wall = ckpt.get("wall_s") or next(r["wall_s"] for r in rows if r["step"] == ckpt["step"])
-    # the issue's target, as the run saw it on its validation worlds
-    reached = next(({"step": r["step"], "wall_s": r["wall_s"]} for r in rows if r["success_rate"] >= 0.9), None)
-    cfg = PretrainConfig.from_saved(config)
-    actor, spec = actor_of(ckpt)
-    out.mkdir(parents=True, exist_ok=True)
-    version = f"{name}-pretrain-seed{cfg.seed}-step{ckpt['step']}"
-    onnx_path = export_onnx(actor, spec, out / "policy.onnx", name, version)
-    torch.save({"sac": {k: ckpt["sac"][k] for k in ("config", "obs_dim", "model")}, "obs": spec.__dict__,
-                "step": ckpt["step"]}, out / "sac.pt")
-    seeds = split_seeds("eval", episodes)
-    figures = E.evaluate(OnnxPolicy(onnx_path), spec, seeds)
-    meta = {
-        "policy": name,
+    record = {
         "command": command_of(cfg, str(run)),
         "seed": cfg.seed,
         "steps_requested": cfg.steps,
         "steps": ckpt["step"],  # of the shipped checkpoint, the run's best on validation worlds
         "run_steps": last["step"],  # where the run was when this was shipped
         "wall_s": wall,
-        "validation_0.9_reached": reached,
-        "sac": cfg.sac.__dict__,
-        "obs": spec.__dict__,
+        # the issue's target, as the run saw it on its validation worlds
+        "validation_0.9_reached": next(({"step": r["step"], "wall_s": r["wall_s"]} for r in rows
+                                        if r["success_rate"] >= 0.9), None),
         "validation": ckpt.get("validation"),
-        "eval": figures,
-        "eval_seeds": f"eval split {seeds[0]}..{seeds[-1]}",
-        "eval_command": f"fleet eval --policy {onnx_path} --episodes {episodes} --seed 0 --json",
     }
     if cfg.init is not None:
         # a run started from another run's checkpoint (pretrain --init): that one's command too, and the
         # pretraining wall time of both together
         first = torch.load(cfg.init, weights_only=False)
-        meta["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
-                        "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
-        meta["wall_s_with_init"] = wall + (first.get("wall_s") or 0.0)
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
-    return meta
+        record["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
+                          "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
+        record["wall_s_with_init"] = wall + (first.get("wall_s") or 0.0)
+    return record
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -159,8 +194,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, required=True, help="the .onnx file")
     p.add_argument("--name", default="ours")
     args = p.parse_args(argv)
-    actor, spec = actor_of(torch.load(args.checkpoint, weights_only=False))
-    print(json.dumps({"onnx": str(export_onnx(actor, spec, args.out, args.name))}))
+    actor, spec, cfg = actor_of(torch.load(args.checkpoint, weights_only=False))
+    print(json.dumps({"onnx": str(export_onnx(actor, spec, args.out, args.name, reverse_to_turn=cfg.reverse_to_turn))}))
     return 0
 
 

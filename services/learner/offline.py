@@ -52,7 +52,8 @@ def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = T
     for _ in tqdm(range(updates), disable=not progress, unit="update"):
         sac.update(*buffer.sample(sac.config.batch_size))
     out.mkdir(parents=True, exist_ok=True)
-    export_onnx(sac.actor, spec, out / "policy.onnx", "ours", version=f"offline-{len(episodes)}ep")
+    export_onnx(sac.actor, spec, out / "policy.onnx", "ours", version=f"offline-{len(episodes)}ep",
+                reverse_to_turn=sac.config.reverse_to_turn)
     torch.save({"sac": sac.checkpoint(), "obs": spec.__dict__}, out / "sac.pt")
     summary = {"episodes": len(episodes), "transitions": n, "updates": updates, "out": str(out)}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))

@@ -254,7 +254,8 @@ class LearnerShell(ServiceShell):
         self._open_request(live["version"])
 
     def _publish(self, losses: dict[str, torch.Tensor]) -> None:
-        path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours")
+        path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours",
+                           reverse_to_turn=self.sac.config.reverse_to_turn)
         self.sac.actor.train()
         held = heldout(OnnxPolicy(path), self.spec, self.cfg)
         assert self.live is not None

@@ -94,13 +94,13 @@ class PretrainConfig:
         return ObsSpec("boundary", 32) if self.obs == "boundary" else ObsSpec("rays", 11)
 
 
-def policy_of(actor: torch.nn.Module, spec: ObsSpec) -> E.Policy:
-    """The deterministic policy as the robot runs it: clip(unicycle + residual)."""
+def policy_of(actor: torch.nn.Module, spec: ObsSpec, reverse_to_turn: bool = False) -> E.Policy:
+    """The deterministic policy as the robot runs it: unicycle_policy.command, clip(unicycle + residual)."""
 
     def act(obs: np.ndarray) -> np.ndarray:
         with torch.inference_mode():
             res = actor.deterministic(torch.from_numpy(obs)).numpy()
-        return np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + res, -1.0, 1.0)
+        return unicycle_policy.command(obs[:, spec.angle_index], res, reverse_to_turn)
 
     return act
 
@@ -111,10 +111,11 @@ def validate(actor: torch.nn.Module, cfg: PretrainConfig) -> dict[str, float]:
     best.pt, is the success rate, or the mean of both where there are two."""
     spec = cfg.obs_spec()
     seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
-    val = E.evaluate(policy_of(actor, spec), spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps])
+    policy = policy_of(actor, spec, cfg.sac.reverse_to_turn)
+    val = E.evaluate(policy, spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps])
     if cfg.gaps == "none":
         return {**val, "score": val["success_rate"]}
-    ideal = E.evaluate(policy_of(actor, spec), spec, seeds, cfg.ranges)
+    ideal = E.evaluate(policy, spec, seeds, cfg.ranges)
     return {**val, **{f"ideal_{k}": v for k, v in ideal.items() if k != "episodes"},
             "score": (val["success_rate"] + ideal["success_rate"]) / 2}
 
@@ -166,7 +167,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
         else:
             with torch.inference_mode():
                 residual = sac.actor.sample(torch.from_numpy(obs))[0].numpy()
-        wheels = np.clip(unicycle_policy.wheels(obs[:, spec.angle_index]) + residual, -1.0, 1.0)
+        wheels = unicycle_policy.command(obs[:, spec.angle_index], residual, cfg.sac.reverse_to_turn)
         obs_dict, _, term, trunc, infos = envs.step(wheels)
         frames = spec.sim_frame(obs_dict)
         dist = obs_dict["goal"][:, 0].astype(np.float64)
@@ -246,7 +247,7 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
                                            "eval_every", "eval_episodes", "learning_starts")}
     rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr") if getattr(args, k) is not None}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
-                          sac=SACConfig(bf16=args.bf16, **rates))
+                          sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn, **rates))
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
@@ -259,7 +260,7 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
     for name in ("policy_lr", "q_lr"):
         if getattr(cfg.sac, name) != getattr(default_sac, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
-    flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16
+    flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
     return f"python -m services.learner.pretrain {flags} --out {out}"
 
 

@@ -47,6 +47,9 @@ class SACConfig:
     # Fine-tuning on a fleet's few, deterministic episodes: a behaviour-cloning pull of the actor's
     # actions toward the logged ones (TD3+BC, Fujimoto & Gu 2021) keeps it where the critic has data.
     bc_weight: float = 0.0
+    # The deployed command never reverses: the camera looks ahead only, and half the shipped policy's
+    # collisions were reversing blind (unicycle_policy.command; docs/learner.md has the figures).
+    reverse_to_turn: bool = False
 
 
 def _linear_relu(x: Tensor, w: Tensor, b: Tensor) -> Tensor:

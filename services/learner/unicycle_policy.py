@@ -19,6 +19,20 @@ def wheels(alpha: np.ndarray) -> np.ndarray:
     return (np.stack((c - s, c + s), axis=-1) / np.sqrt(2.0)).astype(np.float32)
 
 
+def command(alpha: np.ndarray, residual: np.ndarray, reverse_to_turn: bool = False) -> np.ndarray:
+    """The residual policy's wheel command: clip(eq. 1 + residual, -1, 1). With `reverse_to_turn`,
+    a negative forward speed f = (l + r) / 2 is cut to 0 and |f| is added to the turn
+    t = (r - l) / 2 toward the goal (sign of alpha): the robot turns on the spot where it would reverse.
+    export.DeployedPolicy computes the same in the ONNX graph."""
+    w = np.clip(wheels(alpha) + residual, -1.0, 1.0)
+    if not reverse_to_turn:
+        return w
+    f, t = w.mean(axis=-1), (w[..., 1] - w[..., 0]) / 2
+    t = t + np.sign(alpha) * np.maximum(-f, 0.0)
+    f = np.maximum(f, 0.0)
+    return np.clip(np.stack((f - t, f + t), axis=-1), -1.0, 1.0).astype(np.float32)
+
+
 class UnicyclePolicy:
     """The baseline: drive toward the goal with the unicycle commands alone, blind to obstacles."""
 

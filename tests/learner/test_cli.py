@@ -48,9 +48,10 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     assert again == cfg
     assert pretrain.config_of(p.parse_args(["--out", "r"])).gaps == "none"
     tuned = pretrain.config_of(p.parse_args(["--out", "r", "--init", init, "--anneal", "--policy-lr", "1e-4",
-                                             "--q-lr", "3e-4", "--learning-starts", "500", "--eval-episodes", "20"]))
-    assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes) == (
-        True, 1e-4, 3e-4, 500, 20)
+                                             "--q-lr", "3e-4", "--learning-starts", "500", "--eval-episodes", "20",
+                                             "--reverse-to-turn"]))
+    assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes,
+            tuned.sac.reverse_to_turn) == (True, 1e-4, 3e-4, 500, 20, True)
     assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned
 
 
@@ -92,7 +93,7 @@ def test_eval_runs_a_pretraining_checkpoint_as_its_onnx_export(capsys: pytest.Ca
 
 
 def test_eval_counts_the_collisions_on_the_rear_bumper(capsys: pytest.CaptureFixture[str]) -> None:
-    # the shipped policy backs into what its camera cannot see: 5 of its 8 collisions on these worlds
-    assert run(["eval", "--worlds", "selection", "--episodes", "30", "--json"]) == 0
+    # eq. 1 alone reverses toward a goal behind, into what the camera cannot see: 1 of its 20 collisions here
+    assert run(["eval", "--policy", "unicycle", "--worlds", "selection", "--episodes", "30", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert 0 < out["rear_collision_rate"] < out["collision_rate"]

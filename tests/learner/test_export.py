@@ -9,7 +9,7 @@ from services.learner.cli import PRETRAINED, SHIPPED
 from services.learner.export import DeployedPolicy, OnnxPolicy, export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.sac import Actor
-from services.learner.unicycle_policy import wheels
+from services.learner.unicycle_policy import command, wheels
 
 
 def test_onnx_equals_torch(tmp_path: Path) -> None:
@@ -36,6 +36,30 @@ def test_onnx_equals_torch(tmp_path: Path) -> None:
     assert [i.name for i in m.graph.input] == ["obs"] and [o.name for o in m.graph.output] == ["wheels"]
 
 
+def test_reverse_to_turn_onnx_equals_torch_and_never_reverses(tmp_path: Path) -> None:
+    torch.manual_seed(1)
+    spec = ObsSpec("boundary", 32)
+    actor = Actor(spec.dim, 64, residual_scale=1.0).eval()
+    path = export_onnx(actor, spec, tmp_path / "p.onnx", "ours", "v-test", reverse_to_turn=True)
+    obs = np.random.default_rng(1).uniform(0, 1, (64, spec.dim)).astype(np.float32)
+    obs[:, spec.angle_index] = np.linspace(-3.0, 3.0, 64)  # goals behind too: eq. 1 reverses there
+    got = OnnxPolicy(path)(obs)
+    with torch.no_grad():
+        want = DeployedPolicy(actor, spec, reverse_to_turn=True)(torch.from_numpy(obs)).numpy()
+        res = actor.deterministic(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    alpha = obs[:, spec.angle_index]
+    np.testing.assert_allclose(got, command(alpha, res, reverse_to_turn=True), atol=1e-5)
+    plain = command(alpha, res)
+    backing = plain.mean(1) < -0.05
+    # where eq. 1 + residual reverses, it stops and turns instead, the more the faster it would have backed
+    assert backing.any() and (got.mean(1) >= -1e-6).all()
+    added = (got[:, 1] - got[:, 0]) / 2 - (plain[:, 1] - plain[:, 0]) / 2
+    np.testing.assert_allclose(added[backing], np.sign(alpha[backing]) * -plain[backing].mean(1), atol=1e-5)
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert meta["reverse_to_turn"] == "true"
+
+
 def test_the_shipped_policies_load_and_say_how_they_were_made() -> None:
     for name, path in SHIPPED.items():
         assert path.stat().st_size < 5_000_000
@@ -47,3 +71,8 @@ def test_the_shipped_policies_load_and_say_how_they_were_made() -> None:
         assert {"seed", "steps", "wall_s", "eval"} <= set(meta)
         assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(meta["eval"])
     assert (PRETRAINED / "sac.pt").exists()
+    # the shipped policy turns where it would reverse: its ONNX graph and its sac.pt (which the online
+    # learner fine-tunes and exports again) agree on that
+    ours = {p.key: p.value for p in onnx.load(str(SHIPPED["ours"])).metadata_props}
+    sac = torch.load(PRETRAINED / "sac.pt", weights_only=False)["sac"]["config"]
+    assert ours["reverse_to_turn"] == "true" and sac["reverse_to_turn"] is True

@@ -28,7 +28,7 @@ def test_short_training_beats_the_unicycle(tmp_path: Path) -> None:
     summary = train(cfg, tmp_path, progress=False)
     assert summary["step"] == 6000
     assert {"latest.pt", "best.pt", "progress.jsonl", "summary.json"} <= {p.name for p in tmp_path.iterdir()}
-    actor, spec = actor_of(torch.load(tmp_path / "latest.pt", weights_only=False))
+    actor, spec, _ = actor_of(torch.load(tmp_path / "latest.pt", weights_only=False))
     seeds = split_seeds("eval", 10)
     ours = E.evaluate(policy_of(actor, spec), spec, seeds, EASY)
     base = E.evaluate(UnicyclePolicy(spec), spec, seeds, EASY)
@@ -72,7 +72,7 @@ def test_a_started_run_takes_its_own_learning_rates_and_anneals_them_to_zero(tmp
 
 def test_a_run_with_gaps_is_validated_on_the_ideal_robot_too() -> None:
     shipped = torch.load(Path(E.__file__).parent / "pretrained" / "sac.pt", weights_only=False)
-    actor, _ = actor_of(shipped)
+    actor, _, _ = actor_of(shipped)
     ideal = validate(actor, PretrainConfig(eval_episodes=4, ranges=EASY))
     both = validate(actor, PretrainConfig(eval_episodes=4, ranges=EASY, gaps="randomized"))
     assert ideal["score"] == ideal["success_rate"] == both["ideal_success_rate"]
