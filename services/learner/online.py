@@ -33,6 +33,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 import zenoh
 
@@ -233,6 +234,17 @@ class LearnerShell(ServiceShell):
             if self.episodes - self.last_version_episodes >= self.cfg.publish_every and self.critic_only <= 0:
                 self._publish(losses)
 
+    def _heldout(self, policy: E.Policy) -> Heldout:
+        """`heldout`, given up at the next step once the learner is stopping (100 episodes take 10-20 s:
+        longer than a SIGTERM's grace); a version half-measured is not published."""
+
+        def act(obs: np.ndarray) -> np.ndarray:
+            if self.stop.is_set():
+                raise Stopped
+            return policy(obs)
+
+        return heldout(act, self.spec, self.cfg)
+
     def _bootstrap(self) -> None:
         """The live version and its held-out figures (measured again, for the paired promotion
         test); on an empty site, the shipped policy made live."""
@@ -242,13 +254,13 @@ class LearnerShell(ServiceShell):
             live = None
         if live is None:
             model = (PRETRAINED / "policy.onnx").read_bytes()
-            held = heldout(OnnxPolicy(PRETRAINED / "policy.onnx"), self.spec, self.cfg)
+            held = self._heldout(OnnxPolicy(PRETRAINED / "policy.onnx"))
             v = self._publish_model(model, held.figures, parent="", note="the shipped pretrained policy", promote=True)
             live = {"version": v}
         else:
             path = self.folder / "live.onnx"
             path.write_bytes(policies.fetch_model(self.session, live["sha"]))
-            held = heldout(OnnxPolicy(path), self.spec, self.cfg)
+            held = self._heldout(OnnxPolicy(path))
         self.live = (live["version"], held)
         log.info("live %s: held-out success %.2f", live["version"], held.figures["success_rate"])
         self._open_request(live["version"])
@@ -257,7 +269,7 @@ class LearnerShell(ServiceShell):
         path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours",
                            reverse_to_turn=self.sac.config.reverse_to_turn)
         self.sac.actor.train()
-        held = heldout(OnnxPolicy(path), self.spec, self.cfg)
+        held = self._heldout(OnnxPolicy(path))
         assert self.live is not None
         promote = self.cfg.promote == "always" or improves(held, self.live[1], self.cfg.promote_p)
         note = f"fine-tuned online on {self.episodes} fleet episodes, {self.updates} updates" + (

@@ -127,3 +127,19 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
     out = fleet_cli("learner", "offline", "--data", str(data), "--out", str(tmp_path / "offline"), "--updates", "20",
                     "--no-progress")
     assert json.loads(out)["episodes"] == len(offline) and (tmp_path / "offline" / "policy.onnx").exists()
+
+
+def test_a_learner_stopped_while_it_measures_a_version_ends_promptly(tmp_path):
+    # on an empty site the learner first measures the shipped policy on its held-out worlds (1000: minutes)
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        ln = Process(data.parent / "learner.log", "services.learner.online", "--data", str(data),
+                     "--eval-episodes", "1000")
+        try:
+            wait(lambda: site.online("learner"), what="the learner online")
+            assert ln.proc.poll() is None and status(site)["versions"] == []  # still measuring
+            ln.proc.send_signal(signal.SIGTERM)
+            assert ln.proc.wait(8) == 0, (data.parent / "learner.log").read_text()
+        finally:
+            ln.stop(signal.SIGKILL)
+        assert client.call(site.admin(), keys.command("registry", "list"), {"kind": "control"}, retry_s=10) == []
