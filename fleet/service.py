@@ -190,7 +190,7 @@ class ServiceShell:
             item.query.drop()
         # Side effects of the events come after the replies: the gateway's users file makes the router
         # reload, and a reply still on its way through the router would be lost. (A crash before this
-        # line is mended at start, when the shell redoes them from the folded state.)
+        # line loses nothing: the gateway writes its users file from the folded state at start.)
         if events:
             self.on_events(self.state, events)
 
