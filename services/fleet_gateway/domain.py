@@ -20,6 +20,10 @@ from fleet.schema import Field, in_range, one_of
 STREAM = "gateway"
 ALL_USERS = "*"
 DEFAULT_LEASE_S = 120.0
+# A recording on a lapsed claim is still taken this long after its lease's end; after it the claim
+# is forgotten (and the upload refused as `no_claim`), so that the state does not keep every claim
+# of every robot that never came back.
+LAPSED_KEEP_S = 7 * 24 * 3600.0
 MAX_UPLOAD_BYTES = 64 << 20
 SECRET_FIELDS = ("salt", "password_hash", "bus_key")  # kept in the journal, never shown or sent
 
@@ -115,6 +119,7 @@ class GatewayState:
     claims: dict[str, str] = field(default_factory=dict)  # active claim id -> request id
     # Claims that ended without an upload or a release (the lease ran out, the request closed or was
     # cancelled): a recording made on one still arrives, from a robot that was offline or killed.
+    # In the order they lapsed; each kept for LAPSED_KEEP_S after its lease's end.
     lapsed: dict[str, Claim] = field(default_factory=dict)
     episodes: dict[str, Episode] = field(default_factory=dict)
     stats: dict[str, WorkerStats] = field(default_factory=dict)
@@ -142,7 +147,7 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
         req = s.requests[b["request_id"]]
         req.status = t.split(".")[1]
         if not b.get("drain"):  # a drained request keeps its claims until they upload, release or expire
-            _drop_claims(s, req)
+            _drop_claims(s, req, ev.time_ns)
     elif t == "request.claimed":
         c = Claim(b["claim_id"], b["request_id"], b["user"], b["robot"], ev.time_ns, b["lease_until_ns"])
         s.requests[c.request_id].claims[c.claim_id] = c
@@ -152,7 +157,7 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
     elif t == "claim.released":
         _release(s, b["claim_id"])
     elif t == "claim.expired":
-        _lapse(s, s.requests[b["request_id"]], b["claim_id"])
+        _lapse(s, s.requests[b["request_id"]], b["claim_id"], ev.time_ns)
     elif t in ("episode.accepted", "episode.rejected"):
         accepted = t == "episode.accepted"
         ep = Episode(**{k: b[k] for k in Episode.__dataclass_fields__ if k not in ("accepted", "time_ns")},
@@ -169,7 +174,7 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
             req.done += 1
             if req.done >= req.episodes and req.status == "open":
                 req.status = "closed"
-                _drop_claims(s, req)
+                _drop_claims(s, req, ev.time_ns)
         else:
             st.rejected += 1
     else:
@@ -183,16 +188,23 @@ def _release(s: GatewayState, claim_id: str) -> None:
         s.requests[rid].claims.pop(claim_id, None)
 
 
-def _lapse(s: GatewayState, req: Request, claim_id: str) -> None:
+def _lapse(s: GatewayState, req: Request, claim_id: str, now_ns: int) -> None:
     claim = req.claims.pop(claim_id, None)
     s.claims.pop(claim_id, None)
     if claim is not None:
         s.lapsed[claim_id] = claim
+    # the oldest first: the dict is in lapse order, so this stops at the first one still kept
+    forget = now_ns - int(LAPSED_KEEP_S * 1e9)
+    while s.lapsed:
+        oldest = next(iter(s.lapsed.values()))
+        if oldest.lease_until_ns >= forget:
+            break
+        del s.lapsed[oldest.claim_id]
 
 
-def _drop_claims(s: GatewayState, req: Request) -> None:
+def _drop_claims(s: GatewayState, req: Request, now_ns: int) -> None:
     for cid in list(req.claims):
-        _lapse(s, req, cid)
+        _lapse(s, req, cid, now_ns)
 
 
 def answer(s: GatewayState, ev: Event) -> Any:
@@ -339,7 +351,8 @@ def _own_claim(s: GatewayState, c: Command) -> Claim:
     claim = s.requests[rid].claims[c.body["claim_id"]] if rid else None
     if claim is None or claim.user != c.user:
         raise _refuse("no_claim", f"claim {c.body['claim_id']!r} is not an active claim of {c.user!r}; "
-                      "it expired, was released, or was never yours: claim the request again")
+                      f"it was released, lapsed over {LAPSED_KEEP_S / 86400:g} days ago, or was never yours: "
+                      "claim the request again")
     return claim
 
 

@@ -10,7 +10,7 @@ from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.recording import inspect
 from fleet.testing import synthetic_recording
-from services.fleet_gateway.domain import Gateway, GatewayState
+from services.fleet_gateway.domain import LAPSED_KEEP_S, Gateway, GatewayState
 
 S = 1_000_000_000
 G = Gateway()
@@ -151,6 +151,26 @@ def test_a_recording_on_a_lapsed_claim_of_a_full_request_is_kept_as_rejected(h):
     assert not res["accepted"] and res["reason"].startswith("late:") and "no free episode" in res["reason"]
     assert h.f.state.requests[rid].done == 1 and h.f.state.stats["alice"].rejected == 1
     assert res["sha"] in h.f.state.episodes  # stored, and listed with the reason
+
+
+def test_a_lapsed_claim_is_forgotten_after_a_week(h):
+    # the state does not keep, for good, the claim of every robot that never came back
+    rid = req(h, episodes=3, lease_s=10.0, users=("*",))
+    gone = h.run("claim", {"request_id": rid, "robot": "r1"}, user="alice", now=0)
+    h.run("tick", {}, now=11 * S)
+    assert gone["claim_id"] in h.f.state.lapsed
+    week = int(LAPSED_KEEP_S) * S
+    kept = h.run("claim", {"request_id": rid, "robot": "r2"}, user="bob", now=week)
+    h.run("tick", {}, now=week + 11 * S)  # bob's lapses after alice's has been lapsed for over a week
+    assert set(h.f.state.lapsed) == {kept["claim_id"]}
+    rec = synthetic_recording("alice", gone["claim_id"], rid)
+    with pytest.raises(FleetError) as e:
+        h.run("upload", {"claim_id": gone["claim_id"], "recording": rec}, user="alice", now=week + 12 * S)
+    assert e.value.code == "no_claim" and "7 days" in str(e.value)
+    late = synthetic_recording("bob", kept["claim_id"], rid)
+    res = h.run("upload", {"claim_id": kept["claim_id"], "recording": late}, user="bob", now=week + 12 * S)
+    assert res["sha"] in h.f.state.episodes  # stored (late: the request expired meanwhile)
+    assert fold(G, h.events).state == h.f.state
 
 
 def test_cancel_releases_claims(h):
