@@ -53,9 +53,10 @@ def _eval(args: argparse.Namespace) -> int:
     else:
         seeds = split_seeds("train", args.episodes, first=SELECTION_FIRST + args.seed)
     episodes: dict[str, list[dict[str, float]]] = {}
+    traces: dict[str, list[E.Trace]] = {name: [] for name in names}
     for name in names:
         policy = _policy(name)
-        episodes[name] = E.episodes(policy, policy.spec, seeds)
+        episodes[name] = E.episodes(policy, policy.spec, seeds, traces=traces[name] if args.failures else None)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
     if args.compare:
         base = [e["success"] for e in episodes[names[0]]]
@@ -63,6 +64,13 @@ def _eval(args: argparse.Namespace) -> int:
             results[name]["vs_first"] = E.paired([e["success"] for e in episodes[name]], base)
     if args.plot:
         E.plot(results, args.plot)
+    failures = {}
+    if args.failures:
+        for name in names:
+            one = len(names) == 1
+            out = args.failures if one else args.failures.with_name(f"{Path(name).stem}-{args.failures.name}")
+            E.plot_failures(traces[name], out, name)
+            failures[name] = out
     if args.json:
         print(json.dumps(results[names[0]] if len(names) == 1 else results))
         return 0
@@ -75,6 +83,8 @@ def _eval(args: argparse.Namespace) -> int:
                   f"succeeds on); sign test p = {t['p_better']:.3f} that it is better")
     if args.plot:
         print(f"plot: {args.plot}")
+    for name, out in failures.items():
+        print(f"failures of {name}: {out}")
     return 0
 
 
@@ -139,6 +149,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="paired: each policy against the first on the same worlds (wins, losses, sign test)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", type=Path, help="write a PNG bar chart of the metrics")
+    p.add_argument("--failures", type=Path,
+                   help="write a PNG of the episodes that failed, seen from above (with several policies, "
+                        "one each: NAME-PNG)")
     p.set_defaults(func=_eval)
 
     learner = subparsers.add_parser("learner", help="the SAC learner: pretraining, shipping a policy")

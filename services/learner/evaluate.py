@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +29,17 @@ EVAL_RANGES = Ranges(obstacles_per_room=(1, 4))
 METRICS = ("success_rate", "goal_distance_m", "collision_rate", "spl")
 
 Policy = Callable[[np.ndarray], np.ndarray]  # obs [N, obs_dim] -> wheels [N, 2] in [-1, 1]
+
+
+@dataclass(frozen=True)
+class Trace:
+    """Where one episode went: for a person to look at (`plot_failures`)."""
+
+    seed: int
+    reason: str  # the sim's: goal | collision | timeout
+    rear: bool  # a collision on the rear bumper
+    trajectory: np.ndarray  # [T, 2] m, world frame
+    world: EnvSpec
 
 
 def sim_config(spec: ObsSpec, ranges: Ranges = EVAL_RANGES, **overrides: object) -> SimConfig:
@@ -59,7 +71,8 @@ def shortest_path_length(spec: EnvSpec) -> float:
     return length
 
 
-def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int) -> dict[str, float]:
+def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int,
+                traces: list[Trace] | None = None) -> dict[str, float]:
     # seeded too, so that the noise of the sim's gaps is the same for every policy: comparisons are paired
     obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
     history = History(spec)
@@ -75,11 +88,14 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     success = info["reason"] == "goal"
     shortest = shortest_path_length(env.world_spec)
     driven = _length(env.trajectory())
+    rear = info["reason"] == "collision" and env.telemetry().bump_back
+    if traces is not None:
+        traces.append(Trace(world_seed, info["reason"], rear, env.trajectory().copy(), env.world_spec))
     return {
         "success": float(success),
         "goal_distance_m": float(obs_dict["goal"][0]),
         "collision": float(info["reason"] == "collision"),
-        "rear_collision": float(info["reason"] == "collision" and env.telemetry().bump_back),
+        "rear_collision": float(rear),
         "spl": float(success) * shortest / max(driven, shortest, 1e-9),
         "steps": float(len(env.trajectory()) - 1),
         "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum()),
@@ -87,11 +103,12 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
 
 
 def episodes(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
-             **overrides: object) -> list[dict[str, float]]:
-    """One episode per world seed, each as `run_episode` gives it; `overrides`: SimConfig fields (e.g. gaps)."""
+             traces: list[Trace] | None = None, **overrides: object) -> list[dict[str, float]]:
+    """One episode per world seed, each as `run_episode` gives it (and its Trace appended to
+    `traces` when given); `overrides`: SimConfig fields (e.g. gaps)."""
     env = ProceduralSimEnv(sim_config(spec, ranges, **overrides))
     try:
-        return [run_episode(env, policy, spec, s) for s in seeds]
+        return [run_episode(env, policy, spec, s, traces) for s in seeds]
     finally:
         env.close()
 
@@ -154,6 +171,42 @@ def plot(results: dict[str, dict[str, float]], out: Path) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_failures(traces: list[Trace], out: Path, title: str, most: int = 30) -> int:
+    """The episodes that did not reach the goal (up to `most`), each from above: the world's free
+    space for the robot (white; grey is within a robot radius of a solid), the path driven (start o,
+    end x), the goal (*) and how it ended. Returns how many failed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    failed = [t for t in traces if t.reason != "goal"]
+    shown = failed[:most]
+    cols = min(5, max(1, len(shown)))
+    rows = max(1, math.ceil(len(shown) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 3.2 * rows + 0.4), squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
+    for ax, t in zip(axes.ravel(), shown, strict=False):
+        grid = occupancy(t.world)
+        h, w = grid.free.shape
+        ax.imshow(grid.free, origin="lower", cmap="gray", vmin=-1, vmax=1,
+                  extent=(grid.x0, grid.x0 + w * grid.res, grid.y0, grid.y0 + h * grid.res))
+        ax.plot(t.trajectory[:, 0], t.trajectory[:, 1], color="#4c72b0", lw=1.5)
+        ax.plot(*t.trajectory[0], "o", color="#55a868")
+        ax.plot(*t.trajectory[-1], "x", color="#c44e52", ms=8, mew=2)
+        ax.plot(*t.world.goal, "*", color="#dd8452", ms=12)
+        how = "rear collision" if t.rear else t.reason
+        ax.set_title(f"world {t.seed}: {how}", fontsize=9)
+    fig.suptitle(f"{title}: {len(failed)} of {len(traces)} episodes failed"
+                 + (f" (the first {most} shown)" if len(failed) > most else ""))
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    return len(failed)
 
 
 def table(results: dict[str, dict[str, float]]) -> str:

@@ -30,6 +30,27 @@ def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.Captu
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_eval_draws_the_failed_episodes_from_above(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "failures.png"
+    # the unicycle alone, blind to obstacles, fails in some of these worlds
+    assert run(["eval", "--policy", "unicycle", "--episodes", "6", "--failures", str(png)]) == 0
+    assert f"failures of unicycle: {png}" in capsys.readouterr().out
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert run(["eval", "--policy", "unicycle", "--policy", "ours", "--episodes", "2", "--failures", str(png)]) == 0
+    assert (tmp_path / "unicycle-failures.png").is_file() and (tmp_path / "ours-failures.png").is_file()
+
+
+def test_a_trace_per_episode_says_how_it_ended() -> None:
+    from services.learner import evaluate as E
+    from services.learner.unicycle_policy import UnicyclePolicy
+    from sim.envspec import split_seeds
+
+    traces: list[E.Trace] = []
+    eps = E.episodes(UnicyclePolicy(), UnicyclePolicy().spec, split_seeds("eval", 4), traces=traces)
+    assert [t.reason == "goal" for t in traces] == [bool(e["success"]) for e in eps]
+    assert all(len(t.trajectory) == e["steps"] + 1 for t, e in zip(traces, eps, strict=True))
+
+
 def test_default_policy_is_the_shipped_one(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["eval", "--episodes", "1", "--json"]) == 0
     assert "success_rate" in json.loads(capsys.readouterr().out)
