@@ -36,7 +36,21 @@ def _policy(name: str):  # -> a policy with .spec
     if not path.is_file():
         raise SystemExit(f"eval: --policy {name}: no such policy; give unicycle, ours, depthrays, all, "
                          "an .onnx file or a pretraining checkpoint (.pt)")
-    return CheckpointPolicy(path) if path.suffix == ".pt" else OnnxPolicy(path)
+    checkpoint = path.suffix == ".pt"
+    try:
+        return CheckpointPolicy(path) if checkpoint else OnnxPolicy(path)
+    except Exception as e:  # a broken or foreign file: onnxruntime, torch and our metadata all raise their own
+        what = "a pretraining checkpoint" if checkpoint else "an exported policy"
+        first = str(e).splitlines()[0] if str(e) else repr(e)
+        raise SystemExit(f"eval: --policy {name}: cannot load it as {what} ({type(e).__name__}: {first}); "
+                         "give a file that `fleet learner ship` or `fleet learner pretrain` wrote") from None
+
+
+def _count(text: str) -> int:
+    n = int(text)
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: give at least 1")
+    return n
 
 
 def _eval(args: argparse.Namespace) -> int:
@@ -140,7 +154,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("eval", help="evaluate navigation policies on unseen simulated worlds")
     p.add_argument("--policy", action="append",
                    help="unicycle | ours | depthrays | all | PATH.onnx (repeatable; default: the shipped policy)")
-    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--episodes", type=_count, default=100, help="worlds, one episode each (default 100)")
     p.add_argument("--seed", type=int, default=0, help="first seed of the worlds (an offset into --worlds)")
     p.add_argument("--worlds", choices=("eval", "selection"), default="eval",
                    help="eval: the evaluation's worlds (the default); selection: train-split worlds kept for "

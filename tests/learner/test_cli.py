@@ -51,6 +51,21 @@ def test_a_trace_per_episode_says_how_it_ended() -> None:
     assert all(len(t.trajectory) == e["steps"] + 1 for t, e in zip(traces, eps, strict=True))
 
 
+def test_eval_refuses_bad_input_with_what_to_give(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from fleet.testing import tiny_policy_onnx
+
+    with pytest.raises(SystemExit):
+        run(["eval", "--episodes", "0"])
+    assert "give at least 1" in capsys.readouterr().err
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    (tmp_path / "junk.pt").write_bytes(b"not a checkpoint")
+    (tmp_path / "foreign.onnx").write_bytes(tiny_policy_onnx()[0])  # valid ONNX, not a policy of ours
+    for name, what in (("junk.onnx", "an exported policy"), ("junk.pt", "a pretraining checkpoint"),
+                       ("foreign.onnx", "an exported policy")):
+        with pytest.raises(SystemExit, match=f"cannot load it as {what}.*fleet learner ship"):
+            run(["eval", "--policy", str(tmp_path / name), "--episodes", "1"])
+
+
 def test_default_policy_is_the_shipped_one(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["eval", "--episodes", "1", "--json"]) == 0
     assert "success_rate" in json.loads(capsys.readouterr().out)
