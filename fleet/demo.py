@@ -26,7 +26,7 @@ from tqdm import tqdm
 from fleet import client, keys, policies
 from fleet.errors import FleetError
 from fleet.launcher import Supervisor, core_processes, python_module
-from fleet.session import open_session
+from fleet.session import close_session, open_session
 from fleet.site import Site, write_private
 
 WINDOW = 20  # episodes in the rolling success rate
@@ -179,7 +179,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
             versions = learner_status(session)["versions"]
             shas = {v["version"]: v["sha"] for v in client.call(session, keys.command("registry", "list"), {})}
         finally:
-            session.close()
+            close_session(session)
     finally:
         sup.stop_all()
     png = plot(eps, versions, out / "learning_curve.png")

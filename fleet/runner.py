@@ -16,7 +16,7 @@ import zenoh
 
 from fleet.errors import FleetError
 from fleet.service import ServiceShell
-from fleet.session import open_session
+from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
 
 
@@ -61,5 +61,5 @@ def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Names
         shell.run()
     finally:
         shell.close()
-        session.close()
+        close_session(session)
     return 0

@@ -1,6 +1,7 @@
 """Zenoh session set-up: client, peer or router; user/password; TLS as an option; a config file.
 
-Every process opens its session through `open_session` after any fork, and closes it.
+Every process opens its session through `open_session` after any fork, and closes it
+(`close_session`).
 """
 
 from __future__ import annotations
@@ -128,6 +129,16 @@ def open_session(cfg: BusConfig, persistent: bool = False, stop: threading.Event
             if stop is None:
                 time.sleep(delay)
             delay = min(2.0, delay * 2)
+
+
+def close_session(session: zenoh.Session) -> None:
+    """Closes a client session at the end of its work. On a loaded machine Zenoh's close can time
+    out (`ZError: close operation timed out`); what was sent is sent by then, and the router drops
+    the session at its lease, so that is logged, not raised: it must not fail the work it ends."""
+    try:
+        session.close()
+    except zenoh.ZError as e:
+        log.warning("closing the bus session: %s; the router drops it at its lease", e)
 
 
 def _open(cfg: BusConfig, persistent: bool) -> zenoh.Session:

@@ -13,7 +13,7 @@ from typing import Any
 import zenoh
 
 from fleet import client
-from fleet.session import open_session
+from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
 
 
@@ -43,7 +43,7 @@ def admin_session(args: argparse.Namespace) -> Iterator[zenoh.Session]:
     try:
         yield session
     finally:
-        session.close()
+        close_session(session)
 
 
 def gateway(session: zenoh.Session, command: str, body: dict[str, Any] | None = None) -> Any:

@@ -29,7 +29,7 @@ import zenoh
 from fleet import client, keys
 from fleet.blobs import sha256
 from fleet.errors import FleetError
-from fleet.session import BusConfig, open_session
+from fleet.session import BusConfig, close_session, open_session
 
 log = logging.getLogger(__name__)
 
@@ -262,7 +262,7 @@ class UserBus:
             with contextlib.suppress(Exception):
                 self._sub.undeclare()
         if self.session is not None:
-            self.session.close()
+            close_session(self.session)
 
     # ---- background work, for all of this worker's robots here ----
     def _upload_loop(self) -> None:

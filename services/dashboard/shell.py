@@ -25,7 +25,7 @@ from fleet import client, codec, keys
 from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.runner import setup_logging
-from fleet.session import open_session
+from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
 from services.dashboard import web
 from services.dashboard.order import Reorder
@@ -197,5 +197,5 @@ def main(argv: list[str] | None = None) -> int:
         if http.is_alive():
             server.shutdown()
         server.server_close()
-        session.close()
+        close_session(session)
     return 0

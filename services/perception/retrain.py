@@ -32,7 +32,7 @@ import zenoh
 
 from fleet.errors import FleetError
 from fleet.runner import setup_logging
-from fleet.session import open_session
+from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
 from services.perception.dataset import FrameSet, cached
 from services.perception.export import export_onnx
@@ -140,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
             if a.once or stop.wait(a.every):
                 return 0
     finally:
-        session.close()
+        close_session(session)
 
 
 if __name__ == "__main__":

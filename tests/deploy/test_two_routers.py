@@ -67,7 +67,8 @@ def test_a_robot_on_the_second_router_reaches_the_gateway(two_routers):
         while not heard and time.monotonic() < deadline:
             time.sleep(0.05)
         assert heard, "the gateway's notification did not cross to router B"
-        assert len(client.as_user(robot, "alice", "requests")) == 1
+        # read-only: asked again on silence (a loaded machine has left a first ask unanswered for 10 s)
+        assert len(client.as_user(robot, "alice", "requests", timeout=5, retry_s=30)) == 1
         with pytest.raises(FleetError):  # router B confines its users as router A does
             client.gateway(robot, "user.list", timeout=2)
         sub.undeclare()

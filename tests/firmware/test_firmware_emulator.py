@@ -229,13 +229,12 @@ def test_malformed_lines_are_ignored_and_robot_keeps_working(robot: Emulator):
 
 
 def test_lights_follow_commands(robot: Emulator):
+    # the commands of one send are applied one after the other: wait for all of them, since a state
+    # read between two of them (on a loaded machine) shows the first applied and the next not yet
     robot.send("l200,0\nny,1\nng,1\n")
-    state = robot.wait_state(lambda s: s["front"] == "200,200")
-    assert state["status"].startswith("1,1")
+    robot.wait_state(lambda s: s["front"] == "200,200" and s["status"].startswith("1,1"))
     robot.send("l0,255\nny,0\n")
-    state = robot.wait_state(lambda s: s["rear"] == "1,1")
-    assert state["front"] == "0,0"
-    assert state["status"].startswith("0,")
+    robot.wait_state(lambda s: s["rear"] == "1,1" and s["front"] == "0,0" and s["status"].startswith("0,"))
 
 
 def test_fresh_start_without_reset(make_emulator):
