@@ -80,8 +80,8 @@ def _eval(args: argparse.Namespace) -> int:
         E.plot(results, args.plot)
     failures = {}
     if args.failures:
+        one = len(names) == 1
         for name in names:
-            one = len(names) == 1
             out = args.failures if one else args.failures.with_name(f"{Path(name).stem}-{args.failures.name}")
             E.plot_failures(traces[name], out, name)
             failures[name] = out
