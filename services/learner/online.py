@@ -27,6 +27,7 @@ from __future__ import annotations
 import argparse
 import logging
 import threading
+from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, fields
@@ -115,6 +116,23 @@ def improves(new: Heldout, live: Heldout, p: float) -> bool:
     return test["wins"] > test["losses"] and test["p_better"] <= p
 
 
+def fetch_recording(fetch: Callable[[], bytes], stop: threading.Event, sha: str, first_wait_s: float = 1.0) -> bytes:
+    """The recording of an accepted episode, asked for until it comes: it is durable at the gateway,
+    so silence (`unavailable`) is a gateway down or too busy to answer in time, and a learner that
+    gave up there would stop learning for good. Other errors are raised; Stopped once stopping."""
+    wait = first_wait_s
+    while True:
+        try:
+            return fetch()
+        except FleetError as e:
+            if e.code != "unavailable":
+                raise
+            log.warning("recording %s: %s; asking again in %.0f s", sha[:12], e, wait)
+        if stop.wait(wait):
+            raise Stopped
+        wait = min(30.0, wait * 2)
+
+
 class LearnerShell(ServiceShell):
     def __init__(self, site: Site, session: zenoh.Session, cfg: OnlineConfig):
         folder = site.service_dir(NAME)
@@ -187,7 +205,8 @@ class LearnerShell(ServiceShell):
                 self.wake.clear()
 
     def _transitions_of(self, sha: str) -> Transitions | None:
-        return of_recording(client.fetch(self.session, keys.blob(sha)), self.spec, self.sac.config.residual_scale)
+        blob = fetch_recording(lambda: client.fetch(self.session, keys.blob(sha)), self.stop, sha)
+        return of_recording(blob, self.spec, self.sac.config.residual_scale)
 
     def _learn(self, ev: Event) -> None:
         b = ev.body

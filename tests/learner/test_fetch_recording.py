@@ -1,0 +1,37 @@
+"""The online learner asks for an accepted episode's recording until it comes, instead of stopping."""
+
+import threading
+
+import pytest
+
+from fleet.errors import FleetError
+from services.learner.online import Stopped, fetch_recording
+
+
+def test_silence_is_asked_again_until_the_recording_comes() -> None:
+    answers = [FleetError("unavailable", "nobody answered"), FleetError("unavailable", "nobody answered"), b"mcap"]
+
+    def fetch() -> bytes:
+        a = answers.pop(0)
+        if isinstance(a, Exception):
+            raise a
+        return a
+
+    assert fetch_recording(fetch, threading.Event(), "ab" * 32, first_wait_s=0.01) == b"mcap"
+    assert answers == []
+
+
+def test_other_errors_are_raised_and_a_stop_ends_the_asking() -> None:
+    def refused() -> bytes:
+        raise FleetError("forbidden", "not yours")
+
+    with pytest.raises(FleetError, match="not yours"):
+        fetch_recording(refused, threading.Event(), "ab" * 32)
+
+    def silent() -> bytes:
+        raise FleetError("unavailable", "nobody answered")
+
+    stop = threading.Event()
+    stop.set()
+    with pytest.raises(Stopped):
+        fetch_recording(silent, stop, "ab" * 32)
