@@ -1,11 +1,15 @@
 """The online learner's functional core: what it has learned from, and what it has made.
 
 Events (stream `learner`):
-  episode.learned   {sha, gateway_seq, user, robot, policy_version, stop_reason, steps, transitions}
+  episode.learned   {sha, gateway_seq, user, robot, policy_version, stop_reason, steps, transitions,
+                     wheel_ratio}
                     an accepted fleet episode is in the replay buffer (transitions 0: nothing to learn,
-                    e.g. teleop); `gateway_seq` is where the learner's reading of the gateway stands
-  version.trained   {version, parent, episodes, transitions, updates, figures, promoted}
-                    a fine-tuned policy published to the registry, with its held-out figures
+                    e.g. teleop); `gateway_seq` is where the learner's reading of the gateway stands;
+                    `wheel_ratio` its motors' left / right gain (services.learner.calibration), or null
+  version.trained   {version, parent, episodes, transitions, updates, figures, promoted, change,
+                     wheel_scale}
+                    a policy published to the registry, with its held-out figures: fine-tuned
+                    (`change` "trained") or the live one with the fleet's new wheel scale ("recalibrated")
   request.opened    {request_id, policy_version}   the request it keeps open for the fleet
 
 The shell follows the gateway's journal from the last `gateway_seq`, so a restarted learner
@@ -23,8 +27,10 @@ from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
 from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.schema import Field, in_range
+from services.learner.calibration import fleet_ratio
 
 STREAM = "learner"
+CHANGES = ("trained", "recalibrated")  # what a version changed from its parent: the actor, or the wheel scale
 
 
 @dataclass
@@ -44,8 +50,14 @@ class LearnerState:
         return sum(1 for e in self.learned.values() if e["transitions"])
 
     def since_last_version(self) -> int:
-        """Episodes with transitions learned since the last version."""
-        return self.episodes_with_transitions - (self.versions[-1]["episodes"] if self.versions else 0)
+        """Episodes with transitions learned since the last trained version."""
+        trained = [v for v in self.versions if v.get("change", "trained") == "trained"]
+        return self.episodes_with_transitions - (trained[-1]["episodes"] if trained else 0)
+
+    @property
+    def wheel_ratios(self) -> list[float]:
+        """The motors' left / right gain of every learned episode that measured it, in learning order."""
+        return [e["wheel_ratio"] for e in self.learned.values() if e.get("wheel_ratio") is not None]
 
 
 def apply(s: LearnerState, ev: Event) -> LearnerState:
@@ -67,7 +79,8 @@ def status(s: LearnerState) -> dict[str, Any]:
     return {"episodes": len(s.learned),
             "episodes_with_transitions": s.episodes_with_transitions,
             "transitions": s.transitions, "gateway_seq": s.gateway_seq, "versions": s.versions,
-            "live": live, "request": s.request}
+            "live": live, "request": s.request,
+            "wheel_ratio": fleet_ratio(s.wheel_ratios), "wheel_ratio_episodes": len(s.wheel_ratios)}
 
 
 def _learn(s: LearnerState, c: Command) -> Decision:
@@ -110,15 +123,25 @@ def _figures(v: dict) -> str | None:
     return None if ok else "must be {name: number}"
 
 
+def _scale(v: list) -> str | None:
+    ok = len(v) == 2 and all(isinstance(x, int | float) and not isinstance(x, bool) and 0 < x <= 1 for x in v)
+    return None if ok else "must be [left, right], each in (0, 1]"
+
+
 SHA = Field(str, max_len=64, check=lambda v: None if len(v) == 64 else "must be a sha256 (64 hex digits)")
 COUNT = Field(int, check=in_range(0, 10**12))
 NAME = Field(str, max_len=128)
 COMMANDS: dict[str, CommandSpec] = {
     "learn": CommandSpec({"sha": SHA, "gateway_seq": COUNT, "user": NAME, "robot": NAME, "policy_version": NAME,
-                          "stop_reason": NAME, "steps": COUNT, "transitions": COUNT}),
+                          "stop_reason": NAME, "steps": COUNT, "transitions": COUNT,
+                          "wheel_ratio": Field(float, required=False, check=lambda v: None if 0 < v < 100 else
+                                               "must be a gain ratio in (0, 100)")}),
     "trained": CommandSpec({"version": NAME, "parent": Field(str, max_len=128, required=False, default=""),
                             "episodes": COUNT, "transitions": COUNT, "updates": COUNT,
-                            "figures": Field(dict, check=_figures), "promoted": Field(bool)}),
+                            "figures": Field(dict, check=_figures), "promoted": Field(bool),
+                            "change": Field(str, required=False, default="trained",
+                                            check=lambda v: None if v in CHANGES else f"must be one of {CHANGES}"),
+                            "wheel_scale": Field(list, required=False, default=[1.0, 1.0], check=_scale)}),
     "opened": CommandSpec({"request_id": NAME, "policy_version": NAME}),
     "status": CommandSpec({}),
 }

@@ -15,7 +15,10 @@ Three threads around the pure core of services/learner/domain.py:
            `publish_every` learned episodes: export to ONNX, evaluate on held-out worlds of the
            fleet's distribution, publish to the registry with those figures, promote it when it
            is significantly better than the live version on the same worlds (a sign test on the
-           worlds where they differ, `improves`), and open a request for it.
+           worlds where they differ, `improves`), and open a request for it. Versions carry the
+           fleet's wheel scale, measured from the recordings' motors (services.learner.calibration);
+           once the scale is known, or has moved, the live version is also published again with it
+           (`recalibrated`), promoted on the same test.
   worker   the ServiceShell's: the journal, `fleet/cmd/learner/status`, the journal queryable.
 
 On a site with no live control policy it first publishes the shipped pretrained one (version 0 of
@@ -46,6 +49,7 @@ from fleet.runner import exit_process, service_main
 from fleet.service import ServiceShell
 from fleet.site import Site
 from robots.sim.world import WorldPlan
+from services.learner import calibration as C
 from services.learner import evaluate as E
 from services.learner.domain import STREAM, Learner
 from services.learner.export import OnnxPolicy, export_onnx
@@ -73,6 +77,8 @@ class OnlineConfig:
     request_episodes: int = 10_000  # per request; a new version opens a new one
     promote: str = "better"  # better: when it is significantly better than the live version (`improves`); always
     promote_p: float = 0.1  # the sign test's level
+    calibration_episodes: int = 10  # episodes that measured the motors before the fleet's wheel scale is used
+    scale_tolerance: float = 0.03  # a wheel scale this close to the live one's is no reason to recalibrate
     seed: int = 0
     threads: int = 1
 
@@ -104,6 +110,15 @@ def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> Heldout:
     plan = WorldPlan()
     eps = E.episodes(policy, spec, heldout_seeds(cfg), plan.ranges, gaps=plan.gaps)
     return Heldout(E.summary(eps), tuple(e["success"] == 1.0 for e in eps))
+
+
+@dataclass(frozen=True)
+class Live:
+    """The live control version as the learner knows it: its held-out figures and its model."""
+
+    version: str
+    heldout: Heldout
+    model: bytes
 
 
 def improves(new: Heldout, live: Heldout, p: float) -> bool:
@@ -154,8 +169,12 @@ class LearnerShell(ServiceShell):
         self.episodes, self.transitions = s.episodes_with_transitions, s.transitions
         self.last_version_episodes = self.episodes - s.since_last_version()
         self.updates = s.versions[-1]["updates"] if s.versions else 0
-        self.live: tuple[str, Heldout] | None = None
+        self.live: Live | None = None
         self.request = s.request
+        # the motors' gain ratio of each learned episode (under `lock`), and the wheel scale of each version
+        self.ratios = list(s.wheel_ratios)
+        self.scales = {v["version"]: tuple(v["wheel_scale"]) for v in s.versions if "wheel_scale" in v}
+        self.recalibrations = [tuple(v["wheel_scale"]) for v in s.versions if v.get("change") == "recalibrated"]
         self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
@@ -204,21 +223,28 @@ class LearnerShell(ServiceShell):
                 self.wake.wait(2.0)
                 self.wake.clear()
 
-    def _transitions_of(self, sha: str) -> Transitions | None:
-        blob = fetch_recording(lambda: client.fetch(self.session, keys.blob(sha)), self.stop, sha)
-        return of_recording(blob, self.spec, self.sac.config.residual_scale)
+    def _recording(self, sha: str) -> bytes:
+        return fetch_recording(lambda: client.fetch(self.session, keys.blob(sha)), self.stop, sha)
+
+    def _transitions_of(self, blob: bytes, version: str) -> Transitions | None:
+        scale = self.scales.get(version, (1.0, 1.0))
+        return of_recording(blob, self.spec, self.sac.config.residual_scale, scale)
 
     def _learn(self, ev: Event) -> None:
         b = ev.body
-        tr = self._transitions_of(b["sha"])
+        blob = self._recording(b["sha"])
+        tr = self._transitions_of(blob, b["policy_version"])
+        ratio = C.recording_ratio(blob)
         n = len(tr) if tr is not None else 0
         body = {"sha": b["sha"], "gateway_seq": ev.seq, "user": b["user"], "robot": b["robot"],
                 "policy_version": b["policy_version"], "stop_reason": b["stop_reason"], "steps": b["steps"],
-                "transitions": n}
+                "transitions": n, "wheel_ratio": ratio}
         self._answer(self.submit("learn", body, command_id=f"learn-{b['sha'][:32]}"))
         self.known.add(b["sha"])
-        if n:
-            with self.lock:
+        with self.lock:
+            if ratio is not None:
+                self.ratios.append(ratio)
+            if n:
                 self.buffer.add(tr)
                 self.episodes += 1
                 self.transitions += n
@@ -226,7 +252,7 @@ class LearnerShell(ServiceShell):
     def _refill(self) -> None:
         learned = [e for e in self.state.learned.values() if e["transitions"]]
         for e in learned[-(self.cfg.buffer_size // 200):]:  # about what the ring can hold
-            tr = self._transitions_of(e["sha"])
+            tr = self._transitions_of(self._recording(e["sha"]), e["policy_version"])
             if tr is not None:
                 with self.lock:
                     self.buffer.add(tr)
@@ -250,6 +276,7 @@ class LearnerShell(ServiceShell):
                     self.updates += 1
             else:
                 self.stop.wait(0.2)
+            self._recalibrate()
             if self.episodes - self.last_version_episodes >= self.cfg.publish_every and self.critic_only <= 0:
                 self._publish(losses)
 
@@ -277,32 +304,71 @@ class LearnerShell(ServiceShell):
             v = self._publish_model(model, held.figures, parent="", note="the shipped pretrained policy", promote=True)
             live = {"version": v}
         else:
-            path = self.folder / "live.onnx"
-            path.write_bytes(policies.fetch_model(self.session, live["sha"]))
-            held = self._heldout(OnnxPolicy(path))
-        self.live = (live["version"], held)
+            model = policies.fetch_model(self.session, live["sha"])
+            held = self._heldout(self._policy_of(model, "live.onnx"))
+        self.live = Live(live["version"], held, model)
+        self.scales[self.live.version] = C.scale_of(model)
         log.info("live %s: held-out success %.2f", live["version"], held.figures["success_rate"])
         self._open_request(live["version"])
+
+    def _policy_of(self, model: bytes, name: str) -> OnnxPolicy:
+        path = self.folder / name
+        path.write_bytes(model)
+        return OnnxPolicy(path)
+
+    def _fleet_scale(self) -> tuple[float, float] | None:
+        with self.lock:
+            ratio = C.fleet_ratio(self.ratios, self.cfg.calibration_episodes)
+        return None if ratio is None else C.wheel_scale(ratio)
+
+    def _recalibrate(self) -> None:
+        """The live version with the fleet's wheel scale, published (and promoted on the sign test, as a
+        trained version), once the scale is known and whenever it has moved from the live one's and from
+        every scale tried so far."""
+        assert self.live is not None
+        scale = self._fleet_scale()
+        if scale is None:
+            return
+        tried = [self.scales[self.live.version], *self.recalibrations]
+        if any(max(abs(a - b) for a, b in zip(scale, t, strict=True)) < self.cfg.scale_tolerance for t in tried):
+            return
+        self.recalibrations.append(scale)
+        model = C.calibrated(self.live.model, scale)
+        held = self._heldout(self._policy_of(model, "recalibrated.onnx"))
+        with self.lock:
+            measured = len(self.ratios)
+        note = (f"{self.live.version} with wheel scale ({scale[0]:.3f}, {scale[1]:.3f}): the motors of "
+                f"{measured} fleet episodes")
+        self._candidate(model, held, note, change="recalibrated")
 
     def _publish(self, losses: dict[str, torch.Tensor]) -> None:
         path = export_onnx(self.sac.actor, self.spec, self.folder / "candidate.onnx", "ours",
                            reverse_to_turn=self.sac.config.reverse_to_turn)
         self.sac.actor.train()
-        held = self._heldout(OnnxPolicy(path))
         assert self.live is not None
-        promote = self.cfg.promote == "always" or improves(held, self.live[1], self.cfg.promote_p)
+        model = C.calibrated(path.read_bytes(), self._fleet_scale() or self.scales[self.live.version])
+        held = self._heldout(self._policy_of(model, "candidate.onnx"))
         note = f"fine-tuned online on {self.episodes} fleet episodes, {self.updates} updates" + (
             f"; q_loss {float(losses['q_loss']):.3f}" if losses else "")
-        v = self._publish_model(path.read_bytes(), held.figures, parent=self.live[0], note=note, promote=promote)
+        self._candidate(model, held, note, change="trained")
         torch.save({"sac": self.sac.checkpoint(), "obs": self.spec.__dict__}, self.folder / "sac.pt")
         self.last_version_episodes = self.episodes
-        log.info("%s: held-out success %.2f (live %s %.2f) -> %s", v, held.figures["success_rate"], self.live[0],
-                 self.live[1].figures["success_rate"], "promoted" if promote else "kept unpromoted")
+
+    def _candidate(self, model: bytes, held: Heldout, note: str, change: str) -> None:
+        """Publish a candidate version, promoted when it beats the live one (`improves`)."""
+        assert self.live is not None
+        promote = self.cfg.promote == "always" or improves(held, self.live.heldout, self.cfg.promote_p)
+        v = self._publish_model(model, held.figures, parent=self.live.version, note=note, promote=promote,
+                                change=change)
+        log.info("%s (%s): held-out success %.2f (live %s %.2f) -> %s", v, change, held.figures["success_rate"],
+                 self.live.version, self.live.heldout.figures["success_rate"],
+                 "promoted" if promote else "kept unpromoted")
         if promote:
-            self.live = (v, held)
+            self.live = Live(v, held, model)
             self._open_request(v)
 
-    def _publish_model(self, model: bytes, figures: dict[str, float], parent: str, note: str, promote: bool) -> str:
+    def _publish_model(self, model: bytes, figures: dict[str, float], parent: str, note: str, promote: bool,
+                       change: str = "trained") -> str:
         spec = {"inputs": {"obs": {"shape": ["N", self.spec.dim], "dtype": "float32"}},
                 "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
         with self.lock:
@@ -310,9 +376,11 @@ class LearnerShell(ServiceShell):
         body = {"kind": "control", "spec": spec, "parent": parent, "episodes": episodes, "steps": steps,
                 "figures": {k: figures[k] for k in (*E.METRICS, "episodes")}, "note": note, "promote": promote}
         v = client.call(self.session, keys.command("registry", "publish"), body, bulk=model, timeout=30, retry_s=30)
+        scale = C.scale_of(model)
         self._answer(self.submit("trained", {"version": v["version"], "parent": parent, "episodes": episodes,
                                 "transitions": steps, "updates": self.updates, "figures": body["figures"],
-                                "promoted": promote}))
+                                "promoted": promote, "change": change, "wheel_scale": list(scale)}))
+        self.scales[v["version"]] = scale
         return str(v["version"])
 
     def _open_request(self, version: str) -> None:

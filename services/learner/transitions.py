@@ -105,12 +105,16 @@ def from_recording(data: bytes) -> EpisodeLog | None:
     )
 
 
-def of_recording(data: bytes, spec: ObsSpec, residual_scale: float = 1.0) -> Transitions | None:
+def of_recording(data: bytes, spec: ObsSpec, residual_scale: float = 1.0,
+                 wheel_scale: tuple[float, float] = (1.0, 1.0)) -> Transitions | None:
     """An uploaded recording's transitions for a policy of `spec`; None when it has none to give
-    (teleop, or another policy's observations). What the online and the offline learner both use."""
+    (teleop, or another policy's observations). What the online and the offline learner both use.
+    `wheel_scale`: that of the version that drove it (services.learner.calibration): the actor's
+    command is the logged one before the scale."""
     log = from_recording(data)
     if log is None or log.observations.shape[1:] != (spec.dim,):
         return None
+    log.wheels = log.wheels / np.asarray(wheel_scale, np.float32)
     return transitions(log, spec, residual_scale)
 
 

@@ -20,9 +20,11 @@ from services.learner.offline import PRETRAINED, logged_transitions
 POLICY = PRETRAINED / "policy.onnx"
 
 PASSWORD = "alice-password"
-# Small and fast: a version every 2 episodes, a short critic warm-up, 2 held-out worlds, always promoted.
-LEARNER_ARGS = ("--publish-every", "2", "--min-transitions", "50", "--critic-warmup", "10", "--eval-episodes", "2",
-                "--promote", "always", "--updates-per-transition", "0.2")
+# Small and fast: a version every 2 episodes, the wheel scale from 4, a short critic warm-up, 2 held-out
+# worlds, always promoted.
+LEARNER_ARGS = ("--publish-every", "2", "--calibration-episodes", "4", "--min-transitions", "50",
+                "--critic-warmup", "10", "--eval-episodes", "2", "--promote", "always",
+                "--updates-per-transition", "0.2")
 
 
 def wait(pred, timeout=60.0, what="condition"):
@@ -113,6 +115,13 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
             st = wait(lambda: (s := status(site)) and s["episodes"] >= len(gateway) and s, timeout=90,
                       what="the restarted learner catching up")
             assert st["episodes"] == len(gateway)
+            # The motors of those episodes (the fleet's: left at 80 %) give the fleet's wheel scale, and the
+            # live version is published again with it.
+            st = wait(lambda: (s := status(site)) and any(v["change"] == "recalibrated" for v in s["versions"]) and s,
+                      timeout=60, what="the live version recalibrated")
+            assert abs(st["wheel_ratio"] - 0.8) < 0.08, st["wheel_ratio"]
+            (recal,) = [v for v in st["versions"] if v["change"] == "recalibrated"]
+            assert recal["wheel_scale"][0] == 1.0 and abs(recal["wheel_scale"][1] - 0.8) < 0.08
         finally:
             rb.stop()
             ln.stop()

@@ -70,3 +70,28 @@ def test_the_commands_validate_their_fields():
     with pytest.raises(FleetError) as e:
         validate(spec, {**learned(), "sha": "short", "steps": -1}, "learn")
     assert {"sha", "steps"} <= set(e.value.fields)
+
+
+def test_the_fleets_wheel_ratio_comes_from_the_learned_episodes_and_recalibrations_are_not_training():
+    from fleet.schema import validate
+
+    s = LearnerState()
+    for i in range(11):
+        ratio = None if i == 0 else 0.8 + 0.01 * (i % 3)  # the first measured nothing (a teleop stall, say)
+        s = apply(s, event("episode.learned", {**learned(f"{i:02d}" * 32, seq=i), "wheel_ratio": ratio}, seq=i + 1))
+    st = status(s)
+    assert st["wheel_ratio_episodes"] == 10 and st["wheel_ratio"] == pytest.approx(0.81)
+    assert status(apply(LearnerState(), event("episode.learned", learned())))["wheel_ratio"] is None  # none measured
+    # a recalibrated version does not reset the count of episodes toward the next trained one
+    s = apply(s, event("version.trained", {**trained("control-v2", 11), "change": "recalibrated",
+                                           "wheel_scale": [1.0, 0.81]}))
+    assert s.since_last_version() == 11
+    specs = Learner().service_commands
+    clean = validate(specs["trained"].schema, trained("control-v3", 11), "trained")
+    assert clean["change"] == "trained" and clean["wheel_scale"] == [1.0, 1.0]  # what versions before it meant
+    with pytest.raises(FleetError) as e:
+        validate(specs["trained"].schema, {**trained("v", 1), "change": "renamed", "wheel_scale": [1.2, 1.0]}, "t")
+    assert {"change", "wheel_scale"} <= set(e.value.fields)
+    with pytest.raises(FleetError) as e:
+        validate(specs["learn"].schema, {**learned(), "wheel_ratio": -0.5}, "learn")
+    assert "wheel_ratio" in e.value.fields
