@@ -103,7 +103,7 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -
         ax.annotate(v["version"].replace("control-", ""), (v["episodes"], v["figures"]["success_rate"]),
                     textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
     ax.set(xlabel="fleet episodes learned from", ylabel="success rate", ylim=(0, 1.05),
-           title="Online fine-tuning on the shifted distribution")
+           title="Online learning on the shifted distribution")
     ax.axhline(0.9, color="grey", lw=0.5, ls=":")
     ax.legend(loc="lower right")
     fig.tight_layout()
@@ -113,13 +113,15 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -
 
 
 def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> str:
-    rows = ["| version | parent | episodes | success | collisions | SPL | goal distance (m) | promoted |",
-            "|---|---|---|---|---|---|---|---|"]
+    rows = ["| version | parent | change | wheel scale | episodes | success | collisions | SPL | goal distance (m) "
+            "| promoted |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in versions:
         f = v["figures"]
-        rows.append(f"| {v['version']} | {v['parent'] or '-'} | {v['episodes']} | {f['success_rate']:.2f} | "
-                    f"{f['collision_rate']:.2f} | {f['spl']:.2f} | {f['goal_distance_m']:.2f} | "
-                    f"{'yes' if v['promoted'] else 'no'} |")
+        scale = v.get("wheel_scale", (1.0, 1.0))
+        change = v.get("change", "trained") if v["parent"] else "shipped"
+        rows.append(f"| {v['version']} | {v['parent'] or '-'} | {change} | {scale[0]:.3f}, {scale[1]:.3f} | "
+                    f"{v['episodes']} | {f['success_rate']:.2f} | {f['collision_rate']:.2f} | {f['spl']:.2f} | "
+                    f"{f['goal_distance_m']:.2f} | {'yes' if v['promoted'] else 'no'} |")
     by_version: dict[str, list[bool]] = {}
     for e in eps:
         by_version.setdefault(e["policy_version"], []).append(e["stop_reason"] == "goal_reached")

@@ -7,7 +7,9 @@ robot needs nothing but the file.
   output  wheels  [N, 2] float32 in [-1, 1], (left, right) =
                   clip(unicycle(angle of the newest frame) + actor residual, -1, 1); a policy with
                   reverse_to_turn (metadata) never drives backwards: a negative forward speed
-                  is turned into turning toward the goal (unicycle_policy.command)
+                  is turned into turning toward the goal (unicycle_policy.command); a version the
+                  online learner calibrated multiplies that by its wheel_scale (metadata "left,right",
+                  services.learner.calibration), its fleet's motors evened out
 
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
 (boundary | rays), obs_features, history, angle_index, plus the policy's name and version.
