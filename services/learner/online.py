@@ -35,7 +35,7 @@ from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import torch
@@ -46,7 +46,7 @@ from fleet.envelope import Event
 from fleet.errors import FleetError
 from fleet.journal import Journal
 from fleet.runner import exit_process, service_main
-from fleet.service import ServiceShell
+from fleet.service import ServiceShell, new_command_id
 from fleet.site import Site
 from robots.sim.world import WorldPlan
 from services.learner import calibration as C
@@ -62,6 +62,7 @@ from sim.envspec import split_seeds
 NAME = "learner"
 PRETRAINED = Path(__file__).parent / "pretrained"
 log = logging.getLogger(NAME)
+T = TypeVar("T")
 
 
 @dataclass
@@ -131,18 +132,19 @@ def improves(new: Heldout, live: Heldout, p: float) -> bool:
     return test["wins"] > test["losses"] and test["p_better"] <= p
 
 
-def fetch_recording(fetch: Callable[[], bytes], stop: threading.Event, sha: str, first_wait_s: float = 1.0) -> bytes:
-    """The recording of an accepted episode, asked for until it comes: it is durable at the gateway,
-    so silence (`unavailable`) is a gateway down or too busy to answer in time, and a learner that
-    gave up there would stop learning for good. Other errors are raised; Stopped once stopping."""
+def persist(call: Callable[[], T], stop: threading.Event, what: str, first_wait_s: float = 1.0) -> T:
+    """`call`, asked again until it is answered. Silence (`unavailable`) is a service down, restarting
+    or too busy to answer in time, and a learner that gave up there would stop learning for good: it
+    waits (1 s, doubling to 30 s) instead. Other errors are raised; Stopped once stopping. Only for
+    calls that are safe to repeat: a command with a fixed command_id (answered once), a read."""
     wait = first_wait_s
     while True:
         try:
-            return fetch()
+            return call()
         except FleetError as e:
             if e.code != "unavailable":
                 raise
-            log.warning("recording %s: %s; asking again in %.0f s", sha[:12], e, wait)
+            log.warning("%s: %s; asking again in %.0f s", what, e, wait)
         if stop.wait(wait):
             raise Stopped
         wait = min(30.0, wait * 2)
@@ -224,7 +226,8 @@ class LearnerShell(ServiceShell):
                 self.wake.clear()
 
     def _recording(self, sha: str) -> bytes:
-        return fetch_recording(lambda: client.fetch(self.session, keys.blob(sha)), self.stop, sha)
+        # durable at the gateway once accepted: silence is the gateway down or busy, never "gone"
+        return persist(lambda: client.fetch(self.session, keys.blob(sha)), self.stop, f"recording {sha[:12]}")
 
     def _transitions_of(self, blob: bytes, version: str) -> Transitions | None:
         scale = self.scales.get(version, (1.0, 1.0))
@@ -294,17 +297,22 @@ class LearnerShell(ServiceShell):
     def _bootstrap(self) -> None:
         """The live version and its held-out figures (measured again, for the paired promotion
         test); on an empty site, the shipped policy made live."""
-        try:
-            live = policies.live(self.session, "control", timeout=10)
-        except FleetError:
-            live = None
+        def ask() -> dict[str, Any] | None:
+            try:
+                return policies.live(self.session, "control", timeout=10)
+            except FleetError as e:
+                if e.code == "not_found":
+                    return None  # an empty site; a registry that is down is waited for, not taken for empty
+                raise
+
+        live = persist(ask, self.stop, "the live control version")
         if live is None:
             model = (PRETRAINED / "policy.onnx").read_bytes()
             held = self._heldout(OnnxPolicy(PRETRAINED / "policy.onnx"))
             v = self._publish_model(model, held.figures, parent="", note="the shipped pretrained policy", promote=True)
             live = {"version": v}
         else:
-            model = policies.fetch_model(self.session, live["sha"])
+            model = persist(lambda: policies.fetch_model(self.session, live["sha"]), self.stop, "the live model")
             held = self._heldout(self._policy_of(model, "live.onnx"))
         self.live = Live(live["version"], held, model)
         self.scales[self.live.version] = C.scale_of(model)
@@ -375,7 +383,9 @@ class LearnerShell(ServiceShell):
             episodes, steps = self.episodes, self.transitions
         body = {"kind": "control", "spec": spec, "parent": parent, "episodes": episodes, "steps": steps,
                 "figures": {k: figures[k] for k in (*E.METRICS, "episodes")}, "note": note, "promote": promote}
-        v = client.call(self.session, keys.command("registry", "publish"), body, bulk=model, timeout=30, retry_s=30)
+        cid = new_command_id()  # one id for every try: a publish the registry did but could not answer is not redone
+        v = persist(lambda: client.call(self.session, keys.command("registry", "publish"), body, bulk=model,
+                                        command_id=cid, timeout=30), self.stop, "publishing a version")
         scale = C.scale_of(model)
         self._answer(self.submit("trained", {"version": v["version"], "parent": parent, "episodes": episodes,
                                 "transitions": steps, "updates": self.updates, "figures": body["figures"],
@@ -388,18 +398,19 @@ class LearnerShell(ServiceShell):
         rid = f"learner-{version}"
         if self.request and self.request["request_id"] == rid:
             return
-        try:
-            client.gateway(self.session, "request.create", {
-                "request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
-                "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}, retry_s=30)
+        create = {"request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
+                  "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}
+        try:  # the request id is the version's: asked again, it answers `exists`
+            persist(lambda: client.gateway(self.session, "request.create", create), self.stop, f"opening {rid}")
         except FleetError as e:
             if e.code != "exists":
                 raise
         if self.request:
+            # drained: robots driving the old version still upload what they started
+            old = {"request_id": self.request["request_id"], "drain": True}
             try:
-                # drained: robots driving the old version still upload what they started
-                old = {"request_id": self.request["request_id"], "drain": True}
-                client.gateway(self.session, "request.cancel", old, retry_s=30)
+                persist(lambda: client.gateway(self.session, "request.cancel", old), self.stop,
+                        f"cancelling {old['request_id']}")
             except FleetError as e:
                 log.info("previous request %s: %s", self.request["request_id"], e)
         self.request = {"request_id": rid, "policy_version": version}

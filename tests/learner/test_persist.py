@@ -1,11 +1,11 @@
-"""The online learner asks for an accepted episode's recording until it comes, instead of stopping."""
+"""The online learner asks again until it is answered (a recording, a publish, a request), instead of stopping."""
 
 import threading
 
 import pytest
 
 from fleet.errors import FleetError
-from services.learner.online import Stopped, fetch_recording
+from services.learner.online import Stopped, persist
 
 
 def test_silence_is_asked_again_until_the_recording_comes() -> None:
@@ -17,7 +17,7 @@ def test_silence_is_asked_again_until_the_recording_comes() -> None:
             raise a
         return a
 
-    assert fetch_recording(fetch, threading.Event(), "ab" * 32, first_wait_s=0.01) == b"mcap"
+    assert persist(fetch, threading.Event(), "a recording", first_wait_s=0.01) == b"mcap"
     assert answers == []
 
 
@@ -26,7 +26,7 @@ def test_other_errors_are_raised_and_a_stop_ends_the_asking() -> None:
         raise FleetError("forbidden", "not yours")
 
     with pytest.raises(FleetError, match="not yours"):
-        fetch_recording(refused, threading.Event(), "ab" * 32)
+        persist(refused, threading.Event(), "a recording")
 
     def silent() -> bytes:
         raise FleetError("unavailable", "nobody answered")
@@ -34,4 +34,4 @@ def test_other_errors_are_raised_and_a_stop_ends_the_asking() -> None:
     stop = threading.Event()
     stop.set()
     with pytest.raises(Stopped):
-        fetch_recording(silent, stop, "ab" * 32)
+        persist(silent, stop, "a recording")
