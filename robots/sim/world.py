@@ -12,8 +12,8 @@ from sim.gaps import Gaps
 #: The shifted distribution the fleet drives in (unseen layouts, noisy actuation and tracking): what a
 #: deployed policy meets, and the learner's training distribution does not have. The fleet's robots
 #: share a build flaw, as real ones do: a weak left motor (80% gain) and 150 ms of actuation delay;
-#: it takes the shipped policy from about 0.7 to about 0.5 success on held-out worlds (unicycle: 0.35),
-#: the kind of gap the paper's fleet adapted to.
+#: on the learner's 100 held-out worlds they take the shipped policy from 0.80 success (an ideal robot)
+#: to 0.73, and the learner's wheel calibration back to 0.79 (docs/learner.md).
 FIELD_GAPS = Gaps(wheel_gain=(0.8, 1.0), wheel_gain_spread=0.1, dead_band=0.04, delay_s=0.15, pose_noise=(0.01, 0.01),
                   pose_drift=(0.01, 0.005), tracking_loss_rate=0.02, tracking_loss_s=(0.5, 2.0),
                   sonar_noise=0.02, gyro_noise=0.01, accel_noise=0.05, encoder_noise=0.5,
