@@ -125,6 +125,38 @@ def _offline(args: argparse.Namespace) -> int:
     return 0
 
 
+def _motors(args: argparse.Namespace) -> int:
+    from services.learner import calibration, offline
+
+    if (args.calibrate is None) != (args.out is None):
+        raise SystemExit("learner motors: --calibrate IN.onnx and --out OUT.onnx go together")
+    m = offline.motors(args.data.resolve(), args.at_least)
+    if args.calibrate is not None:
+        if m["wheel_scale"] is None:
+            raise SystemExit(f"learner motors: {m['measured']} episodes measured the motors, fewer than --at-least "
+                             f"{args.at_least}; nothing to calibrate with yet")
+        try:
+            model = calibration.calibrated(args.calibrate.read_bytes(), tuple(m["wheel_scale"]))
+        except Exception as e:  # unreadable, not ONNX, or not a control policy's graph
+            raise SystemExit(f"learner motors: cannot calibrate {args.calibrate} ({e}); give a control policy's "
+                             ".onnx, as `fleet learner ship` or `fleet policy` gives it") from None
+        args.out.write_bytes(model)
+        m["calibrated"] = str(args.out)
+    if args.json:
+        print(json.dumps(m))
+        return 0
+    fleet = "not enough to say" if m["ratio"] is None else (
+        f"left/right {m['ratio']:.3f}, wheel scale ({m['wheel_scale'][0]:.3f}, {m['wheel_scale'][1]:.3f})")
+    print(f"{m['episodes']} accepted episodes, {m['measured']} measured the motors: {fleet}")
+    print(f"{'robot':<24} {'episodes':>8} {'measured':>8} {'left/right':>10}")
+    for robot, r in m["robots"].items():
+        ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"
+        print(f"{robot:<24} {r['episodes']:>8} {r['measured']:>8} {ratio:>10}")
+    if args.calibrate is not None:
+        print(f"calibrated: {args.out}")
+    return 0
+
+
 def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of pretraining; unset ones keep services.learner.pretrain.PretrainConfig's defaults
     (kept here, torch-free, so that `fleet` starts fast)."""
@@ -187,3 +219,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     off.add_argument("--seed", type=int, default=0)
     off.add_argument("--no-progress", action="store_true")
     off.set_defaults(func=_offline)
+    mo = sub.add_parser("motors", help="the fleet's and each robot's wheel gain ratio, from a site's recordings")
+    mo.add_argument("--data", type=Path, required=True, help="the site's data folder")
+    mo.add_argument("--at-least", type=int, default=10, help="episodes that measured the motors, for a fleet figure")
+    mo.add_argument("--calibrate", type=Path, help="a control policy .onnx to write calibrated with the fleet's scale")
+    mo.add_argument("--out", type=Path, help="where the calibrated model goes")
+    mo.add_argument("--json", action="store_true")
+    mo.set_defaults(func=_motors)

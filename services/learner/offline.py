@@ -1,13 +1,15 @@
 """Offline learning from a site's logs: the gateway's journal and recordings, read from disk.
 
     fleet learner offline --data DATA --out DIR [--updates N] [--seed S]
+    fleet learner motors --data DATA [--json] [--calibrate IN.onnx --out OUT.onnx]
 
 The accepted episodes of the gateway's journal, in journal order, their recordings from the
 gateway's blob store, turned into transitions by the same code as the online learner
 (services.learner.transitions.of_recording, with the wheel scale of the version that drove each, from
 the learner's journal); then SAC updates from the shipped networks, and the result exported as
 DIR/policy.onnx, with the wheel scale of the recordings' motors (services.learner.calibration), and
-DIR/sac.pt (which `fleet policy publish` takes). Needs no bus.
+DIR/sac.pt (which `fleet policy publish` takes). `motors`: the fleet's and each robot's wheel gain
+ratio from the same recordings, and a model calibrated with the fleet's. Needs no bus.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import json
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import torch
 from tqdm import tqdm
@@ -39,19 +42,38 @@ def wheel_scales(data: Path) -> dict[str, tuple[float, float]]:
             for ev in read_events(journal) if ev.type == "version.trained"}
 
 
+def accepted_recordings(data: Path) -> Iterator[tuple[dict[str, Any], bytes]]:
+    """(episode.accepted body, recording) of each accepted episode, in the gateway journal's order."""
+    journal, blobs = data / "gateway" / "journal", BlobStore(data / "gateway" / "blobs")
+    if not journal.is_dir():
+        raise FleetError("not_found", f"no gateway journal under {data}; name a site's data folder (--data)")
+    for ev in read_events(journal):
+        if ev.type == "episode.accepted":
+            yield ev.body, blobs.get(ev.body["sha"])
+
+
 def logged_episodes(data: Path, spec: ObsSpec, residual_scale: float = 1.0
                     ) -> Iterator[tuple[str, Transitions | None, float | None]]:
     """(sha, transitions or None, the motors' gain ratio or None) of each accepted episode, in the
     gateway journal's order."""
-    journal, blobs = data / "gateway" / "journal", BlobStore(data / "gateway" / "blobs")
-    if not journal.is_dir():
-        raise FleetError("not_found", f"no gateway journal under {data}; name a site's data folder (--data)")
     scales = wheel_scales(data)
-    for ev in read_events(journal):
-        if ev.type == "episode.accepted":
-            blob = blobs.get(ev.body["sha"])
-            scale = scales.get(ev.body["policy_version"], (1.0, 1.0))
-            yield ev.body["sha"], of_recording(blob, spec, residual_scale, scale), C.recording_ratio(blob)
+    for ep, blob in accepted_recordings(data):
+        scale = scales.get(ep["policy_version"], (1.0, 1.0))
+        yield ep["sha"], of_recording(blob, spec, residual_scale, scale), C.recording_ratio(blob)
+
+
+def motors(data: Path, at_least: int = 10) -> dict[str, Any]:
+    """The site's motors from its accepted recordings: the left / right gain ratio of the fleet and of
+    each robot (median of its episodes'), and the fleet's wheel scale once `at_least` episodes measured it."""
+    by_robot: dict[str, list[float | None]] = {}
+    for ep, blob in accepted_recordings(data):
+        by_robot.setdefault(ep["robot"], []).append(C.recording_ratio(blob))
+    everyone = [r for rs in by_robot.values() for r in rs if r is not None]
+    ratio = C.fleet_ratio(everyone, at_least)
+    robots = {robot: {"episodes": len(rs), "measured": len(m := [r for r in rs if r is not None]),
+                      "ratio": C.fleet_ratio(m)} for robot, rs in sorted(by_robot.items())}
+    return {"episodes": sum(len(rs) for rs in by_robot.values()), "measured": len(everyone), "ratio": ratio,
+            "wheel_scale": None if ratio is None else list(C.wheel_scale(ratio)), "robots": robots}
 
 
 def logged_transitions(data: Path, spec: ObsSpec, residual_scale: float = 1.0) -> Iterator[tuple[str, Transitions]]:

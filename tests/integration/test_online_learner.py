@@ -136,6 +136,20 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
     out = fleet_cli("learner", "offline", "--data", str(data), "--out", str(tmp_path / "offline"), "--updates", "20",
                     "--no-progress")
     assert json.loads(out)["episodes"] == len(offline) and (tmp_path / "offline" / "policy.onnx").exists()
+    # The site's motors, offline: the fleet's ratio and each robot's, and a model calibrated with it.
+    def motors(*argv: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "fleet.cli", "learner", "motors", "--data", str(data),
+                               "--at-least", "4", *argv], capture_output=True, text=True, timeout=120)
+
+    junk = tmp_path / "junk.onnx"
+    junk.write_bytes(b"not a model")
+    refused = motors("--calibrate", str(junk), "--out", str(tmp_path / "x.onnx"))
+    assert refused.returncode != 0 and "cannot calibrate" in refused.stderr and not (tmp_path / "x.onnx").exists()
+    done = motors("--json", "--calibrate", str(POLICY), "--out", str(tmp_path / "cal.onnx"))
+    assert done.returncode == 0, done.stderr
+    m = json.loads(done.stdout)
+    assert m["episodes"] == 12 and set(m["robots"]) == {"alice-r0", "alice-r1"} and abs(m["ratio"] - 0.8) < 0.08
+    assert OnnxPolicy(tmp_path / "cal.onnx").spec == spec and m["calibrated"] == str(tmp_path / "cal.onnx")
 
 
 def test_a_learner_stopped_while_it_measures_a_version_ends_promptly(tmp_path):

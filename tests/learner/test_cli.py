@@ -133,3 +133,12 @@ def test_eval_counts_the_collisions_on_the_rear_bumper(capsys: pytest.CaptureFix
     assert run(["eval", "--policy", "unicycle", "--worlds", "selection", "--episodes", "30", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert 0 < out["rear_collision_rate"] < out["collision_rate"]
+
+
+def test_motors_refuses_bad_input_with_what_to_give(tmp_path: Path) -> None:
+    from fleet.errors import FleetError
+
+    with pytest.raises(SystemExit, match="go together"):
+        run(["learner", "motors", "--data", str(tmp_path), "--calibrate", str(tmp_path / "p.onnx")])
+    with pytest.raises(FleetError, match="no gateway journal"):
+        run(["learner", "motors", "--data", str(tmp_path)])
