@@ -5,7 +5,9 @@ fleet eval [--policy P ...] [--episodes N] [--seed S] [--json] [--plot PNG]
     shipped pretrained policy (ours); --policy all: unicycle, depthrays and ours side by side.
     Episodes on the eval split of sim.envspec (seeds S .. S+N-1 of it), never seen in training.
     --compare: each policy against the first, paired, on the same worlds (sign test);
-    --worlds selection: train-split worlds for picking a checkpoint, leaving the eval split unseen.
+    --worlds selection: train-split worlds for picking a checkpoint, leaving the eval split unseen;
+    --worlds fleet-heldout | fleet-test: the fleet's (the online learner's held-out worlds, the demo's test
+    worlds), with the fleet's robots unless --robot ideal.
 fleet learner pretrain --seed S --steps N --out DIR [--obs rays] [--bf16]
 fleet learner ship --checkpoint RUN/best.pt --out DIR   ONNX + sac.pt + meta.json with eval figures
 fleet learner offline --data DATA --out DIR [--updates N]  learn from a site's logged episodes, no bus
@@ -46,6 +48,27 @@ def _policy(name: str):  # -> a policy with .spec
                          "give a file that `fleet learner ship` or `fleet learner pretrain` wrote") from None
 
 
+def _worlds(name: str, seed: int):  # -> (split, first seed, ranges, the robot they are meant for)
+    from services.learner import evaluate as E
+
+    if name in ("eval", "selection"):
+        return ("eval", seed, E.EVAL_RANGES, "ideal") if name == "eval" else (
+            "train", SELECTION_FIRST + seed, E.EVAL_RANGES, "ideal")
+    from fleet.demo import TEST_FIRST
+    from robots.sim.world import WorldPlan
+    from services.learner.online import OnlineConfig
+
+    first = OnlineConfig().eval_first if name == "fleet-heldout" else TEST_FIRST
+    return "eval", first + seed, WorldPlan().ranges, "field"
+
+
+def _robot_gaps(robot: str):  # -> sim.gaps.Gaps
+    from robots.sim.world import FIELD_GAPS
+    from sim.gaps import Gaps
+
+    return FIELD_GAPS if robot == "field" else Gaps()
+
+
 def _count(text: str) -> int:
     n = int(text)
     if n < 1:
@@ -62,15 +85,16 @@ def _eval(args: argparse.Namespace) -> int:
         names = ["unicycle", "depthrays", "ours"]
     if args.compare and len(names) < 2:
         raise SystemExit("eval: --compare needs two or more --policy; the first is the baseline")
-    if args.worlds == "eval":
-        seeds = split_seeds("eval", args.episodes, first=args.seed)
-    else:
-        seeds = split_seeds("train", args.episodes, first=SELECTION_FIRST + args.seed)
+    split, first, ranges, robot = _worlds(args.worlds, args.seed)
+    robot = args.robot or robot
+    gaps = _robot_gaps(robot)
+    seeds = split_seeds(split, args.episodes, first=first)
     episodes: dict[str, list[dict[str, float]]] = {}
     traces: dict[str, list[E.Trace]] = {name: [] for name in names}
     for name in names:
         policy = _policy(name)
-        episodes[name] = E.episodes(policy, policy.spec, seeds, traces=traces[name] if args.failures else None)
+        episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
+                                    gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
     if args.compare:
         base = [e["success"] for e in episodes[names[0]]]
@@ -88,7 +112,7 @@ def _eval(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(results[names[0]] if len(names) == 1 else results))
         return 0
-    print(f"{args.episodes} {args.worlds}-split worlds, seeds {seeds[0]}..{seeds[-1]}")
+    print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot")
     print(E.table(results))
     if args.compare:
         for name in names[1:]:
@@ -188,9 +212,12 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="unicycle | ours | depthrays | all | PATH.onnx (repeatable; default: the shipped policy)")
     p.add_argument("--episodes", type=_count, default=100, help="worlds, one episode each (default 100)")
     p.add_argument("--seed", type=int, default=0, help="first seed of the worlds (an offset into --worlds)")
-    p.add_argument("--worlds", choices=("eval", "selection"), default="eval",
+    p.add_argument("--worlds", choices=("eval", "selection", "fleet-heldout", "fleet-test"), default="eval",
                    help="eval: the evaluation's worlds (the default); selection: train-split worlds kept for "
-                        "choosing among checkpoints (from 999,001,000), so that the eval worlds stay unseen")
+                        "choosing among checkpoints; fleet-heldout / fleet-test: the fleet's distribution, the "
+                        "online learner's held-out worlds / fleet demo's test worlds")
+    p.add_argument("--robot", choices=("ideal", "field"),
+                   help="ideal: no gaps; field: the fleet's robots (FIELD_GAPS). Default: what the worlds are for")
     p.add_argument("--compare", action="store_true",
                    help="paired: each policy against the first on the same worlds (wins, losses, sign test)")
     p.add_argument("--json", action="store_true")

@@ -142,3 +142,20 @@ def test_motors_refuses_bad_input_with_what_to_give(tmp_path: Path) -> None:
         run(["learner", "motors", "--data", str(tmp_path), "--calibrate", str(tmp_path / "p.onnx")])
     with pytest.raises(FleetError, match="no gateway journal"):
         run(["learner", "motors", "--data", str(tmp_path)])
+
+
+def test_eval_on_the_fleets_worlds_drives_the_fleets_robots(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from services.learner.calibration import calibrated
+
+    cal = tmp_path / "calibrated.onnx"
+    cal.write_bytes(calibrated(cli.SHIPPED["ours"].read_bytes(), (1.0, 0.8)))
+    figures = {}
+    for robot in ("field", "ideal"):
+        run(["eval", "--worlds", "fleet-heldout", "--robot", robot, "--episodes", "3", "--policy", "ours",
+             "--policy", str(cal), "--compare", "--json"])
+        figures[robot] = json.loads(capsys.readouterr().out)
+    # the weak motor and the delay change every drive; the calibrated copy drives differently from the plain one
+    assert figures["field"]["ours"]["return"] != figures["ideal"]["ours"]["return"]
+    calibrated_figures = figures["field"][str(cal)]
+    assert calibrated_figures["return"] != figures["field"]["ours"]["return"]
+    assert calibrated_figures["vs_first"]["wins"] + calibrated_figures["vs_first"]["losses"] <= 3
