@@ -4,12 +4,14 @@ Robots of one build share its flaws (robots.sim.world.FIELD_GAPS: a weak left mo
 batch differ by several percent), and a policy trained on ideal wheels curves where it means to go
 straight. Every accepted recording holds the wheel commands the robot drove (/controls) and the wheel
 speeds they gave (/odometry), so the learner measures the motors as a side effect of following the
-fleet: per episode, each wheel's gain is the least-squares slope of its rpm on its command, at the
-actuation delay that fits best, and the episode gives their ratio left / right (the rpm per unit of
-command, which differs between bodies, cancels). The fleet's ratio is the median over episodes (robust
-to the episodes that bumped or stalled). The deployed policy multiplies the stronger wheel's command by
-it: `wheel_scale`, one Mul at the end of the ONNX graph (`calibrated`), so that a robot still needs
-nothing but the file, and any model, the shipped one included, can be recalibrated without retraining.
+fleet: per episode, each wheel's rpm is fitted (least squares) as a weighted sum of the commands of
+the few steps before it, since the actuation delay and the motor's lag spread a command over more
+than one step; the wheel's gain is the sum of the weights, and the episode gives the ratio of the
+gains left / right (the rpm per unit of command, which differs between bodies, cancels). The fleet's
+ratio is the median over episodes (robust to the episodes that bumped or stalled). The deployed policy
+multiplies the stronger wheel's command by it: `wheel_scale`, one Mul at the end of the ONNX graph
+(`calibrated`), so that a robot still needs nothing but the file, and any model, the shipped one
+included, can be recalibrated without retraining.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ MIN_PAIRS = 20  # command/speed pairs of one episode, away from the dead band, f
 MIN_COMMAND = 0.1  # |command| below this is too close to a motor's dead band to measure its gain
 MIN_FIT = 0.9  # R^2 of the fit of both wheels: lower is an episode that stalled, slipped or bumped
 TAPS = (1, 2, 3, 4)  # steps (100 ms) from a command to the readings that show it: up to 0.4 s of delay
+MIN_EPISODES = 10  # episodes that measured the motors before the fleet's ratio is used
 SCALE = "wheel_scale"  # the ONNX initializer and metadata key: "left,right"
 
 

@@ -51,9 +51,10 @@ def _policy(name: str):  # -> a policy with .spec
 def _worlds(name: str, seed: int):  # -> (split, first seed, ranges, the robot they are meant for)
     from services.learner import evaluate as E
 
-    if name in ("eval", "selection"):
-        return ("eval", seed, E.EVAL_RANGES, "ideal") if name == "eval" else (
-            "train", SELECTION_FIRST + seed, E.EVAL_RANGES, "ideal")
+    if name == "eval":
+        return "eval", seed, E.EVAL_RANGES, "ideal"
+    if name == "selection":
+        return "train", SELECTION_FIRST + seed, E.EVAL_RANGES, "ideal"
     from fleet.demo import TEST_FIRST
     from robots.sim.world import WorldPlan
     from services.learner.online import OnlineConfig
@@ -154,11 +155,12 @@ def _motors(args: argparse.Namespace) -> int:
 
     if (args.calibrate is None) != (args.out is None):
         raise SystemExit("learner motors: --calibrate IN.onnx and --out OUT.onnx go together")
-    m = offline.motors(args.data.resolve(), args.at_least)
+    at_least = calibration.MIN_EPISODES if args.at_least is None else args.at_least
+    m = offline.motors(args.data.resolve(), at_least)
     if args.calibrate is not None:
         if m["wheel_scale"] is None:
             raise SystemExit(f"learner motors: {m['measured']} episodes measured the motors, fewer than --at-least "
-                             f"{args.at_least}; nothing to calibrate with yet")
+                             f"{at_least}; nothing to calibrate with yet")
         try:
             model = calibration.calibrated(args.calibrate.read_bytes(), tuple(m["wheel_scale"]))
         except Exception as e:  # unreadable, not ONNX, or not a control policy's graph
@@ -248,7 +250,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     off.set_defaults(func=_offline)
     mo = sub.add_parser("motors", help="the fleet's and each robot's wheel gain ratio, from a site's recordings")
     mo.add_argument("--data", type=Path, required=True, help="the site's data folder")
-    mo.add_argument("--at-least", type=int, default=10, help="episodes that measured the motors, for a fleet figure")
+    mo.add_argument("--at-least", type=int,
+                    help="episodes that measured the motors, for a fleet figure (default: as the online learner)")
     mo.add_argument("--calibrate", type=Path, help="a control policy .onnx to write calibrated with the fleet's scale")
     mo.add_argument("--out", type=Path, help="where the calibrated model goes")
     mo.add_argument("--json", action="store_true")

@@ -62,7 +62,7 @@ def logged_episodes(data: Path, spec: ObsSpec, residual_scale: float = 1.0
         yield ep["sha"], of_recording(blob, spec, residual_scale, scale), C.recording_ratio(blob)
 
 
-def motors(data: Path, at_least: int = 10) -> dict[str, Any]:
+def motors(data: Path, at_least: int = C.MIN_EPISODES) -> dict[str, Any]:
     """The site's motors from its accepted recordings: the left / right gain ratio of the fleet and of
     each robot (median of its episodes'), and the fleet's wheel scale once `at_least` episodes measured it."""
     by_robot: dict[str, list[float | None]] = {}
@@ -88,7 +88,7 @@ def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = T
     sac, spec = load_sac(PRETRAINED / "sac.pt")
     logged = list(logged_episodes(data, spec, sac.config.residual_scale))
     episodes = [(sha, t) for sha, t, _ in logged if t is not None]
-    ratio = C.fleet_ratio([r for _, _, r in logged if r is not None], at_least=10)
+    ratio = C.fleet_ratio([r for _, _, r in logged if r is not None], at_least=C.MIN_EPISODES)
     n = sum(len(t) for _, t in episodes)
     if n == 0:
         raise FleetError("not_found", f"no accepted policy episodes in {data}'s gateway journal to learn from")

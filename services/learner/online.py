@@ -78,7 +78,7 @@ class OnlineConfig:
     request_episodes: int = 10_000  # per request; a new version opens a new one
     promote: str = "better"  # better: when it is significantly better than the live version (`improves`); always
     promote_p: float = 0.1  # the sign test's level
-    calibration_episodes: int = 10  # episodes that measured the motors before the fleet's wheel scale is used
+    calibration_episodes: int = C.MIN_EPISODES  # episodes that measured the motors before the wheel scale is used
     scale_tolerance: float = 0.03  # a wheel scale this close to the live one's is no reason to recalibrate
     seed: int = 0
     threads: int = 1
