@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import logging
+import time
+
 from robots.app.interfaces import BodyReading
 from robots.geometry import OPENBOT, Body, tick_delta
 from robots.real.serial_link import SerialLink
+
+log = logging.getLogger(__name__)
+
+#: s without a tick report (the link asks for 20 Hz) after which the log says so: without wheel speeds
+#: the pose is dead-reckoned blind, and wheel-only tracking is lost within about 2 s
+ODOMETRY_SILENCE_S = 0.5
 
 
 class SerialBody:
@@ -13,6 +22,9 @@ class SerialBody:
         self.body = body
         self._ticks: tuple[int, int, int] | None = None  # left, right, arrival ns of the last tick report used
         self._reboots = 0
+        self._connected = False
+        self._heard_ns = 0  # monotonic ns of the last tick report, or of the connect if later
+        self._silent = False
 
     def read(self) -> BodyReading:
         st = self.link.state()
@@ -28,6 +40,7 @@ class SerialBody:
             if before is None or now[2] != before[2]:
                 self._ticks = now
         self._reboots = st.reboots  # the counts restart at a reboot: no speed across one
+        self._watch_odometry(st.connected, st.ticks_ns)
         return BodyReading(
             connected=st.connected and st.features is not None,
             wheel_speeds=speeds,
@@ -38,6 +51,20 @@ class SerialBody:
             volts=st.volts,
             low_battery=st.low_battery,
         )
+
+    def _watch_odometry(self, connected: bool, ticks_ns: int) -> None:
+        now = time.monotonic_ns()
+        if connected and not self._connected:
+            self._heard_ns = now  # silence counts from the (re)connect, not from before the cable went
+        self._connected = connected
+        self._heard_ns = max(self._heard_ns, ticks_ns)
+        silent = connected and (now - self._heard_ns) / 1e9 > ODOMETRY_SILENCE_S
+        if silent and not self._silent:
+            log.warning("no wheel odometry from the robot for %.1f s: the pose is dead-reckoned blind",
+                        (now - self._heard_ns) / 1e9)
+        elif self._silent and not silent and connected:
+            log.info("wheel odometry back")
+        self._silent = silent
 
     def drive(self, left: float, right: float) -> None:
         self.link.drive(self.body.duty(left), self.body.duty(right))

@@ -6,6 +6,8 @@ a learner killed with SIGKILL and started again learns every accepted episode ex
 from __future__ import annotations
 
 import json
+import os
+import re
 import signal
 import subprocess
 import sys
@@ -166,3 +168,35 @@ def test_a_learner_stopped_while_it_measures_a_version_ends_promptly(tmp_path):
         finally:
             ln.stop(signal.SIGKILL)
         assert client.call(site.admin(), keys.command("registry", "list"), {"kind": "control"}, retry_s=10) == []
+
+
+def test_a_learner_started_while_the_registry_hangs_waits_for_it_and_keeps_the_live_version(tmp_path):
+    # A registry that does not answer is not an empty site: the learner must not publish the shipped
+    # policy again (that would roll the fleet back), only wait and then follow the live version.
+    data = tmp_path / "site"
+    with LocalSite(data) as site:
+        ln = learner(data)
+        try:
+            first = wait(lambda: (s := status(site)) and s["request"] and s, what="the first learner's request")
+        finally:
+            ln.stop()
+        (live,) = first["versions"]
+        registry = site.pids()["registry"]
+        os.kill(registry, signal.SIGSTOP)
+        try:
+            ln = learner(data)
+            log = data.parent / "learner.log"
+            wait(lambda: any("the live control version" in line and "asking again" in line
+                             for line in log.read_text().splitlines()), what="the learner to wait for the registry")
+        finally:
+            os.kill(registry, signal.SIGCONT)
+        try:
+            # both learners' starts done: each logs the live version it follows
+            wait(lambda: len(re.findall(r"live \S+: held-out success", log.read_text())) == 2,
+                 what="the second learner's start")
+            st = status(site)
+        finally:
+            ln.stop()
+        assert st["live"] == live["version"] and st["request"]["policy_version"] == live["version"], st
+        listed = client.call(site.admin(), keys.command("registry", "list"), {"kind": "control"}, retry_s=10)
+        assert [v["version"] for v in listed] == [live["version"]]

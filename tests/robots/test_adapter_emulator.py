@@ -130,7 +130,10 @@ def test_sigkill_of_the_adapter_lets_the_heartbeat_stop_the_motors(tmp_path, sit
 def test_pull_the_cable_mid_drive_discards_then_the_next_episode_is_accepted(tmp_path, site, robot):
     alice = site.add_user("alice", PASSWORD)
     rid = teleop_request(site)
-    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.6, "right": 0.6}], "2.2,0", episodes=2)
+    # Wheel-only tracking is lost after ~2 s without odometry: a loaded machine that stalls the
+    # emulator that long must not fail a test of the cable (the log says when the odometry paused).
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.6, "right": 0.6}], "2.2,0", episodes=2,
+                   extra=("--std-bound", "3"))
     try:
         wait(lambda: robot.emu.state()["drive"] == "153,153", what="the adapter to drive")
         robot.pull()

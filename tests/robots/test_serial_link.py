@@ -7,7 +7,9 @@ import time
 import pytest
 
 from fleet.testing import wait_until
+from robots.real import body as body_module
 from robots.real import serial_link as sl
+from robots.real.body import SerialBody
 
 # ---- the codec ----
 
@@ -127,3 +129,36 @@ def test_pull_and_restore_the_cable(link, robot):
     assert link.state().reconnects == n + 1
     drive_for(link, 120, 120, 0.5)
     assert robot.emu.state()["drive"] == "120,120"
+
+
+class _QuietLink:
+    """A link whose robot is connected and reports ticks only when told."""
+
+    def __init__(self):
+        self.st = sl.RobotState(connected=True, features=sl.Features("RTR_TT", ()))
+
+    def tick(self, left: int) -> None:
+        self.st.ticks, self.st.ticks_ns = sl.Ticks(left, left), time.monotonic_ns()
+
+    def state(self) -> sl.RobotState:
+        return self.st
+
+    def take_bumps(self) -> list:
+        return []
+
+
+def test_the_body_says_when_the_odometry_goes_silent_and_comes_back(caplog):
+    link = _QuietLink()
+    body = SerialBody(link)  # type: ignore[arg-type]
+    caplog.set_level("INFO", logger="robots.real.body")
+    link.tick(0)
+    body.read()
+    link.tick(10)
+    assert body.read().wheel_speeds is not None
+    time.sleep(body_module.ODOMETRY_SILENCE_S + 0.1)
+    assert body.read().wheel_speeds is None
+    body.read()
+    assert [r.message.split(" for ")[0] for r in caplog.records] == ["no wheel odometry from the robot"]
+    link.tick(20)
+    body.read()
+    assert caplog.records[-1].message == "wheel odometry back"
