@@ -1,14 +1,47 @@
-"""SIGKILL of the gateway in the middle of uploads loses nothing acknowledged and doubles nothing;
-a restart rebuilds the same state from the journal."""
+"""SIGKILL of a service (the gateway in the middle of uploads, the registry in the middle of
+publishes) loses nothing acknowledged and doubles nothing; a restart rebuilds the same state from
+the journal."""
 
 import threading
 import time
+from collections.abc import Callable, Sized
 
-from fleet import client
+from fleet import client, keys, policies
 from fleet.errors import FleetError
-from fleet.testing import LocalSite, synthetic_recording
+from fleet.testing import LocalSite, synthetic_recording, tiny_policy_onnx
 
 UPLOADS = 40
+VERSIONS = 20
+
+
+def acknowledged(call: Callable[[], dict]) -> dict:
+    """`call` (a command with a fixed command id) asked again on silence until it is answered."""
+    while True:
+        try:
+            return call()
+        except FleetError as e:
+            assert e.code == "unavailable", e
+            time.sleep(0.2)
+
+
+def kill_during(site: LocalSite, service: str, stream: Callable[[], None], acked: Sized,
+                at: tuple[int, ...] = (3, 12, 21)) -> int:
+    """Runs `stream` in a thread and SIGKILLs `service` each time `acked` reaches a count of `at`
+    (`fleet up --restart` starts it again); returns the kills. On a loaded machine this thread may
+    look only every ~0.1 s while the stream goes on at ~100/s: the last kill is well before its end."""
+    worker = threading.Thread(target=stream)
+    worker.start()
+    kills = 0
+    for n in at:
+        while worker.is_alive() and len(acked) < n:
+            time.sleep(0.01)
+        if worker.is_alive():
+            site.kill(service)
+            kills += 1
+            time.sleep(0.5)
+    worker.join(timeout=240)
+    assert not worker.is_alive()
+    return kills
 
 
 def test_gateway_sigkill_during_uploads(tmp_path):
@@ -19,38 +52,18 @@ def test_gateway_sigkill_during_uploads(tmp_path):
         acked: dict[int, str] = {}
         attempts: dict[int, int] = {}
 
-        def upload_all() -> None:
-            for i in range(UPLOADS):
-                claim_cmd = f"claim-{i}"
-                while True:  # retry each step with the same command id until it is acknowledged
-                    attempts[i] = attempts.get(i, 0) + 1
-                    try:
-                        claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"},
-                                               command_id=claim_cmd, timeout=3)
-                        rec = synthetic_recording("alice", claim["claim_id"], rid, seed=i, frame_bytes=20_000)
-                        res = client.upload(alice, "alice", claim["claim_id"], rec,
-                                             command_id=f"upload-{i}", timeout=3)
-                        acked[i] = res["sha"]
-                        break
-                    except FleetError as e:
-                        assert e.code == "unavailable", e
-                        time.sleep(0.2)
+        def upload_one(i: int) -> dict:
+            attempts[i] = attempts.get(i, 0) + 1
+            claim = client.as_user(alice, "alice", "claim", {"request_id": rid, "robot": "r1"},
+                                   command_id=f"claim-{i}", timeout=3)
+            rec = synthetic_recording("alice", claim["claim_id"], rid, seed=i, frame_bytes=20_000)
+            return client.upload(alice, "alice", claim["claim_id"], rec, command_id=f"upload-{i}", timeout=3)
 
-        worker = threading.Thread(target=upload_all)
-        worker.start()
-        kills = 0
-        # Kill it three times, each in the middle of the stream of uploads; the last well before its end (on a
-        # loaded machine this thread may look only every ~0.1 s, while uploads go on at ~100/s).
-        for at in (3, 12, 21):
-            while worker.is_alive() and len(acked) < at:
-                time.sleep(0.01)
-            if worker.is_alive():
-                site.kill("gateway")
-                kills += 1
-                time.sleep(0.5)
-        worker.join(timeout=240)
-        assert not worker.is_alive()
-        assert kills == 3 and len(acked) == UPLOADS
+        def upload_all() -> None:
+            for i in range(UPLOADS):  # each step retried with the same command ids until it is acknowledged
+                acked[i] = acknowledged(lambda i=i: upload_one(i))["sha"]
+
+        assert kill_during(site, "gateway", upload_all, acked) == 3 and len(acked) == UPLOADS
         assert any(n > 1 for n in attempts.values()), "no command had to be retried: the kill missed"
 
         episodes = site.gateway("episodes")
@@ -64,3 +77,36 @@ def test_gateway_sigkill_during_uploads(tmp_path):
     with LocalSite(tmp_path / "site") as again:
         after = (again.gateway("status"), again.gateway("stats"), again.gateway("request.list"))
     assert after == before
+
+
+def test_registry_sigkill_during_publishes(tmp_path):
+    with LocalSite(tmp_path / "site", restart=True) as site:
+        robot = site.add_user("alice", "alice-password")
+        acked: dict[int, dict] = {}
+        attempts: dict[int, int] = {}
+
+        def publish(i: int) -> dict:
+            attempts[i] = attempts.get(i, 0) + 1
+            model, spec = tiny_policy_onnx(scale=1.0 + i / 10)
+            # every third one promoted: the live version must survive the kills too
+            return client.call(site.admin(), keys.command("registry", "publish"),
+                               {"kind": "control", "spec": spec, "promote": i % 3 == 0}, bulk=model,
+                               command_id=f"publish-{i}", timeout=3)
+
+        def publish_all() -> None:
+            for i in range(VERSIONS):
+                acked[i] = acknowledged(lambda i=i: publish(i))
+
+        assert kill_during(site, "registry", publish_all, acked, at=(2, 7, 12)) == 3
+        assert any(n > 1 for n in attempts.values()), "no publish had to be retried: the kill missed"
+        listed = acknowledged(lambda: client.call(site.admin(), keys.command("registry", "list"), {"kind": "control"},
+                                                  timeout=3))
+        # every acknowledged version, once, numbered in the order published, the same model behind each
+        assert [(v["version"], v["sha"]) for v in listed] == [(a["version"], a["sha"]) for a in acked.values()]
+        assert [v["version"] for v in listed] == [f"control-v{i + 1}" for i in range(VERSIONS)]
+        last_promoted = acked[max(i for i in acked if i % 3 == 0)]["version"]
+        assert acknowledged(lambda: policies.live(robot, "control", timeout=3))["version"] == last_promoted
+        before = listed
+
+    with LocalSite(tmp_path / "site") as again:
+        assert client.call(again.admin(), keys.command("registry", "list"), {"kind": "control"}, retry_s=10) == before
