@@ -1,4 +1,4 @@
-"""The dashboard process: follows the gateway and registry streams and presence, serves the page.
+"""The dashboard process: follows the gateway, registry and learner streams and presence, serves the page.
 
 One worker thread owns the view. Zenoh callbacks only enqueue; the worker folds what they heard,
 reads journals (backfill at start, holes in seq, a writer that came back) with `session.get`, and
@@ -98,7 +98,7 @@ class Dashboard:
             self._stale |= set(self.order.holes(self.view))
             if time.monotonic() >= next_resync:
                 next_resync = time.monotonic() + RESYNC_S
-                self._stale |= set(STREAMS)
+                self._stale |= set(STREAMS) & set(self.view.services)  # an offline writer cannot answer
             now = time.monotonic()
             for stream in sorted(self._stale):
                 if now >= self._retry_at.get(stream, 0.0):
@@ -132,7 +132,11 @@ class Dashboard:
                 page = client.call(self.session, f"{keys.journal(stream)}?after={after}", timeout=JOURNAL_TIMEOUT_S)
                 events = [Event.from_dict(d) for d in page["events"]]
             except (FleetError, KeyError, TypeError, ValueError) as e:
-                # Its writer is not up yet, or went away: its token's return brings us back here sooner.
+                if stream not in self.view.services:
+                    # Its writer is not online (a site without a learner): its token's arrival brings us
+                    # back, rather than a query that stalls this loop every RETRY_S until then.
+                    self._stale.discard(stream)
+                    return
                 log.info("cannot read the %s journal after seq %d yet: %s", stream, after, e)
                 self._retry_at[stream] = time.monotonic() + RETRY_S
                 return

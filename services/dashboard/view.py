@@ -1,6 +1,6 @@
 """The dashboard's functional core: its view as a pure fold over the streams it follows and presence.
 
-    apply(view, event) -> view                       gateway and registry events, each applied once
+    apply(view, event) -> view                       gateway, registry and learner events, each applied once
     presence(view, kind, ident, alive, now_ns) -> view   liveliness of robots and services
     snapshot(view) -> dict                           what the page shows (JSON)
 
@@ -18,12 +18,19 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from fleet.envelope import Event
+from services.learner.calibration import MIN_EPISODES, fleet_ratio
 
-STREAMS = ("gateway", "registry")
+STREAMS = ("gateway", "registry", "learner")
 WINDOW = 20  # uploads in each rolling rate of the episode curve
 MAX_POINTS = 500  # points kept of the episode curve (each snapshot carries them all)
 MAX_RECENT = 15  # recent episodes listed
 MAX_CLOSED = 10  # finished requests listed
+MAX_RATIOS = 200  # wheel gain ratios kept per robot (its latest episodes)
+# A robot whose left / right gain ratio is this far (relative) from the fleet's has a motor unlike its
+# build's (worn, blocked, miswired): the fleet's one wheel scale does not fit it, so the page says to
+# check it, once it has measured MIN_ROBOT_MEASURED episodes.
+MOTOR_TOLERANCE = 0.1
+MIN_ROBOT_MEASURED = 5
 
 
 @dataclass
@@ -76,6 +83,9 @@ class View:
     recent: list[dict[str, Any]] = field(default_factory=list)  # newest last
     versions: dict[str, PolicyVersion] = field(default_factory=dict)  # in publish order
     live: dict[str, str] = field(default_factory=dict)  # kind -> live version
+    # the learner's: how each version came about ({change, wheel_scale}), each robot's motor ratios
+    made: dict[str, dict[str, Any]] = field(default_factory=dict)
+    motors: dict[str, list[float]] = field(default_factory=dict)  # "<user>/<robot>" -> ratios, latest last
     uploads: list[tuple[bool, bool]] = field(default_factory=list)  # last WINDOW (accepted, goal reached)
     curve: list[dict[str, Any]] = field(default_factory=list)  # one point per upload, last MAX_POINTS
     uploads_total: int = 0
@@ -93,7 +103,7 @@ def apply(v: View, ev: Event) -> View:
         return v
     if ev.seq != last + 1:
         raise ValueError(f"{ev.stream} event seq {ev.seq} arrived after {last}: reorder first (order.Reorder)")
-    handler = _GATEWAY.get(ev.type) if ev.stream == "gateway" else _REGISTRY.get(ev.type)
+    handler = _HANDLERS[ev.stream].get(ev.type)
     if handler is None:
         v.unknown += 1
     else:
@@ -219,6 +229,24 @@ _GATEWAY = {
 _REGISTRY = {"version.published": _published, "version.promoted": _live, "version.rolled_back": _live}
 
 
+def _learned(v: View, ev: Event) -> None:
+    b = ev.body
+    ratios = v.motors.setdefault(f"{b['user']}/{b['robot']}", [])
+    if b.get("wheel_ratio") is not None:  # none: the episode drove too little to measure (or predates it)
+        _bounded(ratios, MAX_RATIOS, float(b["wheel_ratio"]))
+
+
+def _trained(v: View, ev: Event) -> None:
+    b = ev.body
+    change = b.get("change", "trained") if b.get("parent") else "shipped"  # the learner's first: not its own
+    v.made[b["version"]] = {"change": change, "wheel_scale": b.get("wheel_scale")}
+
+
+_LEARNER = {"episode.learned": _learned, "version.trained": _trained,
+            "request.opened": lambda v, ev: None}  # the gateway's request.created shows it
+_HANDLERS = {"gateway": _GATEWAY, "registry": _REGISTRY, "learner": _LEARNER}
+
+
 # ---- what the page shows -----------------------------------------------------------------------
 
 def snapshot(v: View) -> dict[str, Any]:
@@ -245,8 +273,10 @@ def snapshot(v: View) -> dict[str, Any]:
         "recent": list(reversed(v.recent)),
         "policies": {
             "live": dict(v.live),
-            "versions": [{**asdict(p), "live": v.live.get(p.kind) == p.version} for p in v.versions.values()],
+            "versions": [{**asdict(p), "live": v.live.get(p.kind) == p.version, **v.made.get(p.version, {})}
+                         for p in v.versions.values()],
         },
+        "motors": _motors(v),
         "curve": {
             "policy": [{"version": p.version, "episodes": p.episodes, "steps": p.steps, "figures": p.figures,
                         "live": v.live.get(p.kind) == p.version}
@@ -257,6 +287,17 @@ def snapshot(v: View) -> dict[str, Any]:
         "unknown_events": v.unknown,
         "malformed_events": v.malformed,
     }
+
+
+def _motors(v: View) -> dict[str, Any]:
+    fleet = fleet_ratio([r for rs in v.motors.values() for r in rs], MIN_EPISODES)
+    robots = []
+    for rid, ratios in sorted(v.motors.items()):
+        ratio = fleet_ratio(ratios)
+        off = None if ratio is None or fleet is None else ratio / fleet - 1
+        robots.append({"id": rid, "measured": len(ratios), "ratio": ratio, "off": off,
+                       "check": off is not None and len(ratios) >= MIN_ROBOT_MEASURED and abs(off) > MOTOR_TOLERANCE})
+    return {"fleet_ratio": fleet, "tolerance": MOTOR_TOLERANCE, "robots": robots}
 
 
 def _request_json(r: RequestView) -> dict[str, Any]:

@@ -1,12 +1,14 @@
 """The dashboard's view as a pure fold: no bus, no browser."""
 
 import random
+import statistics
 
 import pytest
 
 from fleet.envelope import Event
 from services.dashboard.order import Reorder
-from services.dashboard.view import WINDOW, View, apply, presence, snapshot
+from services.dashboard.view import MIN_ROBOT_MEASURED, WINDOW, View, apply, presence, snapshot
+from services.learner.calibration import MIN_EPISODES
 
 S = 1_000_000_000
 
@@ -83,7 +85,7 @@ def fold(events) -> View:
 def test_the_whole_story_folds_into_what_the_page_shows():
     v = fold(gateway_story() + registry_story())
     snap = snapshot(v)
-    assert snap["seq"] == {"gateway": 15, "registry": 7}
+    assert snap["seq"] == {"gateway": 15, "registry": 7, "learner": 0}
     assert snap["requests"]["counts"] == {"closed": 1, "open": 1}
     (open_req,) = snap["requests"]["open"]
     assert (open_req["request_id"], open_req["claimed"], open_req["free"], open_req["done"]) == ("req2", 1, 2, 0)
@@ -105,6 +107,41 @@ def test_the_whole_story_folds_into_what_the_page_shows():
     # The episode curve: rolling acceptance, and goal reached among the accepted, one point per upload.
     assert [(p["n"], p["acceptance"], p["goal_rate"]) for p in snap["curve"]["episodes"]] == [
         (1, 0.0, 0.0), (2, 0.5, 1.0), (3, pytest.approx(2 / 3), 0.5)]
+
+
+def test_the_learners_motor_ratios_flag_the_robot_whose_motor_is_off_the_fleets():
+    ln = Stream("learner")
+
+    def learned(robot: str, ratio: float | None) -> Event:
+        return ln("episode.learned", sha=f"{ln.seq:064x}", gateway_seq=ln.seq, user="alice", robot=robot,
+                  policy_version="control-v1", stop_reason="goal_reached", steps=50, transitions=49, wheel_ratio=ratio)
+
+    story = [ln("version.trained", version="control-v1", parent="", change="trained", wheel_scale=[1.0, 1.0])]
+    story += [learned(r, 0.8 + 0.001 * i) for i in range(MIN_EPISODES) for r in ("r1", "r2", "r3")]
+    story += [learned("r4", 0.6) for _ in range(MIN_ROBOT_MEASURED)] + [learned("r5", 0.6), learned("r1", None)]
+    story += [ln("version.trained", version="control-v2", parent="control-v1", change="recalibrated",
+                 wheel_scale=[1.0, 0.8]), ln("request.opened", request_id="learner-control-v2")]
+    v = fold(registry_story() + story)
+    motors = snapshot(v)["motors"]
+    fleet = statistics.median(ev.body["wheel_ratio"] for ev in story if ev.body.get("wheel_ratio"))
+    assert motors["fleet_ratio"] == pytest.approx(fleet)
+    robots = {r["id"]: r for r in motors["robots"]}
+    assert [rid for rid, r in robots.items() if r["check"]] == ["alice/r4"]  # 25 % weaker, measured enough
+    assert robots["alice/r4"]["off"] == pytest.approx(0.6 / fleet - 1)
+    assert not robots["alice/r5"]["check"] and robots["alice/r5"]["measured"] == 1  # one episode says too little
+    assert robots["alice/r1"]["measured"] == MIN_EPISODES  # an episode that measured nothing is not counted
+    versions = {p["version"]: p for p in snapshot(v)["policies"]["versions"]}
+    assert (versions["control-v1"]["change"], versions["control-v2"]["change"]) == ("shipped", "recalibrated")
+    assert versions["control-v2"]["wheel_scale"] == [1.0, 0.8] and "change" not in versions["perception-v1"]
+    assert (v.unknown, v.malformed) == (0, 0)
+
+
+def test_too_few_episodes_give_no_fleet_ratio_and_flag_nobody():
+    ln = Stream("learner")
+    v = fold([ln("episode.learned", sha="a" * 64, gateway_seq=1, user="bob", robot="b1", policy_version="v",
+                 stop_reason="timeout", steps=5, transitions=4, wheel_ratio=0.5)])
+    assert snapshot(v)["motors"] == {"fleet_ratio": None, "tolerance": 0.1, "robots": [
+        {"id": "bob/b1", "measured": 1, "ratio": 0.5, "off": None, "check": False}]}
 
 
 def test_presence_of_robots_and_services_and_the_claim_a_robot_holds():

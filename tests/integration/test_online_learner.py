@@ -11,6 +11,7 @@ import re
 import signal
 import subprocess
 import sys
+import urllib.request
 from pathlib import Path
 
 from fleet import client, keys
@@ -66,6 +67,12 @@ def status(site: LocalSite) -> dict | None:
         return client.call(site.admin(), keys.command("learner", "status"), timeout=3)
     except Exception:
         return None
+
+
+def dashboard_view(data: Path) -> dict:
+    url = json.loads((data / "run" / "dashboard.json").read_text())["url"]
+    with urllib.request.urlopen(url + "api/view", timeout=5) as r:
+        return json.loads(r.read())
 
 
 def accepted(site: LocalSite) -> dict[str, dict]:
@@ -124,6 +131,14 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
             assert abs(st["wheel_ratio"] - 0.8) < 0.08, st["wheel_ratio"]
             (recal,) = [v for v in st["versions"] if v["change"] == "recalibrated"]
             assert recal["wheel_scale"][0] == 1.0 and abs(recal["wheel_scale"][1] - 0.8) < 0.08
+            # The dashboard follows the learner too: each robot's motors, and how each version was made.
+            view = wait(lambda: (d := dashboard_view(data))["motors"]["fleet_ratio"] and d,
+                        what="the dashboard's motors")
+            assert abs(view["motors"]["fleet_ratio"] - 0.8) < 0.08
+            assert {r["id"] for r in view["motors"]["robots"]} == {"alice/alice-r0", "alice/alice-r1"}
+            assert not any(r["check"] for r in view["motors"]["robots"])  # one build: no robot off the fleet
+            made = {p["version"]: p.get("change") for p in view["policies"]["versions"]}
+            assert made[recal["version"]] == "recalibrated" and made[st["versions"][0]["version"]] == "shipped"
         finally:
             rb.stop()
             ln.stop()

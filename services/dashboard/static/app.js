@@ -42,6 +42,17 @@ function figures(f) {
   return Object.entries(f).map(([k, v]) => `${k} ${Number.isInteger(v) ? v : v.toFixed(3)}`).join(", ") || "-";
 }
 
+function made(p) {  // the learner's word on a version: trained, recalibrated (and its wheel scale), shipped
+  if (!p.change) return "-";
+  const scale = p.wheel_scale && (p.wheel_scale[0] !== 1 || p.wheel_scale[1] !== 1)
+    ? ` (wheels ${p.wheel_scale.map(x => x.toFixed(3)).join(", ")})` : "";
+  return p.change + scale;
+}
+
+function pct(x) {
+  return `${x > 0 ? "+" : ""}${(100 * x).toFixed(1)} %`;
+}
+
 function render(v) {
   view = v;
   const live = v.policies.live.control || "-";
@@ -74,8 +85,18 @@ function render(v) {
 
   fill("versions", [...v.policies.versions].reverse().map(p => el("tr", {"data-version": p.version},
     el("td", {}, p.version, ...(p.live ? [el("span", {class: "badge live"}, "live")] : [])),
-    el("td", {}, p.parent || "-"), el("td", {class: "num"}, p.episodes), el("td", {class: "num"}, p.steps),
-    el("td", {class: "figures"}, figures(p.figures)))));
+    el("td", {}, p.parent || "-"), el("td", {class: "made"}, made(p)), el("td", {class: "num"}, p.episodes),
+    el("td", {class: "num"}, p.steps), el("td", {class: "figures"}, figures(p.figures)))));
+
+  const m = v.motors;
+  document.getElementById("fleet-ratio").textContent = m.fleet_ratio === null ? "" :
+    `fleet: left / right ${m.fleet_ratio.toFixed(3)}; a robot more than ${Math.round(m.tolerance * 100)} % ` +
+    "off it has a motor the fleet's wheel scale does not fit";
+  fill("motors", m.robots.map(r => el("tr", {"data-id": r.id},
+    el("td", {}, r.id), el("td", {class: "num"}, r.measured),
+    el("td", {class: "num ratio"}, r.ratio === null ? "-" : r.ratio.toFixed(3)),
+    r.check ? el("td", {class: "num bad check"}, `${pct(r.off)}: check its motors`)
+            : el("td", {class: "num"}, r.off === null ? "-" : pct(r.off)))));
 
   fill("recent", v.recent.map(e => el("tr", {},
     el("td", {}, clock(e.time_ns)), el("td", {}, e.user), el("td", {}, e.robot),
