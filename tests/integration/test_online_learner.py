@@ -17,6 +17,7 @@ from pathlib import Path
 from fleet import client, keys
 from fleet.journal import Journal
 from fleet.testing import LocalSite, wait_until
+from services.learner.calibration import MIN_EPISODES
 from services.learner.export import OnnxPolicy
 from services.learner.offline import PRETRAINED, logged_transitions
 
@@ -132,13 +133,23 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
             (recal,) = [v for v in st["versions"] if v["change"] == "recalibrated"]
             assert recal["wheel_scale"][0] == 1.0 and abs(recal["wheel_scale"][1] - 0.8) < 0.08
             # The dashboard follows the learner too: each robot's motors, and how each version was made.
-            view = wait(lambda: (d := dashboard_view(data))["motors"]["fleet_ratio"] and d,
-                        what="the dashboard's motors")
-            assert abs(view["motors"]["fleet_ratio"] - 0.8) < 0.08
-            assert {r["id"] for r in view["motors"]["robots"]} == {"alice/alice-r0", "alice/alice-r1"}
-            assert not any(r["check"] for r in view["motors"]["robots"])  # one build: no robot off the fleet
-            made = {p["version"]: p.get("change") for p in view["policies"]["versions"]}
-            assert made[recal["version"]] == "recalibrated" and made[st["versions"][0]["version"]] == "shipped"
+            def made(view: dict) -> dict[str, str | None]:
+                return {p["version"]: p.get("change") for p in view["policies"]["versions"]}
+
+            def measured(view: dict) -> int:
+                return sum(r["measured"] for r in view["motors"]["robots"])
+
+            # (events reach the dashboard a moment after the learner's status has them)
+            view = wait(lambda: (d := dashboard_view(data)) and measured(d) == st["wheel_ratio_episodes"]
+                        and made(d).get(recal["version"]) and d, what="the dashboard's motors and versions")
+            motors = {r["id"]: r for r in view["motors"]["robots"]}
+            assert set(motors) == {"alice/alice-r0", "alice/alice-r1"}
+            assert all(abs(r["ratio"] - 0.8) < 0.1 and not r["check"] for r in motors.values()), motors  # one build
+            # the fleet's ratio once MIN_EPISODES measured it (of 12 episodes, a few may not measure the motors)
+            fleet = view["motors"]["fleet_ratio"]
+            assert (fleet is None) if measured(view) < MIN_EPISODES else abs(fleet - 0.8) < 0.08, view["motors"]
+            assert made(view)[recal["version"]] == "recalibrated"
+            assert made(view)[st["versions"][0]["version"]] == "shipped"
         finally:
             rb.stop()
             ln.stop()
