@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from fleet.envelope import Event
-from services.learner.calibration import MIN_EPISODES, fleet_ratio
+from services.learner.calibration import MIN_EPISODES, OFF_FLEET, against_fleet, fleet_ratio
 
 STREAMS = ("gateway", "registry", "learner")
 WINDOW = 20  # uploads in each rolling rate of the episode curve
@@ -26,11 +26,6 @@ MAX_POINTS = 500  # points kept of the episode curve (each snapshot carries them
 MAX_RECENT = 15  # recent episodes listed
 MAX_CLOSED = 10  # finished requests listed
 MAX_RATIOS = 200  # wheel gain ratios kept per robot (its latest episodes)
-# A robot whose left / right gain ratio is this far (relative) from the fleet's has a motor unlike its
-# build's (worn, blocked, miswired): the fleet's one wheel scale does not fit it, so the page says to
-# check it, once it has measured MIN_ROBOT_MEASURED episodes.
-MOTOR_TOLERANCE = 0.1
-MIN_ROBOT_MEASURED = 5
 
 
 @dataclass
@@ -294,10 +289,9 @@ def _motors(v: View) -> dict[str, Any]:
     robots = []
     for rid, ratios in sorted(v.motors.items()):
         ratio = fleet_ratio(ratios)
-        off = None if ratio is None or fleet is None else ratio / fleet - 1
-        robots.append({"id": rid, "measured": len(ratios), "ratio": ratio, "off": off,
-                       "check": off is not None and len(ratios) >= MIN_ROBOT_MEASURED and abs(off) > MOTOR_TOLERANCE})
-    return {"fleet_ratio": fleet, "tolerance": MOTOR_TOLERANCE, "robots": robots}
+        off, check = against_fleet(ratio, len(ratios), fleet)
+        robots.append({"id": rid, "measured": len(ratios), "ratio": ratio, "off": off, "check": check})
+    return {"fleet_ratio": fleet, "tolerance": OFF_FLEET, "robots": robots}
 
 
 def _request_json(r: RequestView) -> dict[str, Any]:

@@ -29,6 +29,11 @@ MIN_FIT = 0.9  # R^2 of the fit of both wheels: lower is an episode that stalled
 TAPS = (1, 2, 3, 4)  # steps (100 ms) from a command to the readings that show it: up to 0.4 s of delay
 MIN_EPISODES = 10  # episodes that measured the motors before the fleet's ratio is used
 SCALE = "wheel_scale"  # the ONNX initializer and metadata key: "left,right"
+# A robot whose ratio is this far (relative) from the fleet's has a motor unlike its build's (worn,
+# blocked, a loose wire): the fleet's one wheel scale does not fit it. Said once it measured
+# MIN_ROBOT_EPISODES episodes (fewer say too little).
+OFF_FLEET = 0.1
+MIN_ROBOT_EPISODES = 5
 
 
 def ratio_of(controls: np.ndarray, rpm: np.ndarray) -> float | None:
@@ -78,6 +83,13 @@ def recording_ratio(data: bytes) -> float | None:
 def fleet_ratio(ratios: Sequence[float], at_least: int = 1) -> float | None:
     """The fleet's left / right ratio: the median of its episodes', once there are `at_least` of them."""
     return float(np.median(ratios)) if ratios and len(ratios) >= at_least else None
+
+
+def against_fleet(ratio: float | None, measured: int, fleet: float | None) -> tuple[float | None, bool]:
+    """A robot's ratio (the median of its `measured` episodes') relative to the fleet's: how far off it
+    is (ratio / fleet - 1; None without both), and whether its motors want checking."""
+    off = None if ratio is None or fleet is None else ratio / fleet - 1
+    return off, off is not None and measured >= MIN_ROBOT_EPISODES and abs(off) > OFF_FLEET
 
 
 def wheel_scale(ratio: float) -> tuple[float, float]:

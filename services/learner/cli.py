@@ -174,10 +174,12 @@ def _motors(args: argparse.Namespace) -> int:
     fleet = "not enough to say" if m["ratio"] is None else (
         f"left/right {m['ratio']:.3f}, wheel scale ({m['wheel_scale'][0]:.3f}, {m['wheel_scale'][1]:.3f})")
     print(f"{m['episodes']} accepted episodes, {m['measured']} measured the motors: {fleet}")
-    print(f"{'robot':<24} {'episodes':>8} {'measured':>8} {'left/right':>10}")
+    print(f"{'robot':<24} {'episodes':>8} {'measured':>8} {'left/right':>10} {'vs fleet':>9}")
     for robot, r in m["robots"].items():
         ratio = "-" if r["ratio"] is None else f"{r['ratio']:.3f}"
-        print(f"{robot:<24} {r['episodes']:>8} {r['measured']:>8} {ratio:>10}")
+        off = "-" if r["off"] is None else f"{100 * r['off']:+.1f} %"
+        check = "  check its motors: the fleet's wheel scale does not fit it" if r["check"] else ""
+        print(f"{robot:<24} {r['episodes']:>8} {r['measured']:>8} {ratio:>10} {off:>9}{check}")
     if args.calibrate is not None:
         print(f"calibrated: {args.out}")
     return 0

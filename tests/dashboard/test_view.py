@@ -7,8 +7,8 @@ import pytest
 
 from fleet.envelope import Event
 from services.dashboard.order import Reorder
-from services.dashboard.view import MIN_ROBOT_MEASURED, WINDOW, View, apply, presence, snapshot
-from services.learner.calibration import MIN_EPISODES
+from services.dashboard.view import WINDOW, View, apply, presence, snapshot
+from services.learner.calibration import MIN_EPISODES, MIN_ROBOT_EPISODES
 
 S = 1_000_000_000
 
@@ -118,7 +118,7 @@ def test_the_learners_motor_ratios_flag_the_robot_whose_motor_is_off_the_fleets(
 
     story = [ln("version.trained", version="control-v1", parent="", change="trained", wheel_scale=[1.0, 1.0])]
     story += [learned(r, 0.8 + 0.001 * i) for i in range(MIN_EPISODES) for r in ("r1", "r2", "r3")]
-    story += [learned("r4", 0.6) for _ in range(MIN_ROBOT_MEASURED)] + [learned("r5", 0.6), learned("r1", None)]
+    story += [learned("r4", 0.6) for _ in range(MIN_ROBOT_EPISODES)] + [learned("r5", 0.6), learned("r1", None)]
     story += [ln("version.trained", version="control-v2", parent="control-v1", change="recalibrated",
                  wheel_scale=[1.0, 0.8]), ln("request.opened", request_id="learner-control-v2")]
     v = fold(registry_story() + story)

@@ -84,3 +84,13 @@ def test_a_calibrated_model_scales_its_wheels_and_recalibrating_replaces_the_sca
         np.testing.assert_allclose(OnnxPolicy(path)(obs), plain * np.asarray(scale, np.float32), atol=1e-6)
         assert C.scale_of(data) == pytest.approx(scale)
         assert OnnxPolicy(path).spec == OnnxPolicy(POLICY).spec  # the rest of the metadata is kept
+
+
+def test_a_robot_off_the_fleets_ratio_is_told_to_check_its_motors_once_it_measured_enough():
+    n = C.MIN_ROBOT_EPISODES
+    assert C.against_fleet(0.8, n, 0.8) == (0.0, False)
+    off, check = C.against_fleet(0.6, n, 0.8)
+    assert off == pytest.approx(-0.25) and check
+    assert C.against_fleet(0.6, n - 1, 0.8)[1] is False  # too few episodes to blame the robot
+    assert C.against_fleet(0.8 * (1 + C.OFF_FLEET) - 1e-6, n, 0.8)[1] is False  # within the build's spread
+    assert C.against_fleet(None, n, 0.8) == (None, False) and C.against_fleet(0.6, n, None) == (None, False)
