@@ -132,13 +132,13 @@ class Dashboard:
                 page = client.call(self.session, f"{keys.journal(stream)}?after={after}", timeout=JOURNAL_TIMEOUT_S)
                 events = [Event.from_dict(d) for d in page["events"]]
             except (FleetError, KeyError, TypeError, ValueError) as e:
-                if stream not in self.view.services:
-                    # Its writer is not online (a site without a learner): its token's arrival brings us
-                    # back, rather than a query that stalls this loop every RETRY_S until then.
-                    self._stale.discard(stream)
-                    return
-                log.info("cannot read the %s journal after seq %d yet: %s", stream, after, e)
                 self._retry_at[stream] = time.monotonic() + RETRY_S
+                if stream in self.view.services:
+                    log.info("cannot read the %s journal after seq %d yet: %s", stream, after, e)
+                else:
+                    # Its writer is not online (a site without a learner): its token's arrival brings us
+                    # back, rather than asking every RETRY_S until then (a hole still asks at that pace).
+                    self._stale.discard(stream)
                 return
             for ev in events:
                 self._dirty |= self.order.offer(self.view, ev)
