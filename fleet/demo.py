@@ -113,12 +113,14 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -
 
 
 def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> str:
+    from services.learner.domain import change_of
+
     rows = ["| version | parent | change | wheel scale | episodes | success | collisions | SPL | goal distance (m) "
             "| promoted |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in versions:
         f = v["figures"]
         scale = v.get("wheel_scale", (1.0, 1.0))
-        change = v.get("change", "trained") if v["parent"] else "shipped"
+        change = change_of(v)
         rows.append(f"| {v['version']} | {v['parent'] or '-'} | {change} | {scale[0]:.3f}, {scale[1]:.3f} | "
                     f"{v['episodes']} | {f['success_rate']:.2f} | {f['collision_rate']:.2f} | {f['spl']:.2f} | "
                     f"{f['goal_distance_m']:.2f} | {'yes' if v['promoted'] else 'no'} |")

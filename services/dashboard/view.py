@@ -18,7 +18,8 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from fleet.envelope import Event
-from services.learner.calibration import MIN_EPISODES, OFF_FLEET, against_fleet, fleet_ratio
+from services.learner.calibration import MIN_EPISODES, OFF_FLEET, motors
+from services.learner.domain import change_of
 
 STREAMS = ("gateway", "registry", "learner")
 WINDOW = 20  # uploads in each rolling rate of the episode curve
@@ -233,8 +234,7 @@ def _learned(v: View, ev: Event) -> None:
 
 def _trained(v: View, ev: Event) -> None:
     b = ev.body
-    change = b.get("change", "trained") if b.get("parent") else "shipped"  # the learner's first: not its own
-    v.made[b["version"]] = {"change": change, "wheel_scale": b.get("wheel_scale")}
+    v.made[b["version"]] = {"change": change_of(b), "wheel_scale": b.get("wheel_scale")}
 
 
 _LEARNER = {"episode.learned": _learned, "version.trained": _trained,
@@ -285,13 +285,8 @@ def snapshot(v: View) -> dict[str, Any]:
 
 
 def _motors(v: View) -> dict[str, Any]:
-    fleet = fleet_ratio([r for rs in v.motors.values() for r in rs], MIN_EPISODES)
-    robots = []
-    for rid, ratios in sorted(v.motors.items()):
-        ratio = fleet_ratio(ratios)
-        off, check = against_fleet(ratio, len(ratios), fleet)
-        robots.append({"id": rid, "measured": len(ratios), "ratio": ratio, "off": off, "check": check})
-    return {"fleet_ratio": fleet, "tolerance": OFF_FLEET, "robots": robots}
+    fleet, robots = motors(v.motors, MIN_EPISODES)
+    return {"fleet_ratio": fleet, "tolerance": OFF_FLEET, "robots": [{"id": rid, **r} for rid, r in robots.items()]}
 
 
 def _request_json(r: RequestView) -> dict[str, Any]:

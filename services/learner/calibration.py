@@ -17,7 +17,8 @@ included, can be recalibrated without retraining.
 from __future__ import annotations
 
 import io
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -90,6 +91,18 @@ def against_fleet(ratio: float | None, measured: int, fleet: float | None) -> tu
     is (ratio / fleet - 1; None without both), and whether its motors want checking."""
     off = None if ratio is None or fleet is None else ratio / fleet - 1
     return off, off is not None and measured >= MIN_ROBOT_EPISODES and abs(off) > OFF_FLEET
+
+
+def motors(by_robot: Mapping[str, Sequence[float]], at_least: int) -> tuple[float | None, dict[str, dict[str, Any]]]:
+    """The fleet's ratio (`fleet_ratio` of every robot's, once `at_least`), and per robot, by name:
+    `measured` (its ratios), `ratio` (their median), `off` and `check` (`against_fleet`)."""
+    fleet = fleet_ratio([r for rs in by_robot.values() for r in rs], at_least)
+    robots = {}
+    for robot, ratios in sorted(by_robot.items()):
+        own = fleet_ratio(ratios)
+        off, check = against_fleet(own, len(ratios), fleet)
+        robots[robot] = {"measured": len(ratios), "ratio": own, "off": off, "check": check}
+    return fleet, robots
 
 
 def wheel_scale(ratio: float) -> tuple[float, float]:

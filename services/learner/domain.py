@@ -33,6 +33,12 @@ STREAM = "learner"
 CHANGES = ("trained", "recalibrated")  # what a version changed from its parent: the actor, or the wheel scale
 
 
+def change_of(version: dict[str, Any]) -> str:
+    """How a `version.trained` body's version was made: its `change`, or "shipped" for the learner's
+    first (no parent: the pretrained policy it started from, not its own work)."""
+    return str(version.get("change", "trained")) if version.get("parent") else "shipped"
+
+
 @dataclass
 class LearnerState:
     gateway_seq: int = 0

@@ -68,15 +68,10 @@ def motors(data: Path, at_least: int = C.MIN_EPISODES) -> dict[str, Any]:
     by_robot: dict[str, list[float | None]] = {}
     for ep, blob in accepted_recordings(data):
         by_robot.setdefault(ep["robot"], []).append(C.recording_ratio(blob))
-    everyone = [r for rs in by_robot.values() for r in rs if r is not None]
-    ratio = C.fleet_ratio(everyone, at_least)
-    robots = {}
-    for robot, rs in sorted(by_robot.items()):
-        measured = [r for r in rs if r is not None]
-        own = C.fleet_ratio(measured)
-        off, check = C.against_fleet(own, len(measured), ratio)
-        robots[robot] = {"episodes": len(rs), "measured": len(measured), "ratio": own, "off": off, "check": check}
-    return {"episodes": sum(len(rs) for rs in by_robot.values()), "measured": len(everyone), "ratio": ratio,
+    ratio, measured = C.motors({robot: [r for r in rs if r is not None] for robot, rs in by_robot.items()}, at_least)
+    robots = {robot: {"episodes": len(by_robot[robot]), **m} for robot, m in measured.items()}
+    return {"episodes": sum(len(rs) for rs in by_robot.values()),
+            "measured": sum(m["measured"] for m in measured.values()), "ratio": ratio,
             "wheel_scale": None if ratio is None else list(C.wheel_scale(ratio)), "robots": robots}
 
 
