@@ -10,6 +10,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.request
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -79,6 +80,17 @@ class LoggedProcess:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)
         return self.proc.wait(timeout)
+
+
+def dashboard_url(data: Path) -> str:
+    """Where a site's dashboard serves (it writes the address it got, the port asked for or a free one)."""
+    return str(json.loads((Path(data) / "run" / "dashboard.json").read_text())["url"])
+
+
+def dashboard_view(url: str) -> dict[str, Any]:
+    """The dashboard's view snapshot, as its page reads it."""
+    with urllib.request.urlopen(url + "api/view", timeout=5) as r:
+        return json.loads(r.read())
 
 
 class LocalSite:

@@ -4,19 +4,17 @@ Debian's chromium (`apt-get install chromium`), driven by Playwright's Python pa
 `executable_path`: `playwright install` (which downloads browsers) is never needed.
 """
 
-import json
 import shutil
 import subprocess
 import sys
 import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
 from fleet import client, keys
-from fleet.testing import LocalSite, free_port, synthetic_recording, tiny_policy_onnx
+from fleet.testing import LocalSite, dashboard_url, dashboard_view, free_port, synthetic_recording, tiny_policy_onnx
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -25,11 +23,6 @@ WAIT_MS = 15_000
 
 sync_api = pytest.importorskip("playwright.sync_api", reason="pip install playwright (no `playwright install`)")
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="apt-get install chromium")
-
-
-def get_view(url: str) -> dict:
-    with urllib.request.urlopen(url + "api/view", timeout=5) as r:
-        return json.loads(r.read())
 
 
 def wait_for(what, timeout: float = 15.0):
@@ -55,8 +48,9 @@ def site(tmp_path_factory) -> Iterator[tuple[LocalSite, str]]:
     try:
         s.start()
         # Where it serves: the port asked for, unless something took it in between (then a free one).
-        url = wait_for(lambda: json.loads((s.data / "run" / "dashboard.json").read_text())["url"])
-        wait_for(lambda: {"gateway", "registry", "dashboard"} <= {x["name"] for x in get_view(url).get("services", [])})
+        url = wait_for(lambda: dashboard_url(s.data))
+        wait_for(lambda: {"gateway", "registry", "dashboard"}
+                 <= {x["name"] for x in dashboard_view(url).get("services", [])})
         yield s, url
     finally:
         s.stop()
@@ -143,15 +137,15 @@ def test_a_dashboard_started_late_backfills_the_same_view_from_the_journals(site
         claim = client.as_user(bob, "bob", "claim", {"request_id": rid, "robot": "b1"})
         client.upload(bob, "bob", claim["claim_id"], synthetic_recording("bob", claim["claim_id"], rid, seed=10 + seed))
     last = client.call(site.admin(), keys.journal("gateway"))["last_seq"]
-    wait_for(lambda: get_view(url)["seq"]["gateway"] == last)
+    wait_for(lambda: dashboard_view(url)["seq"]["gateway"] == last)
 
     port = free_port()
     late = subprocess.Popen([sys.executable, "-m", "services.dashboard", "--data", str(site.data), "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         url2 = f"http://127.0.0.1:{port}/"
-        fresh = wait_for(lambda: (v := get_view(url2)).get("seq", {}).get("gateway") == last and v)
-        old = get_view(url)
+        fresh = wait_for(lambda: (v := dashboard_view(url2)).get("seq", {}).get("gateway") == last and v)
+        old = dashboard_view(url)
         skip = ("services", "robots")  # presence has its own since times
         assert {k: v for k, v in fresh.items() if k not in skip} == {k: v for k, v in old.items() if k not in skip}
         assert {w["user"]: w["recordings"] for w in fresh["workers"]}["bob"] == 2

@@ -11,12 +11,11 @@ import re
 import signal
 import subprocess
 import sys
-import urllib.request
 from pathlib import Path
 
 from fleet import client, keys
 from fleet.journal import Journal
-from fleet.testing import LocalSite, wait_until
+from fleet.testing import LocalSite, dashboard_url, dashboard_view, wait_until
 from services.learner.calibration import MIN_EPISODES
 from services.learner.export import OnnxPolicy
 from services.learner.offline import PRETRAINED, logged_transitions
@@ -68,12 +67,6 @@ def status(site: LocalSite) -> dict | None:
         return client.call(site.admin(), keys.command("learner", "status"), timeout=3)
     except Exception:
         return None
-
-
-def dashboard_view(data: Path) -> dict:
-    url = json.loads((data / "run" / "dashboard.json").read_text())["url"]
-    with urllib.request.urlopen(url + "api/view", timeout=5) as r:
-        return json.loads(r.read())
 
 
 def accepted(site: LocalSite) -> dict[str, dict]:
@@ -140,7 +133,7 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
                 return sum(r["measured"] for r in view["motors"]["robots"])
 
             # (events reach the dashboard a moment after the learner's status has them)
-            view = wait(lambda: (d := dashboard_view(data)) and measured(d) == st["wheel_ratio_episodes"]
+            view = wait(lambda: (d := dashboard_view(dashboard_url(data))) and measured(d) == st["wheel_ratio_episodes"]
                         and made(d).get(recal["version"]) and d, what="the dashboard's motors and versions")
             motors = {r["id"]: r for r in view["motors"]["robots"]}
             assert set(motors) == {"alice/alice-r0", "alice/alice-r1"}
