@@ -203,8 +203,6 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--anneal", action="store_true", help="learning rates linearly down to 0 at the last step")
     p.add_argument("--reverse-to-turn", action="store_true",
                    help="drive with the command that turns where it would reverse (SACConfig.reverse_to_turn)")
-    p.add_argument("--critic-layer-norm", action="store_true",
-                   help="LayerNorm before each hidden ReLU of the critics (SACConfig.critic_layer_norm)")
     p.add_argument("--learning-starts", type=int, help="env steps collected before the first update")
     p.add_argument("--eval-every", type=int, help="env steps between validations")
     p.add_argument("--eval-episodes", type=int, help="validation worlds per validation")

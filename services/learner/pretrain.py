@@ -247,8 +247,7 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
                                            "eval_every", "eval_episodes", "learning_starts")}
     rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr") if getattr(args, k) is not None}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
-                          sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn,
-                                        critic_layer_norm=args.critic_layer_norm, **rates))
+                          sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn, **rates))
 
 
 def command_of(cfg: PretrainConfig, out: str) -> str:
@@ -262,7 +261,6 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
         if getattr(cfg.sac, name) != getattr(default_sac, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
     flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
-    flags += " --critic-layer-norm" * cfg.sac.critic_layer_norm
     return f"python -m services.learner.pretrain {flags} --out {out}"
 
 

@@ -24,7 +24,6 @@ import torch
 from torch import Tensor, nn
 
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
-LN_EPS = 1e-5  # the critics' LayerNorm (SACConfig.critic_layer_norm), torch's default
 _FUSED_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 #: Whether this CPU multiplies bf16 natively (AVX-512 BF16 or AMX). Without it oneDNN refuses bf16
 #: and PyTorch's fallback is ~20x slower than fp32, so `SACConfig.bf16` then runs in fp32.
@@ -51,9 +50,6 @@ class SACConfig:
     # The deployed command never reverses: the camera looks ahead only, and half the shipped policy's
     # collisions were reversing blind (unicycle_policy.command; docs/learner.md has the figures).
     reverse_to_turn: bool = False
-    # LayerNorm (no affine) before each hidden ReLU of the critics, as RLPD (Ball et al. 2023): it
-    # bounds the features Q is read from, against the critics' drift that makes runs peak and decline.
-    critic_layer_norm: bool = False
 
 
 def _linear_relu(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
@@ -62,26 +58,6 @@ def _linear_relu(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
     if _FUSED_LINEAR:
         return torch.ops.mkldnn._linear_pointwise(x, w.t(), b.view(-1), "relu", [], "")
     return torch.addmm(b, x, w).relu_()
-
-
-def _critic_layer(x: Tensor, w: Tensor, b: Tensor, layer_norm: bool) -> tuple[Tensor, tuple[Tensor, ...] | None]:
-    """A critic's hidden layer relu(x @ w + b), layer-normalised before the ReLU when `layer_norm`;
-    also what `_critic_layer_backward` needs (None without the norm)."""
-    if not layer_norm:
-        return _linear_relu(x, w, b), None
-    z = torch.addmm(b, x, w)
-    n, mean, rstd = torch.native_layer_norm(z, [z.shape[-1]], None, None, LN_EPS)
-    return n.relu(), (z, mean, rstd)
-
-
-def _critic_layer_backward(dh: Tensor, h: Tensor, saved: tuple[Tensor, ...] | None, rows: int) -> Tensor:
-    """dL/d(x @ w + b) of `_critic_layer`'s first `rows` rows, from dL/dh of those rows."""
-    dn = torch.ops.aten.threshold_backward(dh, h[:rows], 0)
-    if saved is None:
-        return dn
-    z, mean, rstd = (t[:rows] for t in saved)
-    return torch.ops.aten.native_layer_norm_backward(dn.to(z.dtype), z, [z.shape[-1]], mean, rstd, None, None,
-                                            [True, False, False])[0]
 
 
 def _uniform_(t: Tensor, fan_in: int) -> Tensor:
@@ -128,9 +104,8 @@ class Actor(nn.Module):
 class TwinCritic(nn.Module):
     """Two Q networks as one: weights [2, in, out], so each layer is one batched matmul for both."""
 
-    def __init__(self, obs_dim: int, act_dim: int = 2, hidden: int = 256, layer_norm: bool = False) -> None:
+    def __init__(self, obs_dim: int, act_dim: int = 2, hidden: int = 256) -> None:
         super().__init__()
-        self.layer_norm = layer_norm
         sizes = [obs_dim + act_dim, hidden, hidden, 1]
         self.weights = nn.ParameterList()
         self.biases = nn.ParameterList()
@@ -143,10 +118,7 @@ class TwinCritic(nn.Module):
         x = torch.cat((obs, act), -1).expand(2, -1, -1)
         ws, bs = list(self.weights), list(self.biases)
         for w, b in zip(ws[:-1], bs[:-1], strict=True):
-            x = torch.baddbmm(b, x, w)
-            if self.layer_norm:
-                x = nn.functional.layer_norm(x, x.shape[-1:], eps=LN_EPS)
-            x = torch.relu(x)
+            x = torch.relu(torch.baddbmm(b, x, w))
         # the output layer in fp32 under bf16 autocast: Q is compared with rewards of ~0.01 per
         # step, finer than bf16's 3 significant digits
         with torch.autocast("cpu", enabled=False):
@@ -163,8 +135,8 @@ class SAC(nn.Module):
             warnings.warn("SACConfig.bf16: this CPU has no native bf16 matmuls (AVX-512 BF16 or AMX); "
                           "running in fp32", stacklevel=2)
         self.actor = Actor(obs_dim, cfg.hidden, cfg.residual_scale, act_dim)
-        self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden, cfg.critic_layer_norm)
-        self.target = TwinCritic(obs_dim, act_dim, cfg.hidden, cfg.critic_layer_norm)
+        self.critic = TwinCritic(obs_dim, act_dim, cfg.hidden)
+        self.target = TwinCritic(obs_dim, act_dim, cfg.hidden)
         self.target.load_state_dict(self.critic.state_dict())
         self.target.requires_grad_(False)
         self.log_alpha = nn.Parameter(torch.tensor(math.log(cfg.init_alpha)))
@@ -279,18 +251,16 @@ class SAC(nn.Module):
         # (two mm per layer with the ReLU fused are faster than one bmm and a separate ReLU)
         a_lo = a.to(dt)
         xt = torch.cat((s2[nxt], a_lo[nxt]), -1)  # from the cast s2: bf16 casts are not cheap on this CPU
-        ln = cfg.critic_layer_norm
         q_next = torch.stack([
-            torch.addmm(tb2[i], _critic_layer(_critic_layer(xt, tw0[i], tb0[i], ln)[0], tw1[i], tb1[i], ln)[0].float(),
-                        tw2[i])
+            torch.addmm(tb2[i], _linear_relu(_linear_relu(xt, tw0[i], tb0[i]), tw1[i], tb1[i]).float(), tw2[i])
             for i in range(2)
         ]).squeeze(-1).min(0).values
         target = rew + cfg.gamma * (1.0 - done) * (q_next - alpha * next_logp)
 
         # critics at [(s, a); (s, a~)]
         xc = torch.cat((s2[cur].repeat(2, 1), torch.cat((act.to(dt), a_lo[cur]))), -1)
-        h1, saved1 = zip(*(_critic_layer(xc, cw0[i], cb0[i], ln) for i in range(2)), strict=True)
-        h2, saved2 = zip(*(_critic_layer(h1[i], cw1[i], cb1[i], ln) for i in range(2)), strict=True)
+        h1 = [_linear_relu(xc, cw0[i], cb0[i]) for i in range(2)]
+        h2 = [_linear_relu(h1[i], cw1[i], cb1[i]) for i in range(2)]
         h2f = [h.float() for h in h2]
         q_all = torch.stack([torch.addmm(cb2[i], h2f[i], cw2[i]) for i in range(2)]).squeeze(-1)  # [2, 2B]
         q, q_pi = q_all[:, :B], q_all[:, B:]
@@ -315,8 +285,8 @@ class SAC(nn.Module):
         for i in range(2):
             torch.mm(h2f[i][:B].t(), dq[i, :B, None], out=g2[i])
             # in fp32 (faster than bf16 elementwise on this CPU), on the fp32 h2 the output layer used
-            dz2 = _critic_layer_backward(torch.outer(dq[i, :rows], cw2[i][:, 0]), h2f[i], saved2[i], rows).to(dt)
-            dz1 = _critic_layer_backward(dz2 @ cw1[i].t(), h1[i], saved1[i], rows)
+            dz2 = relu_grad(torch.outer(dq[i, :rows], cw2[i][:, 0]), h2f[i][:rows], 0).to(dt)
+            dz1 = relu_grad(dz2 @ cw1[i].t(), h1[i][:rows], 0)
             # weight gradients X^T dZ from the (s, a) rows, the action's gradient from the (s, a~) rows
             torch.mm(h1[i][:B].t(), dz2[:B], out=g1[i])
             torch.mm(xc[:B].t(), dz1[:B], out=g0[i])

@@ -137,12 +137,10 @@ def autograd_reference(sac: SAC, batch: tuple[torch.Tensor, ...], noise: torch.T
     return [None if not train_actor and i >= len(critic_params) else g for i, g in enumerate(grads)]
 
 
-@pytest.mark.parametrize(("bc_weight", "train_actor", "layer_norm"),
-                         [(0.0, True, False), (0.5, True, False), (0.0, False, False), (0.0, True, True),
-                          (0.0, False, True)])
-def test_hand_written_gradients_equal_autograd(bc_weight: float, train_actor: bool, layer_norm: bool) -> None:
+@pytest.mark.parametrize(("bc_weight", "train_actor"), [(0.0, True), (0.5, True), (0.0, False)])
+def test_hand_written_gradients_equal_autograd(bc_weight: float, train_actor: bool) -> None:
     torch.manual_seed(0)
-    sac = SAC(OBS, SACConfig(hidden=32, bc_weight=bc_weight, critic_layer_norm=layer_norm))
+    sac = SAC(OBS, SACConfig(hidden=32, bc_weight=bc_weight))
     with torch.no_grad():  # targets apart from the critics, as after some updates
         for p in sac.target.parameters():
             p.add_(0.05 * torch.randn_like(p))
