@@ -127,7 +127,9 @@ def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> 
     by_version: dict[str, list[bool]] = {}
     for e in eps:
         by_version.setdefault(e["policy_version"], []).append(e["stop_reason"] == "goal_reached")
-    rows += ["", "| version the fleet drove | episodes | fleet success |", "|---|---|---|"]
+    # the count can pass --episodes: robots finishing an episode while the demo stops them still upload it
+    rows += ["", f"The fleet drove {len(eps)} policy episodes:", "",
+             "| version the fleet drove | episodes | fleet success |", "|---|---|---|"]
     rows += [f"| {v} | {len(w)} | {statistics.mean(w):.2f} |" for v, w in by_version.items()]
     return "\n".join(rows)
 
@@ -137,6 +139,7 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
     from fleet.blobs import BlobStore
+    from services.learner.domain import change_of
     from services.learner.export import OnnxPolicy
     from services.learner.online import OnlineConfig, heldout
 
@@ -146,20 +149,21 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     blobs = BlobStore(site.service_dir("registry") / "blobs")
     cfg = OnlineConfig(eval_episodes=TEST_WORLDS, eval_first=TEST_FIRST)
     out = {}
-    for role, v in (("zero-shot", promoted[0]), ("after fine-tuning", promoted[-1])):
+    for role, v in (("zero-shot", promoted[0]), ("last promoted", promoted[-1])):
         path = site.data / "demo" / f"{v['version']}.onnx"
         path.write_bytes(blobs.get(shas[v["version"]]))
         policy = OnnxPolicy(path)
         figures = heldout(policy, policy.spec, cfg).figures
-        out[role] = {**figures, "version": v["version"], "episodes": v["episodes"], "worlds": figures["episodes"]}
+        out[role] = {**figures, "version": v["version"], "change": change_of(v), "episodes": v["episodes"],
+                     "worlds": figures["episodes"]}
     return out
 
 
 def test_table(test: dict[str, dict[str, Any]]) -> str:
     rows = [f"On {TEST_WORLDS} test worlds of the fleet's distribution (eval split from {TEST_FIRST}):", "",
-            "| | version | fleet episodes | success | collisions | SPL |", "|---|---|---|---|---|---|"]
-    rows += [f"| {role} | {r['version']} | {r['episodes']} | {r['success_rate']:.2f} | {r['collision_rate']:.2f} | "
-             f"{r['spl']:.2f} |" for role, r in test.items()]
+            "| | version | change | fleet episodes | success | collisions | SPL |", "|---|---|---|---|---|---|---|"]
+    rows += [f"| {role} | {r['version']} | {r['change']} | {r['episodes']} | {r['success_rate']:.2f} | "
+             f"{r['collision_rate']:.2f} | {r['spl']:.2f} |" for role, r in test.items()]
     return "\n".join(rows)
 
 

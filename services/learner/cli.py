@@ -111,7 +111,9 @@ def _eval(args: argparse.Namespace) -> int:
             E.plot_failures(traces[name], out, name)
             failures[name] = out
     if args.json:
-        print(json.dumps(results[names[0]] if len(names) == 1 else results))
+        # one policy: its metrics and what they were measured on; several: keyed by policy
+        worlds = {"worlds": args.worlds, "robot": robot, "split": split, "first_seed": seeds[0]}
+        print(json.dumps({**results[names[0]], "policy": names[0], **worlds} if len(names) == 1 else results))
         return 0
     print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot")
     print(E.table(results))

@@ -97,7 +97,7 @@ def ablation(runs: list[Path], episodes: int, say=print) -> list[dict[str, Any]]
 
 def finetuned_policy(path: Path) -> tuple[Path, str]:
     """The fine-tuned policy file and what it is: an ONNX file as given, or a `fleet demo` run's folder
-    (`<data>/demo`, or `<data>`): the version its summary.json names as after fine-tuning."""
+    (`<data>/demo`, or `<data>`): the version its summary.json names as last promoted."""
     if path.is_file():
         return path, path.name
     folder = path if (path / "summary.json").exists() else path / "demo"
@@ -105,13 +105,13 @@ def finetuned_policy(path: Path) -> tuple[Path, str]:
     if summary is None:
         raise FileNotFoundError(f"{path} is neither an ONNX file nor a fleet demo folder with summary.json; "
                                 "run `fleet demo --data DIR` and give DIR/demo")
-    after = summary.get("test", {}).get("after fine-tuning")
+    after = summary.get("test", {}).get("last promoted")
     if after is None:
         raise ValueError(f"{folder / 'summary.json'} names no promoted version (the demo promoted none)")
     onnx = folder / f"{after['version']}.onnx"
     if not onnx.exists():
         raise FileNotFoundError(f"{onnx} is missing; fleet demo writes it at its end (run it again)")
-    return onnx, f"{after['version']} after {after['episodes']} fleet episodes"
+    return onnx, f"{after['version']} ({after['change']}) after {after['episodes']} fleet episodes"
 
 
 def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: Path, say=print) -> list[dict]:

@@ -19,6 +19,8 @@ def test_eval_json_of_one_policy(capsys: pytest.CaptureFixture[str]) -> None:
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(out)
     assert out["episodes"] == 3 and 0 <= out["success_rate"] <= 1
+    assert (out["policy"], out["worlds"], out["robot"], out["split"], out["first_seed"]) == (
+        "unicycle", "eval", "ideal", "eval", 1_000_000_005)
 
 
 def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

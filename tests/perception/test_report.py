@@ -55,21 +55,22 @@ def test_fleet_report_is_a_command():
 def test_the_finetuned_row_takes_a_fleet_demo_folder(tmp_path):
     demo = tmp_path / "data" / "demo"  # what fleet demo leaves: summary.json and the promoted versions' ONNX
     demo.mkdir(parents=True)
-    (demo / "summary.json").write_text(json.dumps({"test": {"after fine-tuning": {"version": "control-v3",
-                                                                                  "episodes": 140}}}))
+    last = {"version": "control-v3", "change": "trained", "episodes": 140}
+    (demo / "summary.json").write_text(json.dumps({"test": {"last promoted": last}}))
     with pytest.raises(FileNotFoundError, match="fleet demo writes it"):
         finetuned_policy(demo)
     (demo / "control-v3.onnx").write_bytes(POLICY.read_bytes())  # the shipped policy stands in for a tuned one
-    assert finetuned_policy(tmp_path / "data") == (demo / "control-v3.onnx", "control-v3 after 140 fleet episodes")
+    what = "control-v3 (trained) after 140 fleet episodes"
+    assert finetuned_policy(tmp_path / "data") == (demo / "control-v3.onnx", what)
     with pytest.raises(FileNotFoundError, match="fleet demo"):
         finetuned_policy(tmp_path)
     rows = {r["method"]: r for r in write([], tmp_path / "out", episodes=2, finetuned=demo, say=lambda _: None)
             ["comparison"]}
-    tuned = rows["Ours (fleet fine-tuned: control-v3 after 140 fleet episodes; RGB)"]
+    tuned = rows[f"Ours (fleet fine-tuned: {what}; RGB)"]
     nav = ("success_rate", "goal_distance_m", "collision_rate")
     assert [tuned[k] for k in nav] == [rows["Ours (zero-shot, RGB -> backbone)"][k] for k in nav]  # the same file
     fleet_zero = rows["Ours (zero-shot; RGB), the fleet's robots"]
-    fleet_tuned = rows["Ours (fleet fine-tuned: control-v3 after 140 fleet episodes; RGB), the fleet's robots"]
+    fleet_tuned = rows[f"Ours (fleet fine-tuned: {what}; RGB), the fleet's robots"]
     assert [fleet_zero[k] for k in nav] == [fleet_tuned[k] for k in nav]  # seeded: the same noise for both
     assert "success_rate" in rows["Ours (zero-shot; simulator's boundary), the fleet's robots"]
     assert "the fleet's robots" in (tmp_path / "out" / "report.md").read_text()
