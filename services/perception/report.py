@@ -107,7 +107,8 @@ def finetuned_policy(path: Path) -> tuple[Path, str]:
                                 "run `fleet demo --data DIR` and give DIR/demo")
     after = summary.get("test", {}).get("last promoted")
     if after is None:
-        raise ValueError(f"{folder / 'summary.json'} names no promoted version (the demo promoted none)")
+        raise ValueError(f"{folder / 'summary.json'} names no 'last promoted' version: the demo promoted none, "
+                         "or an older fleet demo wrote it (run `fleet demo` again)")
     onnx = folder / f"{after['version']}.onnx"
     if not onnx.exists():
         raise FileNotFoundError(f"{onnx} is missing; fleet demo writes it at its end (run it again)")
