@@ -21,11 +21,11 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-from tqdm import tqdm
 
 from fleet import client, keys, policies
 from fleet.errors import FleetError
 from fleet.launcher import Supervisor, core_processes, python_module
+from fleet.progress import bar as progress_bar
 from fleet.session import close_session, open_session
 from fleet.site import Site, write_private
 
@@ -209,7 +209,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
 def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threading.Event, already: int = 0) -> int:
     """Until this run's fleet has driven cfg.episodes policy episodes (a data folder used before has `already`)."""
     deadline = time.monotonic() + cfg.minutes * 60
-    with tqdm(total=cfg.episodes, unit="ep", dynamic_ncols=True, desc="fleet episodes") as bar:
+    with progress_bar(total=cfg.episodes, unit="ep", dynamic_ncols=True, desc="fleet episodes") as bar:
         while not stop.is_set() and time.monotonic() < deadline:
             if sup.check():
                 return 1
@@ -222,8 +222,8 @@ def _watch(session: zenoh.Session, sup: Supervisor, cfg: DemoConfig, stop: threa
                 continue
             bar.n = min(len(eps) - already, cfg.episodes)
             success = rolling_success(eps)[-1] if eps else 0.0
-            bar.set_postfix(success=f"{success:.2f}", live=live, robots=online)
-            bar.refresh()
+            bar.set_postfix(success=f"{success:.2f}", live=live, robots=online, refresh=False)
+            bar.update(0)  # redraws at the bar's interval (every 30 s into a log file)
             if len(eps) - already >= cfg.episodes:
                 return 0
             stop.wait(2)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from contextlib import ExitStack
 from pathlib import Path
 
@@ -13,6 +12,7 @@ from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emi
 from fleet.export.foxglove import export_journal, recording_name, write_recording
 from fleet.export.lerobot import LeRobotWriter, SkipEpisode
 from fleet.export.source import BusSource, EpisodeSource, OfflineSource, recordings
+from fleet.progress import bar as progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -42,7 +42,7 @@ def _recordings(args: argparse.Namespace) -> int:
         source: EpisodeSource = (BusSource(stack.enter_context(admin_session(args))) if args.bus
                                  else OfflineSource(args.data.resolve()))
         episodes = source.episodes(args.user)
-        bar = stack.enter_context(tqdm(total=len(episodes), unit="ep", file=sys.stderr, disable=None))
+        bar = stack.enter_context(progress_bar(total=len(episodes), unit="ep", disable=None))
         summary = (_lerobot if args.format == "lerobot" else _mcap)(args.out, source, episodes, bar)
     summary = {"format": args.format, "out": str(args.out), **summary}
     text = f"exported {summary['episodes']} of {len(episodes)} accepted episodes to {args.out}"
@@ -75,7 +75,7 @@ def _lerobot(out: Path, source: EpisodeSource, episodes: list[dict], bar: tqdm) 
 
 
 def _journal(args: argparse.Namespace) -> int:
-    with tqdm(unit="ev", file=sys.stderr, disable=None) as bar:
+    with progress_bar(unit="ev", disable=None) as bar:
         n = export_journal(args.data.resolve(), args.service, args.out, on_event=lambda _: bar.update())
     emit(args, {"service": args.service, "out": str(args.out), "events": n},
          f"exported {n} events of {args.service} to {args.out}")

@@ -12,9 +12,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from tqdm import tqdm
-
 from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit
+from fleet.progress import bar as progress_bar
 from fleet.replay import DOMAINS, Recorder, domain_of, read_events, rebuild, replay
 
 
@@ -71,7 +70,7 @@ def _publish(args: argparse.Namespace) -> int:
     events = list(read_events(_journal(args), args.until_seq))
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with admin_session(args) as s, tqdm(total=len(events), unit="ev", file=sys.stderr) as bar:
+    with admin_session(args) as s, progress_bar(total=len(events), unit="ev") as bar:
         def counted():
             for ev in events:
                 yield ev
