@@ -39,7 +39,8 @@ def random_transitions(n: int, rng: np.random.Generator) -> Transitions:
     f = np.float32
     obs, next_obs = rng.standard_normal((n, OBS_DIM), f), rng.standard_normal((n, OBS_DIM), f)
     act = rng.uniform(-1, 1, (n, ACT_DIM)).astype(f)
-    return Transitions(obs, act, rng.standard_normal(n, f), next_obs, (rng.random(n) < 0.05).astype(f))
+    discount = np.where(rng.random(n) < 0.05, 0.0, 0.99).astype(f)  # 5 % of them end the task
+    return Transitions(obs, act, rng.standard_normal(n, f), next_obs, discount)
 
 
 def ours(bf16: bool, rng: np.random.Generator) -> tuple[SAC, ReplayBuffer]:
@@ -84,7 +85,7 @@ def sb3(rng: np.random.Generator):  # a stable_baselines3.SAC (an optional depen
     t = random_transitions(10_000, rng)
     for i in range(10_000):
         model.replay_buffer.add(t.obs[i : i + 1], t.next_obs[i : i + 1], t.action[i : i + 1], t.reward[i : i + 1],
-                                t.done[i : i + 1], [{}])
+                                t.discount[i : i + 1] == 0, [{}])
     return model
 
 

@@ -114,7 +114,7 @@ class LocalSite:
     def site(self) -> Site:
         return Site(self.data)
 
-    def start(self, timeout: float = 30.0) -> None:
+    def start(self, timeout: float = 60.0) -> None:
         argv = [sys.executable, "-m", "fleet.cli", "up", "--data", str(self.data), "--port", str(self.port)]
         if self.restart:
             argv.append("--restart")

@@ -37,6 +37,7 @@ from sim.envspec import (
     generate_with_cells,
     new_start_goal,
     sample_seed,
+    shortest_path_length,
     split_of,
 )
 from sim.gaps import Gaps, GapState
@@ -53,6 +54,8 @@ WHEEL_TRACK = 0.145  # m between the wheel centres
 GOAL_REWARD, COLLISION_REWARD = 5.0, -1.0
 #: Bound of distances and coordinates in the observation spaces (m); worlds span < 30 m.
 MAX_RANGE = 100.0
+#: The way to a goal is a detour when the shortest path is this many times the straight line.
+DETOUR = 1.1
 
 
 @dataclass(frozen=True)
@@ -78,6 +81,11 @@ class SimConfig:
     # reuses ~0.25 ms. Only resets without a seed or options reuse; reset(seed=...) and options
     # always build.
     episodes_per_world: int = 1
+    # A training curriculum: the share of drawn episodes (no seed or options) whose way to the goal
+    # is a detour (the shortest path at least DETOUR times the straight line), redrawing the start
+    # and goal in the same world up to 20 times. A reactive policy fails mostly there
+    # (docs/learner.md); 0 keeps the worlds' own share (about a quarter) and the RNG's draws.
+    detour_fraction: float = 0.0
 
     def __post_init__(self) -> None:
         unknown = set(self.observations) - set(OBSERVATIONS)
@@ -91,6 +99,8 @@ class SimConfig:
             )
         if self.episodes_per_world < 1:
             raise ValueError(f"episodes_per_world {self.episodes_per_world} must be >= 1")
+        if not 0.0 <= self.detour_fraction <= 1.0:
+            raise ValueError(f"detour_fraction {self.detour_fraction} must be in [0, 1]")
         steps = 1 / (self.control_hz * self.physics.timestep)
         if abs(steps - round(steps)) > 1e-6:
             raise ValueError(
@@ -170,6 +180,18 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
 
     # --- episode -------------------------------------------------------------------------------
 
+    def _curriculum(self, spec: EnvSpec) -> EnvSpec:
+        """`spec`, or with probability detour_fraction a start and goal redrawn in the same world
+        until the way between them is a detour (the last draw after 20 tries)."""
+        cfg = self.config
+        if cfg.detour_fraction == 0.0 or self.np_random.random() >= cfg.detour_fraction:
+            return spec
+        for _try in range(20):
+            if shortest_path_length(spec) >= DETOUR * math.dist(spec.start[:2], spec.goal):
+                break
+            spec = new_start_goal(spec, self.np_random, self._cells, cfg.ranges)  # type: ignore[arg-type]
+        return spec
+
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -182,6 +204,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         cfg = self.config
         if seed is None and not options and self._reusable and self._world_episodes < cfg.episodes_per_world:
             spec = new_start_goal(self.world.spec, self.np_random, self._cells, cfg.ranges)  # type: ignore[arg-type]
+            spec = self._curriculum(spec)
             self.world.spec = spec
             self.world.reset()
             self._world_episodes += 1
@@ -196,6 +219,8 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
                 if world_seed is None:
                     world_seed = sample_seed(self.np_random, cfg.split)
                 spec, self._cells = generate_with_cells(int(world_seed), cfg.ranges)
+                if not options:
+                    spec = self._curriculum(spec)
             self.world = build(spec, cfg.intrinsics, cfg.physics)
             self._world_episodes = 1
             # A world given as options (an evaluation episode, a hand-made room) is not reused:

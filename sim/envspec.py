@@ -223,6 +223,16 @@ def occupancy(spec: EnvSpec, res: float = 0.05, radius: float = ROBOT_RADIUS) ->
     return Grid(bx0, by0, res, inside & ~blocked)
 
 
+def segments_free(grid: Grid, a: np.ndarray, b: np.ndarray, samples: int = 64) -> np.ndarray:
+    """Whether each straight segment from point `a` [2] to the points `b` [m, 2] runs on free cells
+    only (`samples` points along each): the robot could drive it straight."""
+    t = np.linspace(0.0, 1.0, samples)
+    seg = a + (np.asarray(b)[:, None, :] - a) * t[None, :, None]  # [m, samples, 2]
+    cj = np.clip(((seg[..., 0] - grid.x0) / grid.res).astype(int), 0, grid.free.shape[1] - 1)
+    ci = np.clip(((seg[..., 1] - grid.y0) / grid.res).astype(int), 0, grid.free.shape[0] - 1)
+    return grid.free[ci, cj].all(axis=1)
+
+
 def _components(grid: Grid) -> np.ndarray:
     _, labels = cv2.connectedComponents(grid.free.astype(np.uint8), connectivity=8)
     return labels
@@ -265,6 +275,21 @@ def plan_path(spec: EnvSpec, res: float = 0.05) -> list[tuple[float, float]]:
                 break
         path.append((i, j))
     return [grid.centre(i, j) for i, j in reversed(path)]
+
+
+def shortest_path_length(spec: EnvSpec) -> float:
+    """Length of the grid path of sim.envspec.plan_path after string pulling: from each corner,
+    straight to the farthest later path point in sight on the robot-sized occupancy grid (the
+    8-connected grid path itself is up to ~8% longer than the free-space optimum)."""
+    path = np.asarray(plan_path(spec))
+    grid = occupancy(spec)
+    i, length = 0, 0.0
+    while i < len(path) - 1:
+        seen = np.nonzero(segments_free(grid, path[i], path[i + 1 :]))[0]
+        j = i + 1 + (int(seen[-1]) if seen.size else 0)
+        length += float(np.linalg.norm(path[j] - path[i]))
+        i = j
+    return length
 
 
 def validate(spec: EnvSpec, min_start_goal: float = 2.0) -> None:

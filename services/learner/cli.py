@@ -203,9 +203,13 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--policy-lr", type=float, help="actor learning rate (SACConfig.policy_lr)")
     p.add_argument("--q-lr", type=float, help="critic learning rate (SACConfig.q_lr)")
     p.add_argument("--anneal", action="store_true", help="learning rates linearly down to 0 at the last step")
+    p.add_argument("--n-step", type=int, help="rewards summed per transition before bootstrapping (SACConfig.n_step)")
     p.add_argument("--reverse-to-turn", action="store_true",
                    help="drive with the command that turns where it would reverse (SACConfig.reverse_to_turn)")
     p.add_argument("--learning-starts", type=int, help="env steps collected before the first update")
+    p.add_argument("--detour-fraction", type=float,
+                   help="share of training episodes whose way to the goal is a detour (a curriculum; "
+                        "default: the worlds' own, about a quarter)")
     p.add_argument("--eval-every", type=int, help="env steps between validations")
     p.add_argument("--eval-episodes", type=int, help="validation worlds per validation")
     p.add_argument("--no-progress", action="store_true")

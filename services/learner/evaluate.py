@@ -21,8 +21,8 @@ import numpy as np
 from services.learner import rewards as R
 from services.learner.observations import History, ObsSpec
 from services.learner.transitions import SIM_REASONS
-from sim.env import ProceduralSimEnv, SimConfig
-from sim.envspec import EnvSpec, Ranges, occupancy, plan_path
+from sim.env import DETOUR, ProceduralSimEnv, SimConfig
+from sim.envspec import EnvSpec, Ranges, occupancy, shortest_path_length
 
 #: Evaluation worlds: the sim's default rooms (1 to 4, with doors) with at least one obstacle per room.
 EVAL_RANGES = Ranges(obstacles_per_room=(1, 4))
@@ -52,25 +52,6 @@ def _length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
-def shortest_path_length(spec: EnvSpec) -> float:
-    """Length of the grid path of sim.envspec.plan_path after string pulling: from each corner,
-    straight to the farthest later path point in sight on the robot-sized occupancy grid (the
-    8-connected grid path itself is up to ~8% longer than the free-space optimum)."""
-    path = np.asarray(plan_path(spec))
-    grid = occupancy(spec)
-    t = np.linspace(0.0, 1.0, 64)
-    i, length = 0, 0.0
-    while i < len(path) - 1:
-        seg = path[i] + (path[i + 1 :, None, :] - path[i]) * t[None, :, None]  # [m, 64, 2]
-        cj = np.clip(((seg[..., 0] - grid.x0) / grid.res).astype(int), 0, grid.free.shape[1] - 1)
-        ci = np.clip(((seg[..., 1] - grid.y0) / grid.res).astype(int), 0, grid.free.shape[0] - 1)
-        seen = np.nonzero(grid.free[ci, cj].all(axis=1))[0]
-        j = i + 1 + (int(seen[-1]) if seen.size else 0)
-        length += float(np.linalg.norm(path[j] - path[i]))
-        i = j
-    return length
-
-
 def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int,
                 traces: list[Trace] | None = None) -> dict[str, float]:
     # seeded too, so that the noise of the sim's gaps is the same for every policy: comparisons are paired
@@ -86,7 +67,8 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
         if terminated or truncated:
             break
     success = info["reason"] == "goal"
-    shortest = shortest_path_length(env.world_spec)
+    world = env.world_spec
+    shortest = shortest_path_length(world)
     driven = _length(env.trajectory())
     rear = info["reason"] == "collision" and env.telemetry().bump_back
     if traces is not None:
@@ -97,6 +79,8 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
         "collision": float(info["reason"] == "collision"),
         "rear_collision": float(rear),
         "spl": float(success) * shortest / max(driven, shortest, 1e-9),
+        # the way to the goal is a detour (sim.env.DETOUR): where a reactive policy fails most
+        "detour": float(shortest >= DETOUR * math.dist(world.start[:2], world.goal)),
         "steps": float(len(env.trajectory()) - 1),
         "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum()),
     }
@@ -124,7 +108,16 @@ def summary(eps: list[dict[str, float]]) -> dict[str, float]:
         "spl": mean["spl"],
         "return": mean["return"],  # the learner's reward (services.learner.rewards), per episode
         "episodes": len(eps),
+        "detour_share": mean["detour"],
+        # the success rate where the way to the goal is straight and where it is a detour (each
+        # only where there are such episodes: figures are numbers, for the registry too)
+        **{f"success_{way}": float(np.mean(hits)) for way, hits in _by_way(eps).items() if hits},
     }
+
+
+def _by_way(eps: list[dict[str, float]]) -> dict[str, list[float]]:
+    detour = [e["success"] for e in eps if e["detour"]]
+    return {"straight": [e["success"] for e in eps if not e["detour"]], "detour": detour}
 
 
 def sign_test(wins: int, losses: int) -> float:
@@ -214,5 +207,16 @@ def table(results: dict[str, dict[str, float]]) -> str:
     rows = [f"{'policy':<{width}}" + "".join(f"{m:>17}" for m in METRICS)]
     for name, r in results.items():
         rows.append(f"{name:<{width}}" + "".join(f"{r[m]:>17.3f}" for m in METRICS))
+    first = next(iter(results.values()))
+    if "detour_share" in first:
+        detours = round(first["detour_share"] * first["episodes"])
+        rows.append(f"\nsuccess where the goal is in straight reach ({first['episodes'] - detours} worlds) / "
+                    f"a detour away ({detours}; the shortest path >= {DETOUR} x the straight line):")
+        for name, r in results.items():
+            rows.append(f"  {name:<{width}}{_rate(r.get('success_straight'))} / {_rate(r.get('success_detour'))}")
     return "\n".join(rows)
+
+
+def _rate(value: float | None) -> str:
+    return "-" if value is None else f"{value:.3f}"
 

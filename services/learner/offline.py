@@ -20,17 +20,17 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tqdm import tqdm
 
 from fleet.blobs import BlobStore
 from fleet.errors import FleetError
+from fleet.progress import bar as progress_bar
 from fleet.replay import read_events
 from services.learner import calibration as C
 from services.learner.export import export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.online import PRETRAINED, load_sac
 from services.learner.replay import ReplayBuffer
-from services.learner.transitions import Transitions, of_recording
+from services.learner.transitions import Returns, Transitions, of_recording
 
 
 def wheel_scales(data: Path) -> dict[str, tuple[float, float]]:
@@ -52,14 +52,14 @@ def accepted_recordings(data: Path) -> Iterator[tuple[dict[str, Any], bytes]]:
             yield ev.body, blobs.get(ev.body["sha"])
 
 
-def logged_episodes(data: Path, spec: ObsSpec, residual_scale: float = 1.0
+def logged_episodes(data: Path, spec: ObsSpec, returns: Returns | None = None
                     ) -> Iterator[tuple[str, Transitions | None, float | None]]:
     """(sha, transitions or None, the motors' gain ratio or None) of each accepted episode, in the
     gateway journal's order."""
     scales = wheel_scales(data)
     for ep, blob in accepted_recordings(data):
         scale = scales.get(ep["policy_version"], (1.0, 1.0))
-        yield ep["sha"], of_recording(blob, spec, residual_scale, scale), C.recording_ratio(blob)
+        yield ep["sha"], of_recording(blob, spec, returns, scale), C.recording_ratio(blob)
 
 
 def motors(data: Path, at_least: int = C.MIN_EPISODES) -> dict[str, Any]:
@@ -75,9 +75,9 @@ def motors(data: Path, at_least: int = C.MIN_EPISODES) -> dict[str, Any]:
             "wheel_scale": None if ratio is None else list(C.wheel_scale(ratio)), "robots": robots}
 
 
-def logged_transitions(data: Path, spec: ObsSpec, residual_scale: float = 1.0) -> Iterator[tuple[str, Transitions]]:
+def logged_transitions(data: Path, spec: ObsSpec, returns: Returns | None = None) -> Iterator[tuple[str, Transitions]]:
     """(sha, transitions) of each accepted episode with any, in the gateway journal's order."""
-    for sha, tr, _ in logged_episodes(data, spec, residual_scale):
+    for sha, tr, _ in logged_episodes(data, spec, returns):
         if tr is not None:
             yield sha, tr
 
@@ -85,7 +85,7 @@ def logged_transitions(data: Path, spec: ObsSpec, residual_scale: float = 1.0) -
 def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = True) -> dict:
     torch.manual_seed(seed)
     sac, spec = load_sac(PRETRAINED / "sac.pt")
-    logged = list(logged_episodes(data, spec, sac.config.residual_scale))
+    logged = list(logged_episodes(data, spec, sac.config.returns()))
     episodes = [(sha, t) for sha, t, _ in logged if t is not None]
     ratio = C.fleet_ratio([r for _, _, r in logged if r is not None], at_least=C.MIN_EPISODES)
     n = sum(len(t) for _, t in episodes)
@@ -94,7 +94,7 @@ def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = T
     buffer = ReplayBuffer(n, spec.dim, seed=seed)
     for _, t in episodes:
         buffer.add(t)
-    for _ in tqdm(range(updates), disable=not progress, unit="update"):
+    for _ in progress_bar(iterable=range(updates), disable=not progress, unit="update"):
         sac.update(*buffer.sample(sac.config.batch_size))
     out.mkdir(parents=True, exist_ok=True)
     path = export_onnx(sac.actor, spec, out / "policy.onnx", "ours", version=f"offline-{len(episodes)}ep",

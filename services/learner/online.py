@@ -231,7 +231,7 @@ class LearnerShell(ServiceShell):
 
     def _transitions_of(self, blob: bytes, version: str) -> Transitions | None:
         scale = self.scales.get(version, (1.0, 1.0))
-        return of_recording(blob, self.spec, self.sac.config.residual_scale, scale)
+        return of_recording(blob, self.spec, self.sac.config.returns(), scale)
 
     def _learn(self, ev: Event) -> None:
         b = ev.body

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from fleet.progress import bar as progress_bar
 from services.learner import evaluate as E
 from services.learner import unicycle_policy
 from services.learner.cli import add_pretrain_arguments
@@ -74,6 +75,7 @@ class PretrainConfig:
     eval_episodes: int = 200
     checkpoint_every: int = 10_000
     episodes_per_world: int = 4  # a world build costs ~4 ms; its extra episodes ~0.1 ms each
+    detour_fraction: float = 0.0  # the share of training episodes that are detours (SimConfig.detour_fraction)
     ranges: Ranges = field(default_factory=lambda: E.EVAL_RANGES)
     threads: int = 1
     gaps: str = "none"  # a key of GAPS
@@ -145,7 +147,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     n = cfg.num_envs
     gaps = GAPS[cfg.gaps]
     envs = VecProceduralSim(
-        n, E.sim_config(spec, cfg.ranges, split="train", episodes_per_world=cfg.episodes_per_world, gaps=gaps)
+        n, E.sim_config(spec, cfg.ranges, split="train", episodes_per_world=cfg.episodes_per_world, gaps=gaps,
+                      detour_fraction=cfg.detour_fraction)
     )
     obs_dict, _ = envs.reset(seed=int(rng.integers(2**31)))
     history = History(spec, n)
@@ -158,8 +161,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     start = time.monotonic()
     updates_owed, losses = 0.0, {}
     fresh = step  # steps collected since (re)start: updates wait for learning_starts of them
-    bar = tqdm(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True)
-    scale = cfg.sac.residual_scale
+    bar = progress_bar(total=cfg.steps, initial=step, disable=not progress, unit="step", dynamic_ncols=True)
+    scale, returns = cfg.sac.residual_scale, cfg.sac.returns()
     while step < cfg.steps:
         if len(buffer) < cfg.learning_starts and fresh == 0 and cfg.init is None:
             # a fresh actor's residuals are all but uniform anyway; a started one (--init) collects its own
@@ -182,7 +185,8 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             ep_dist[i].append(float(dist[i]))
             if done[i]:
                 reason = infos["reason"][i]
-                buffer.add(transitions(from_sim(ep_obs[i], ep_wheels[i], ep_dist[i], reason, next_obs[i]), spec, scale))
+                episode = from_sim(ep_obs[i], ep_wheels[i], ep_dist[i], reason, next_obs[i])
+                buffer.add(transitions(episode, spec, returns))
                 recent = [*recent[-99:], reason]
                 ep_obs[i], ep_wheels[i], ep_dist[i] = [], [], [float(obs_dict["goal"][i, 0])]
         obs = history.reset(spec.sim_frame(obs_dict), which=done) if done.any() else next_obs
@@ -200,7 +204,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
         if recent and step % (n * 50) == 0:
             bar.set_postfix(success=f"{recent.count('goal') / len(recent):.2f}",
                             collision=f"{recent.count('collision') / len(recent):.2f}",
-                            alpha=f"{float(losses['alpha']) if losses else 0:.3f}")
+                            alpha=f"{float(losses['alpha']) if losses else 0:.3f}", refresh=False)
         if step % cfg.eval_every < n or step >= cfg.steps:
             val = validate(sac.actor, cfg)
             wall = wall0 + time.monotonic() - start
@@ -244,8 +248,8 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
     if args.init is not None and not Path(args.init).is_file():
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
     given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init",
-                                           "eval_every", "eval_episodes", "learning_starts")}
-    rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr") if getattr(args, k) is not None}
+                                           "eval_every", "eval_episodes", "learning_starts", "detour_fraction")}
+    rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr", "n_step") if getattr(args, k) is not None}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
                           sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn, **rates))
 
@@ -254,12 +258,14 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
     """The command line that trains `cfg` into `out` (the inverse of config_of)."""
     flags = f"--seed {cfg.seed} --steps {cfg.steps} --obs {cfg.obs} --num-envs {cfg.num_envs} --threads {cfg.threads}"
     default, default_sac = PretrainConfig(), SACConfig()
-    for name in ("gaps", "init", "learning_starts", "eval_every", "eval_episodes"):
+    for name in ("gaps", "init", "learning_starts", "eval_every", "eval_episodes", "detour_fraction"):
         if getattr(cfg, name) != getattr(default, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg, name)}"
     for name in ("policy_lr", "q_lr"):
         if getattr(cfg.sac, name) != getattr(default_sac, name):
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
+    if cfg.sac.n_step != default_sac.n_step:
+        flags += f" --n-step {cfg.sac.n_step}"
     flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
     return f"python -m services.learner.pretrain {flags} --out {out}"
 

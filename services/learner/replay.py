@@ -14,7 +14,7 @@ class ReplayBuffer:
         self.next_obs = torch.zeros(capacity, obs_dim)
         self.action = torch.zeros(capacity, act_dim)
         self.reward = torch.zeros(capacity)
-        self.done = torch.zeros(capacity)
+        self.discount = torch.zeros(capacity)
         self.pos = 0  # next slot to write
         self.size = 0
         self.generator = torch.Generator().manual_seed(seed)
@@ -31,13 +31,13 @@ class ReplayBuffer:
         self.next_obs[idx] = torch.from_numpy(t.next_obs)
         self.action[idx] = torch.from_numpy(t.action)
         self.reward[idx] = torch.from_numpy(t.reward)
-        self.done[idx] = torch.from_numpy(t.done)
+        self.discount[idx] = torch.from_numpy(t.discount)
         self.pos = (self.pos + n) % self.capacity
         self.size = min(self.size + n, self.capacity)
 
     def sample(self, batch_size: int) -> tuple[torch.Tensor, ...]:
-        """(obs, action, reward, next_obs, done), drawn uniformly with replacement."""
+        """(obs, action, reward, next_obs, discount), drawn uniformly with replacement."""
         if self.size == 0:
             raise ValueError("sample from an empty replay buffer")
         i = torch.randint(self.size, (batch_size,), generator=self.generator)
-        return self.obs[i], self.action[i], self.reward[i], self.next_obs[i], self.done[i]
+        return self.obs[i], self.action[i], self.reward[i], self.next_obs[i], self.discount[i]

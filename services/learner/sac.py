@@ -23,6 +23,8 @@ from dataclasses import asdict, dataclass
 import torch
 from torch import Tensor, nn
 
+from services.learner.transitions import Returns
+
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 _FUSED_LINEAR = torch.backends.mkldnn.is_available() and hasattr(torch.ops.mkldnn, "_linear_pointwise")
 #: Whether this CPU multiplies bf16 natively (AVX-512 BF16 or AMX). Without it oneDNN refuses bf16
@@ -33,7 +35,8 @@ BF16_NATIVE = torch.backends.mkldnn.is_available() and torch.ops.mkldnn._is_mkld
 @dataclass
 class SACConfig:
     hidden: int = 256  # width of both hidden layers, actor and critics
-    gamma: float = 0.99
+    gamma: float = 0.99  # per step; the transitions carry gamma^m (services.learner.transitions)
+    n_step: int = 1  # rewards summed per transition before bootstrapping
     tau: float = 0.005  # Polyak step of the target critics
     batch_size: int = 256
     policy_lr: float = 3e-4
@@ -50,6 +53,9 @@ class SACConfig:
     # The deployed command never reverses: the camera looks ahead only, and half the shipped policy's
     # collisions were reversing blind (unicycle_policy.command; docs/learner.md has the figures).
     reverse_to_turn: bool = False
+
+    def returns(self) -> Returns:
+        return Returns(self.residual_scale, self.gamma, self.n_step)
 
 
 def _linear_relu(x: Tensor, w: Tensor, b: Tensor) -> Tensor:
@@ -158,14 +164,14 @@ class SAC(nn.Module):
                         *self.critic.biases[:2], *self.target.weights[:2], *self.target.biases[:2]]
         self._lowp = [torch.empty_like(p, dtype=torch.bfloat16) for p in self._hidden] if self.bf16 else self._hidden
 
-    def update(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, done: Tensor,
+    def update(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, discount: Tensor,
                train_actor: bool = True) -> dict[str, Tensor]:
         """One gradient step on a batch; returns the losses (detached tensors: reading them as
         floats every step would cost a sync the loop does not need). `train_actor=False` steps
         the critics alone (fitting a pretrained critic to new dynamics before the actor follows it)."""
         # inference mode: no autograd bookkeeping on any op (a few % of an update)
         with torch.inference_mode():
-            losses, grads = self.gradients(obs, act, rew, next_obs, done, train_actor)
+            losses, grads = self.gradients(obs, act, rew, next_obs, discount, train_actor)
             self._adam_step(grads)
             torch._foreach_lerp_(self._targets, self._online, self.config.tau)
         return losses
@@ -197,14 +203,14 @@ class SAC(nn.Module):
                                eps=group["eps"], amsgrad=False, maximize=False)
 
     @torch.no_grad()
-    def gradients(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, done: Tensor,
+    def gradients(self, obs: Tensor, act: Tensor, rew: Tensor, next_obs: Tensor, discount: Tensor,
                   train_actor: bool = True, noise: Tensor | None = None
                   ) -> tuple[dict[str, Tensor], list[Tensor | None]]:
         """The losses of one update and the gradients of their sum, by hand (no autograd).
 
         Returns the gradients of critic, actor (None unless train_actor) and log_alpha (likewise),
         in `self.optimizer`'s parameter order. The losses are SAC's (as CleanRL):
-            q_loss     = sum_i mean (Q_i(s, a) - (r + gamma (1 - d) (min_i Q'_i(s', a') - alpha logp(a'|s'))))^2
+            q_loss     = sum_i mean (Q_i(s, a) - (r + discount (min_i Q'_i(s', a') - alpha logp(a'|s'))))^2
             actor_loss = mean (alpha logp(a~|s) - min_i Q_i(s, a~))  [+ bc_weight mean |a~ - a|^2]
             alpha_loss = -mean log_alpha (logp(a~|s) + target_entropy)
         each reaching only its own parameters. Written out because at batch 256 an autograd update
@@ -255,7 +261,7 @@ class SAC(nn.Module):
             torch.addmm(tb2[i], _linear_relu(_linear_relu(xt, tw0[i], tb0[i]), tw1[i], tb1[i]).float(), tw2[i])
             for i in range(2)
         ]).squeeze(-1).min(0).values
-        target = rew + cfg.gamma * (1.0 - done) * (q_next - alpha * next_logp)
+        target = rew + discount * (q_next - alpha * next_logp)
 
         # critics at [(s, a); (s, a~)]
         xc = torch.cat((s2[cur].repeat(2, 1), torch.cat((act.to(dt), a_lo[cur]))), -1)

@@ -1,4 +1,4 @@
-"""Episode logs -> transitions (obs, action, reward, next_obs, done), one code path for both
+"""Episode logs -> transitions (obs, action, reward, next_obs, discount), one code path for both
 sources: a recording uploaded by a robot (`from_recording`) and an episode just driven in the
 simulator (`from_sim`) both become an `EpisodeLog`, and only `transitions` turns a log into
 training data.
@@ -45,7 +45,9 @@ class Transitions:
     action: np.ndarray  # [N, 2] residual
     reward: np.ndarray  # [N]
     next_obs: np.ndarray  # [N, obs_dim]
-    done: np.ndarray  # [N] 1.0 where the next state is terminal
+    # [N] the factor on next_obs's value in the TD target: gamma^m for a transition of m steps
+    # (n-step returns), 0 where it ends the task
+    discount: np.ndarray
 
     def __len__(self) -> int:
         return len(self.reward)
@@ -105,7 +107,7 @@ def from_recording(data: bytes) -> EpisodeLog | None:
     )
 
 
-def of_recording(data: bytes, spec: ObsSpec, residual_scale: float = 1.0,
+def of_recording(data: bytes, spec: ObsSpec, returns: Returns | None = None,
                  wheel_scale: tuple[float, float] = (1.0, 1.0)) -> Transitions | None:
     """An uploaded recording's transitions for a policy of `spec`; None when it has none to give
     (teleop, or another policy's observations). What the online and the offline learner both use.
@@ -115,22 +117,50 @@ def of_recording(data: bytes, spec: ObsSpec, residual_scale: float = 1.0,
     if log is None or log.observations.shape[1:] != (spec.dim,):
         return None
     log.wheels = log.wheels / np.asarray(wheel_scale, np.float32)
-    return transitions(log, spec, residual_scale)
+    return transitions(log, spec, returns)
 
 
-def transitions(log: EpisodeLog, spec: ObsSpec, residual_scale: float = 1.0) -> Transitions:
-    """The log's steps as SAC transitions (rewards: services.learner.rewards)."""
+@dataclass(frozen=True)
+class Returns:
+    """How a log's rewards become a transition's: the SAC config's residual scale, discount and
+    n-step horizon (SACConfig.returns())."""
+
+    residual_scale: float = 1.0
+    gamma: float = 0.99
+    n_step: int = 1
+
+
+def transitions(log: EpisodeLog, spec: ObsSpec, returns: Returns | None = None) -> Transitions:
+    """The log's steps as SAC transitions (rewards: services.learner.rewards). With n-step returns
+    a transition from step t sums the discounted rewards of steps t..t+m-1 and bootstraps from the
+    observation after them, m = n_step or fewer where the episode ends first (the entropy of the
+    steps between is left out, as is usual for n-step SAC)."""
+    r = returns or Returns()
     n = len(log)
     obs = log.observations
     if obs.shape[1:] != (spec.dim,):
         raise ValueError(f"observations of shape {obs.shape[1:]} do not match the policy's ({spec.dim},)")
+    if r.n_step < 1:
+        raise ValueError(f"n_step must be at least 1, got {r.n_step}")
     base = unicycle_policy.wheels(obs[:, spec.angle_index])
-    residual = np.clip(log.wheels - base, -residual_scale, residual_scale)
-    reward = R.rewards(log.goal_distance, log.stop_reason, log.mode)
+    residual = np.clip(log.wheels - base, -r.residual_scale, r.residual_scale)
+    reward = R.rewards(log.goal_distance, log.stop_reason, log.mode).astype(np.float64)
     terminal = log.stop_reason in R.TERMINAL
-    done = np.zeros(n, np.float32)
-    done[-1] = float(terminal)
-    last = log.final_observation if log.final_observation is not None else obs[-1]
-    next_obs = np.concatenate((obs[1:], last[None]), axis=0)
-    keep = n if terminal or log.final_observation is not None else n - 1
-    return Transitions(obs[:keep], residual[:keep], reward[:keep], next_obs[:keep], done[:keep])
+    has_final = log.final_observation is not None
+    # a recording has no observation after its last step: that step is usable only when it ends the task
+    keep = n if terminal or has_final else n - 1
+    # after[t]: the observation after step t (after a last step that ends the task, any will do)
+    after = np.concatenate((obs[1:], (log.final_observation if has_final else obs[-1])[None]))
+    # the last step a transition may sum: the episode's, or (no observation after it) the one before
+    last = n - 1 if terminal or has_final else n - 2
+    start = np.arange(keep)
+    end = np.minimum(start + r.n_step - 1, last)  # the last step each transition sums
+    steps = end - start + 1
+    powers = r.gamma ** np.arange(r.n_step)
+    window = np.arange(r.n_step)[None, :] < steps[:, None]
+    idx = np.minimum(start[:, None] + np.arange(r.n_step)[None, :], n - 1)
+    summed = (reward[idx] * powers * window).sum(1)
+    ends = terminal & (end == n - 1)
+    discount = np.where(ends, 0.0, r.gamma ** steps)
+    return Transitions(obs[:keep], residual[:keep], summed.astype(np.float32), after[end].astype(np.float32),
+                       discount.astype(np.float32))

@@ -25,7 +25,7 @@ from services.learner import evaluate as E
 from services.learner.export import OnnxPolicy
 from services.learner.observations import History, ObsSpec
 from sim.env import ProceduralSimEnv
-from sim.envspec import Ranges, split_seeds
+from sim.envspec import Ranges, shortest_path_length, split_seeds
 from sim.gaps import Gaps
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -93,7 +93,7 @@ def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[
         if terminated or truncated:
             break
     success = info["reason"] == "goal"
-    shortest = E.shortest_path_length(env.world_spec)
+    shortest = shortest_path_length(env.world_spec)
     driven = E._length(env.trajectory())
     return {"success": float(success), "goal_distance_m": float(obs_dict["goal"][0]),
             "collision": float(info["reason"] == "collision"),

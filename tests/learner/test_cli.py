@@ -87,9 +87,10 @@ def test_pretrain_command_records_init_and_gaps() -> None:
     assert pretrain.config_of(p.parse_args(["--out", "r"])).gaps == "none"
     tuned = pretrain.config_of(p.parse_args(["--out", "r", "--init", init, "--anneal", "--policy-lr", "1e-4",
                                              "--q-lr", "3e-4", "--learning-starts", "500", "--eval-episodes", "20",
-                                             "--reverse-to-turn"]))
+                                             "--reverse-to-turn", "--n-step", "3", "--detour-fraction", "0.5"]))
     assert (tuned.anneal, tuned.sac.policy_lr, tuned.sac.q_lr, tuned.learning_starts, tuned.eval_episodes,
-            tuned.sac.reverse_to_turn) == (True, 1e-4, 3e-4, 500, 20, True)
+            tuned.sac.reverse_to_turn, tuned.sac.n_step, tuned.detour_fraction) == (
+                True, 1e-4, 3e-4, 500, 20, True, 3, 0.5)
     assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned
 
 

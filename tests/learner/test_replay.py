@@ -25,12 +25,12 @@ def test_ring_overwrites_the_oldest() -> None:
 def test_sample_is_consistent_and_seeded() -> None:
     buf = ReplayBuffer(100, 3, seed=7)
     buf.add(batch(0, 50))
-    obs, act, rew, next_obs, done = buf.sample(32)
-    assert obs.shape == (32, 3) and act.shape == (32, 2) and rew.shape == (32,) and done.shape == (32,)
+    obs, act, rew, next_obs, discount = buf.sample(32)
+    assert obs.shape == (32, 3) and act.shape == (32, 2) and rew.shape == (32,) and discount.shape == (32,)
     # every field of a sampled row comes from the same transition
     torch.testing.assert_close(obs[:, 0], rew)
     torch.testing.assert_close(act[:, 1], -rew)
-    torch.testing.assert_close(done, rew % 2)
+    torch.testing.assert_close(discount, rew % 2)
     torch.testing.assert_close(next_obs[:, 2], rew)
     assert rew.max() < 50
     again = ReplayBuffer(100, 3, seed=7)

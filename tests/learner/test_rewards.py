@@ -51,7 +51,7 @@ def test_rewards_of_a_recording_for_each_stop_reason(reason: str, bonus: float, 
     expected[-1] += bonus
     n = 6 if terminal else 5  # a cut-off episode's last step has no next observation: dropped
     np.testing.assert_allclose(t.reward, expected[:n], atol=1e-5)
-    np.testing.assert_array_equal(t.done, [0.0] * (n - 1) + [float(terminal)])
+    np.testing.assert_allclose(t.discount, [0.99] * (n - 1) + [0.0 if terminal else 0.99])
     # the residual is the commanded wheels minus the unicycle at the newest goal angle (0)
     np.testing.assert_allclose(t.action, np.broadcast_to([0.9, 0.8] - wheels(np.zeros(1)), (n, 2)), atol=1e-6)
     np.testing.assert_allclose(t.next_obs[:-1], t.obs[1:])
@@ -81,7 +81,7 @@ def test_a_sim_episode_takes_the_same_path(reason: str, stop: str, bonus: float)
     assert len(t) == steps  # the simulator has the observation after the last step
     assert t.reward.sum() == pytest.approx(dist[0] - dist[-1] - steps * R.TIME_PENALTY + bonus, abs=1e-5)
     np.testing.assert_allclose(t.action, 0.0, atol=1e-6)  # pure unicycle: no residual
-    assert t.done[-1] == float(stop != "timeout")
+    assert t.discount[-1] == pytest.approx(0.0 if stop != "timeout" else 0.99)
 
 
 def test_progress_cannot_be_farmed() -> None:

@@ -13,17 +13,18 @@ def fixed_batch(n: int = 256) -> tuple[torch.Tensor, ...]:
     obs = torch.randn(n, OBS, generator=g)
     act = torch.rand(n, 2, generator=g) * 2 - 1
     rew = torch.randn(n, generator=g)
-    return obs, act, rew, torch.randn(n, OBS, generator=g), (torch.rand(n, generator=g) < 0.1).float()
+    discount = 0.99 * (torch.rand(n, generator=g) >= 0.1).float()  # a tenth end the task
+    return obs, act, rew, torch.randn(n, OBS, generator=g), discount
 
 
 def critic_loss(sac: SAC, batch: tuple[torch.Tensor, ...]) -> float:
     """The critic loss of `update`, with the same noise for every call."""
-    obs, act, rew, next_obs, done = batch
+    obs, act, rew, next_obs, discount = batch
     torch.manual_seed(1)
     with torch.no_grad():
         next_a, next_logp = sac.actor.sample(next_obs)
         alpha = sac.log_alpha.exp()
-        target = rew + sac.config.gamma * (1 - done) * (sac.target(next_obs, next_a).min(0).values - alpha * next_logp)
+        target = rew + discount * (sac.target(next_obs, next_a).min(0).values - alpha * next_logp)
         return float((sac.critic(obs, act) - target).pow(2).mean(1).sum())
 
 
@@ -107,7 +108,7 @@ def autograd_reference(sac: SAC, batch: tuple[torch.Tensor, ...], noise: torch.T
                        train_actor: bool = True) -> list[torch.Tensor | None]:
     """The gradients of SAC's losses by autograd through Actor and TwinCritic (the losses as
     `SAC.gradients` documents them), with the same Gaussian draws."""
-    obs, act, rew, next_obs, done = batch
+    obs, act, rew, next_obs, discount = batch
     cfg, n = sac.config, obs.shape[0]
 
     def sample(o: torch.Tensor, eps: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -121,7 +122,7 @@ def autograd_reference(sac: SAC, batch: tuple[torch.Tensor, ...], noise: torch.T
     alpha = sac.log_alpha.exp().detach()
     with torch.no_grad():
         next_a, next_logp = sample(next_obs, noise[:n])
-        target = rew + cfg.gamma * (1 - done) * (sac.target(next_obs, next_a).min(0).values - alpha * next_logp)
+        target = rew + discount * (sac.target(next_obs, next_a).min(0).values - alpha * next_logp)
     q_loss = (sac.critic(obs, act) - target).pow(2).mean(1).sum()
     a, logp = sample(obs, noise[n:])
     critic_params = list(sac.critic.parameters())

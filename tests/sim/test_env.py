@@ -8,8 +8,8 @@ from gymnasium.utils.env_checker import check_env
 
 import sim
 from sim import unicycle
-from sim.env import ProceduralSimEnv, SimConfig
-from sim.envspec import EVAL_SEED_OFFSET, Shape, generate, split_of, validate
+from sim.env import DETOUR, ProceduralSimEnv, SimConfig
+from sim.envspec import EVAL_SEED_OFFSET, Shape, generate, shortest_path_length, split_of, validate
 from sim.gaps import Gaps, GapState
 from sim.vec import VecProceduralSim
 
@@ -189,6 +189,29 @@ def test_evaluation_episodes_stay_the_same_with_reused_worlds():
     assert env.world_spec.seed != ref.seed, "an evaluation world is not reused for training episodes"
     obs2, _ = env.reset(options={"world_seed": EVAL_SEED_OFFSET + 4})
     assert env.world_spec == ref and all(np.array_equal(obs[k], obs2[k]) for k in obs)
+
+
+def detour_share(env: ProceduralSimEnv, episodes: int) -> float:
+    detours = 0
+    for _ in range(episodes):
+        env.reset()
+        w = env.world_spec
+        validate(w)
+        detours += shortest_path_length(w) >= DETOUR * math.dist(w.start[:2], w.goal)
+    return detours / episodes
+
+
+def test_the_detour_curriculum_draws_detours_for_training_only():
+    plain = ProceduralSimEnv(observations=("goal",), episodes_per_world=4)
+    hard = ProceduralSimEnv(observations=("goal",), episodes_per_world=4, detour_fraction=1.0)
+    plain.reset(seed=1)
+    hard.reset(seed=1)
+    assert detour_share(plain, 40) < 0.5 < 0.8 < detour_share(hard, 40)
+    # a given world keeps its own start and goal, so evaluation episodes are the same with it
+    hard.reset(options={"world_seed": EVAL_SEED_OFFSET + 4})
+    assert hard.world_spec == generate(EVAL_SEED_OFFSET + 4)
+    with pytest.raises(ValueError, match="detour_fraction"):
+        SimConfig(detour_fraction=1.5)
 
 
 def test_config_errors_say_what_to_do():
