@@ -388,6 +388,11 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
     def trajectory(self) -> np.ndarray:
         return np.asarray(self._trajectory)
 
+    @property
+    def boundary_columns(self) -> np.ndarray:
+        """The image columns (pixel indices) of the `boundary` observation, left to right."""
+        return self._columns
+
     def telemetry(self) -> Telemetry:
         """Everything a robot's log records, with sensor noise of the gaps applied."""
         w, d, g = self.world, self._d, self._gap

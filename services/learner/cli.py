@@ -79,6 +79,7 @@ def _count(text: str) -> int:
 
 def _eval(args: argparse.Namespace) -> int:
     from services.learner import evaluate as E
+    from services.learner.waypoints import WaypointConfig
     from sim.envspec import split_seeds
 
     names = args.policy or ["ours"]
@@ -95,7 +96,7 @@ def _eval(args: argparse.Namespace) -> int:
     for name in names:
         policy = _policy(name)
         episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
-                                    gaps=gaps)
+                                    waypoints=WaypointConfig() if args.waypoints else None, gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
     if args.compare:
         base = [e["success"] for e in episodes[names[0]]]
@@ -112,10 +113,12 @@ def _eval(args: argparse.Namespace) -> int:
             failures[name] = out
     if args.json:
         # one policy: its metrics and what they were measured on; several: keyed by policy
-        worlds = {"worlds": args.worlds, "robot": robot, "split": split, "first_seed": seeds[0]}
+        worlds = {"worlds": args.worlds, "robot": robot, "split": split, "first_seed": seeds[0],
+                  "waypoints": args.waypoints}
         print(json.dumps({**results[names[0]], "policy": names[0], **worlds} if len(names) == 1 else results))
         return 0
-    print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot")
+    guided = ", toward the robot's own waypoints" if args.waypoints else ""
+    print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot{guided}")
     print(E.table(results))
     if args.compare:
         for name in names[1:]:
@@ -230,6 +233,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="ideal: no gaps; field: the fleet's robots (FIELD_GAPS). Default: what the worlds are for")
     p.add_argument("--compare", action="store_true",
                    help="paired: each policy against the first on the same worlds (wins, losses, sign test)")
+    p.add_argument("--waypoints", action="store_true",
+                   help="drive toward waypoints from the robot's own map of what it saw (services.learner.waypoints)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", type=Path, help="write a PNG bar chart of the metrics")
     p.add_argument("--failures", type=Path,

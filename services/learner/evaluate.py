@@ -21,6 +21,7 @@ import numpy as np
 from services.learner import rewards as R
 from services.learner.observations import History, ObsSpec
 from services.learner.transitions import SIM_REASONS
+from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.env import DETOUR, ProceduralSimEnv, SimConfig
 from sim.envspec import EnvSpec, Ranges, occupancy, shortest_path_length
 
@@ -53,19 +54,33 @@ def _length(points: np.ndarray) -> float:
 
 
 def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int,
-                traces: list[Trace] | None = None) -> dict[str, float]:
+                traces: list[Trace] | None = None, waypoints: WaypointConfig | None = None) -> dict[str, float]:
+    """One episode; with `waypoints` the policy sees its goal features toward the robot's own
+    waypoints (services.learner.waypoints), the metrics stay the goal's."""
     # seeded too, so that the noise of the sim's gaps is the same for every policy: comparisons are paired
     obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
+    guide = None
+    if waypoints is not None:
+        if spec.kind != "boundary":
+            raise ValueError(f"waypoints map the floor boundary: a {spec.kind} policy does not see it")
+        w = env.world_spec
+        guide = Waypoints(w.start[:2], w.goal, env.boundary_columns, env.config.intrinsics, waypoints)
+
+    def frame(od: dict[str, np.ndarray]) -> np.ndarray:
+        if guide is not None:
+            od = {**od, "goal": guide.goal_features(env.telemetry().pose_estimate, od["boundary"])}
+        return spec.sim_frame(od)[None]
+
     history = History(spec)
-    obs = history.reset(spec.sim_frame(obs_dict)[None])
+    obs = history.reset(frame(obs_dict))
     dist = [float(obs_dict["goal"][0])]
     while True:
         wheels = np.asarray(policy(obs), np.float32)[0]
         obs_dict, _, terminated, truncated, info = env.step(wheels)
-        obs = history.push(spec.sim_frame(obs_dict)[None])
         dist.append(float(obs_dict["goal"][0]))
         if terminated or truncated:
             break
+        obs = history.push(frame(obs_dict))
     success = info["reason"] == "goal"
     world = env.world_spec
     shortest = shortest_path_length(world)
@@ -87,12 +102,13 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
 
 
 def episodes(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
-             traces: list[Trace] | None = None, **overrides: object) -> list[dict[str, float]]:
+             traces: list[Trace] | None = None, waypoints: WaypointConfig | None = None,
+             **overrides: object) -> list[dict[str, float]]:
     """One episode per world seed, each as `run_episode` gives it (and its Trace appended to
     `traces` when given); `overrides`: SimConfig fields (e.g. gaps)."""
     env = ProceduralSimEnv(sim_config(spec, ranges, **overrides))
     try:
-        return [run_episode(env, policy, spec, s, traces) for s in seeds]
+        return [run_episode(env, policy, spec, s, traces, waypoints) for s in seeds]
     finally:
         env.close()
 

@@ -24,20 +24,30 @@ def acknowledged(call: Callable[[], dict]) -> dict:
             time.sleep(0.2)
 
 
-def kill_during(site: LocalSite, service: str, stream: Callable[[], None], acked: Sized,
-                at: tuple[int, ...] = (3, 12, 21)) -> int:
-    """Runs `stream` in a thread and SIGKILLs `service` each time `acked` reaches a count of `at`
-    (`fleet up --restart` starts it again); returns the kills. On a loaded machine this thread may
-    look only every ~0.1 s while the stream goes on at ~100/s: the last kill is well before its end."""
-    worker = threading.Thread(target=stream)
-    worker.start()
+def kill_during(site: LocalSite, service: str, stream: Callable[[Callable[[int], None]], None], acked: Sized,
+                at: tuple[int, ...] = (3, 12, 21), slack: int = 2) -> int:
+    """Runs `stream(gate)` in a thread and SIGKILLs `service` each time `acked` reaches a count of
+    `at` (`fleet up --restart` starts it again); returns the kills. The stream calls `gate(i)`
+    before its item i: it goes on at once unless a kill point `slack` items behind it has not been
+    carried out yet (on a loaded machine this thread may look only every ~0.1 s while the stream
+    goes on at ~100/s), so that every kill lands mid-stream, while a command is in flight."""
     kills = 0
+    done = threading.Condition()
+
+    def gate(i: int) -> None:
+        with done:
+            done.wait_for(lambda: kills >= sum(n + slack <= i for n in at), timeout=60)
+
+    worker = threading.Thread(target=stream, args=(gate,))
+    worker.start()
     for n in at:
         while worker.is_alive() and len(acked) < n:
             time.sleep(0.01)
         if worker.is_alive():
             site.kill(service)
-            kills += 1
+            with done:
+                kills += 1
+                done.notify_all()
             time.sleep(0.5)
     worker.join(timeout=240)
     assert not worker.is_alive()
@@ -59,8 +69,9 @@ def test_gateway_sigkill_during_uploads(tmp_path):
             rec = synthetic_recording("alice", claim["claim_id"], rid, seed=i, frame_bytes=20_000)
             return client.upload(alice, "alice", claim["claim_id"], rec, command_id=f"upload-{i}", timeout=3)
 
-        def upload_all() -> None:
+        def upload_all(gate: Callable[[int], None]) -> None:
             for i in range(UPLOADS):  # each step retried with the same command ids until it is acknowledged
+                gate(i)
                 acked[i] = acknowledged(lambda i=i: upload_one(i))["sha"]
 
         assert kill_during(site, "gateway", upload_all, acked) == 3 and len(acked) == UPLOADS
@@ -93,8 +104,9 @@ def test_registry_sigkill_during_publishes(tmp_path):
                                {"kind": "control", "spec": spec, "promote": i % 3 == 0}, bulk=model,
                                command_id=f"publish-{i}", timeout=3)
 
-        def publish_all() -> None:
+        def publish_all(gate: Callable[[int], None]) -> None:
             for i in range(VERSIONS):
+                gate(i)
                 acked[i] = acknowledged(lambda i=i: publish(i))
 
         assert kill_during(site, "registry", publish_all, acked, at=(2, 7, 12)) == 3

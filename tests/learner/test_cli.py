@@ -19,8 +19,13 @@ def test_eval_json_of_one_policy(capsys: pytest.CaptureFixture[str]) -> None:
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert {"success_rate", "goal_distance_m", "collision_rate", "spl"} <= set(out)
     assert out["episodes"] == 3 and 0 <= out["success_rate"] <= 1
-    assert (out["policy"], out["worlds"], out["robot"], out["split"], out["first_seed"]) == (
-        "unicycle", "eval", "ideal", "eval", 1_000_000_005)
+    assert (out["policy"], out["worlds"], out["robot"], out["split"], out["first_seed"], out["waypoints"]) == (
+        "unicycle", "eval", "ideal", "eval", 1_000_000_005, False)
+
+
+def test_eval_with_waypoints_says_so(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["eval", "--episodes", "2", "--waypoints"]) == 0
+    assert "toward the robot's own waypoints" in capsys.readouterr().out
 
 
 def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

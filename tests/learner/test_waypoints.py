@@ -1,0 +1,71 @@
+"""Waypoints from the robot's own map: hits where the floor ends, a way round them, the goal
+itself where nothing is in the way."""
+
+import math
+
+import numpy as np
+import pytest
+
+from services.learner import evaluate as E
+from services.learner.unicycle_policy import UnicyclePolicy
+from services.learner.waypoints import CAMERA_AHEAD_M, CAMERA_HEIGHT_M, WaypointConfig, Waypoints
+from sim.camera import CameraIntrinsics
+from sim.envspec import split_seeds
+
+CAM = CameraIntrinsics()
+CENTRE = np.array([80])  # the image column through the optical axis (its centre is 0.5 px right of it)
+
+
+def boundary_at(ahead_m: float) -> float:
+    """The boundary value (row / image height) of floor that ends `ahead_m` in front of the camera."""
+    return ((CAMERA_HEIGHT_M / ahead_m) * CAM.fy + CAM.cy - 0.5) / CAM.height
+
+
+def hit_cells(w: Waypoints) -> list[tuple[float, float]]:
+    i, j = np.nonzero(w.hits)
+    return [(w.x0 + (b + 0.5) * w.cfg.cell_m, w.y0 + (a + 0.5) * w.cfg.cell_m) for a, b in zip(i, j, strict=True)]
+
+
+@pytest.mark.parametrize(("yaw", "expected"),
+                         [(0.0, (1.0 + CAMERA_AHEAD_M, 0.0)), (math.pi / 2, (0.0, 1.0 + CAMERA_AHEAD_M))])
+def test_a_boundary_row_is_mapped_where_the_floor_ends(yaw: float, expected: tuple[float, float]) -> None:
+    w = Waypoints((0.0, 0.0), (5.0, 0.0), CENTRE)
+    w.observe((0.0, 0.0, yaw), np.array([boundary_at(1.0)]))
+    (x, y), = hit_cells(w)
+    assert math.dist((x, y), expected) < w.cfg.cell_m
+
+
+def test_far_floor_is_not_mapped_and_no_floor_is_a_hit_in_front() -> None:
+    w = Waypoints((0.0, 0.0), (5.0, 0.0), CENTRE)
+    w.observe((0.0, 0.0, 0.0), np.array([0.5]))  # the horizon row: floor to ~19 m, beyond range_m
+    assert not w.hits.any()
+    w.observe((0.0, 0.0, 0.0), np.array([1.0]))  # no floor in view: something right in front
+    (x, _), = hit_cells(w)
+    assert CAMERA_AHEAD_M < x < CAMERA_AHEAD_M + 0.3
+
+
+def test_with_nothing_in_the_way_the_waypoint_is_the_goal() -> None:
+    w = Waypoints((0.0, 0.0), (4.0, 1.0), CENTRE)
+    np.testing.assert_allclose(w.waypoint((0.0, 0.0, 0.0)), (4.0, 1.0))
+    d, a = w.goal_features((0.0, 0.0, math.pi / 2), np.array([0.5]))
+    assert d == pytest.approx(math.hypot(4, 1)) and a == pytest.approx(math.atan2(1, 4) - math.pi / 2, abs=1e-6)
+
+
+def test_a_wall_seen_across_the_straight_line_sends_the_robot_round_its_end() -> None:
+    w = Waypoints((0.0, 0.0), (4.0, 0.0), CENTRE, config=WaypointConfig(look_m=3.0))
+    i, j = w.cell(np.full(31, 2.0), np.linspace(-1.5, 1.5, 31))  # a 3 m wall at x = 2, across the way
+    w.hits[i, j] = True
+    p = w.waypoint((0.0, 0.0, 0.0))
+    assert abs(p[1]) > 1.5 + 0.1, "round an end of the wall, past its inflation"
+    assert p[0] < 2.0 and math.dist(p, (0.0, 0.0)) <= 3.0 + 1e-9
+    # once past the wall's end the goal is in sight again
+    np.testing.assert_allclose(w.waypoint((3.0, 2.2, 0.0)), (4.0, 0.0))
+
+
+def test_an_evaluation_with_waypoints_keeps_the_goals_metrics() -> None:
+    policy = UnicyclePolicy()
+    seeds = split_seeds("eval", 3)
+    guided = E.summary(E.episodes(policy, policy.spec, seeds, waypoints=WaypointConfig()))
+    assert guided["episodes"] == 3 and 0.0 <= guided["success_rate"] <= 1.0 and guided["goal_distance_m"] >= 0.0
+    with pytest.raises(ValueError, match="floor boundary"):
+        E.episodes(policy, type(policy.spec)("rays", 11), seeds[:1], waypoints=WaypointConfig())
