@@ -38,7 +38,7 @@ class WaypointConfig:
     cell_m: float = 0.1
     size_m: float = 24.0  # the map's side, centred on the start
     inflate_m: float = 0.2  # about the robot's turning radius
-    replan_every: int = 5  # frames
+    replan_every: int = 1  # frames (every 5 scored 0.803 on the selection worlds, every one 0.837)
 
 
 class Waypoints:
