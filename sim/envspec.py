@@ -238,6 +238,44 @@ def _components(grid: Grid) -> np.ndarray:
     return labels
 
 
+#: The 8 neighbours of a grid cell, straight ones first.
+_NEIGHBOURS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def wavefront(free: np.ndarray, source: tuple[int, int], until: tuple[int, int] | None = None) -> np.ndarray:
+    """8-connected breadth-first steps from `source` over the `free` cells (-1 where not reached),
+    by OpenCV dilations; it stops once `until` is reached."""
+    dist = np.full(free.shape, -1, dtype=np.int32)
+    dist[source] = 0
+    frontier = np.zeros(free.shape, dtype=np.uint8)
+    frontier[source] = 1
+    kernel = np.ones((3, 3), np.uint8)
+    step = 0
+    while until is None or dist[until] < 0:
+        step += 1
+        grown = cv2.dilate(frontier, kernel).astype(bool) & free & (dist < 0)
+        if not grown.any():
+            break
+        dist[grown] = step
+        frontier = grown.astype(np.uint8)
+    return dist
+
+
+def descend(dist: np.ndarray, cell: tuple[int, int]) -> list[tuple[int, int]]:
+    """The cells from `cell` (reached by a `wavefront`) down its steps to the source."""
+    i, j = cell
+    path = [(i, j)]
+    while dist[i, j] > 0:
+        want = dist[i, j] - 1
+        for di, dj in _NEIGHBOURS:
+            ni, nj = i + di, j + dj
+            if 0 <= ni < dist.shape[0] and 0 <= nj < dist.shape[1] and dist[ni, nj] == want:
+                i, j = ni, nj
+                break
+        path.append((i, j))
+    return path
+
+
 def plan_path(spec: EnvSpec, res: float = 0.05) -> list[tuple[float, float]]:
     """A collision-free path (cell centres, 8-connected) from start to goal.
 
@@ -250,31 +288,10 @@ def plan_path(spec: EnvSpec, res: float = 0.05) -> list[tuple[float, float]]:
     for name, (i, j) in (("start", (si, sj)), ("goal", (gi, gj))):
         if not (0 <= i < grid.free.shape[0] and 0 <= j < grid.free.shape[1]) or not grid.free[i, j]:
             raise ValueError(f"{name} {spec.start[:2] if name == 'start' else spec.goal} is not free")
-    dist = np.full(grid.free.shape, -1, dtype=np.int32)
-    dist[si, sj] = 0
-    frontier = np.zeros(grid.free.shape, dtype=np.uint8)
-    frontier[si, sj] = 1
-    kernel = np.ones((3, 3), np.uint8)
-    free = grid.free
-    step = 0
-    while dist[gi, gj] < 0:
-        step += 1
-        grown = cv2.dilate(frontier, kernel).astype(bool) & free & (dist < 0)
-        if not grown.any():
-            raise ValueError(f"no path from start {spec.start[:2]} to goal {spec.goal}")
-        dist[grown] = step
-        frontier = grown.astype(np.uint8)
-    path = [(gi, gj)]
-    i, j = gi, gj
-    while dist[i, j] > 0:
-        want = dist[i, j] - 1
-        for di, dj in ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)):
-            ni, nj = i + di, j + dj
-            if 0 <= ni < dist.shape[0] and 0 <= nj < dist.shape[1] and dist[ni, nj] == want:
-                i, j = ni, nj
-                break
-        path.append((i, j))
-    return [grid.centre(i, j) for i, j in reversed(path)]
+    dist = wavefront(grid.free, (si, sj), until=(gi, gj))
+    if dist[gi, gj] < 0:
+        raise ValueError(f"no path from start {spec.start[:2]} to goal {spec.goal}")
+    return [grid.centre(i, j) for i, j in reversed(descend(dist, (gi, gj)))]
 
 
 def shortest_path_length(spec: EnvSpec) -> float:

@@ -132,8 +132,7 @@ def summary(eps: list[dict[str, float]]) -> dict[str, float]:
 
 
 def _by_way(eps: list[dict[str, float]]) -> dict[str, list[float]]:
-    detour = [e["success"] for e in eps if e["detour"]]
-    return {"straight": [e["success"] for e in eps if not e["detour"]], "detour": detour}
+    return {way: [e["success"] for e in eps if e["detour"] == float(way == "detour")] for way in ("straight", "detour")}
 
 
 def sign_test(wins: int, losses: int) -> float:

@@ -25,10 +25,10 @@ import cv2
 import numpy as np
 
 from sim.camera import CameraIntrinsics
+from sim.envspec import descend, wavefront
 
 CAMERA_HEIGHT_M = 0.1  # the phone camera above the floor (sim/robot/openbot/openbot.xml)
 CAMERA_AHEAD_M = 0.105  # and ahead of the axle midpoint
-_NEIGHBOURS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
 
 
 @dataclass(frozen=True)
@@ -81,19 +81,7 @@ class Waypoints:
         blocked = cv2.dilate(self.hits.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)
         (gi,), (gj,) = self.cell(self.goal[:1], self.goal[1:])
         blocked[gi, gj] = False
-        dist = np.full(blocked.shape, -1, np.int32)
-        dist[gi, gj] = 0
-        front = np.zeros(blocked.shape, np.uint8)
-        front[gi, gj] = 1
-        kernel, step = np.ones((3, 3), np.uint8), 0
-        while True:
-            step += 1
-            grown = cv2.dilate(front, kernel).astype(bool) & ~blocked & (dist < 0)
-            if not grown.any():
-                break
-            dist[grown] = step
-            front = grown.astype(np.uint8)
-        self._blocked, self._dist = blocked, dist
+        self._blocked, self._dist = blocked, wavefront(~blocked, (int(gi), int(gj)))
 
     def _in_sight(self, p: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Whether each straight segment p -> point misses the inflated hits (the robot's own
@@ -107,18 +95,8 @@ class Waypoints:
 
     def _path(self, i: int, j: int) -> np.ndarray:
         """Cell centres from (i, j) down the wavefront to the goal, the goal itself last."""
-        d = self._dist
-        assert d is not None
-        cells = [(i, j)]
-        while d[i, j] > 0 and len(cells) < self.n * self.n:
-            want = d[i, j] - 1
-            for di, dj in _NEIGHBOURS:
-                ni, nj = i + di, j + dj
-                if 0 <= ni < self.n and 0 <= nj < self.n and d[ni, nj] == want:
-                    i, j = ni, nj
-                    break
-            cells.append((i, j))
-        a = np.asarray(cells, np.float64)
+        assert self._dist is not None
+        a = np.asarray(descend(self._dist, (i, j)), np.float64)
         pts = np.stack((self.x0 + (a[:, 1] + 0.5) * self.cfg.cell_m, self.y0 + (a[:, 0] + 0.5) * self.cfg.cell_m), 1)
         pts[-1] = self.goal
         return pts
