@@ -42,6 +42,7 @@ class DemoConfig:
     publish_every: int = 20
     speed: float = 1.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
     seed: int = 0
+    waypoints: bool = False  # the robots drive toward waypoints from their own maps (services.learner.waypoints)
 
 
 def worker_names(n: int) -> list[str]:
@@ -134,7 +135,8 @@ def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> 
     return "\n".join(rows)
 
 
-def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str]) -> dict[str, dict[str, Any]]:
+def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str],
+                 waypoints: bool = False) -> dict[str, dict[str, Any]]:
     """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
@@ -147,7 +149,7 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     if not promoted:
         return {}
     blobs = BlobStore(site.service_dir("registry") / "blobs")
-    cfg = OnlineConfig(eval_episodes=TEST_WORLDS, eval_first=TEST_FIRST)
+    cfg = OnlineConfig(eval_episodes=TEST_WORLDS, eval_first=TEST_FIRST, waypoints=waypoints)
     out = {}
     for role, v in (("zero-shot", promoted[0]), ("last promoted", promoted[-1])):
         path = site.data / "demo" / f"{v['version']}.onnx"
@@ -176,11 +178,12 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
         session = open_session(site.bus("admin"))
         try:
             files = add_workers(session, site, cfg)
+            guided = ["--waypoints"] if cfg.waypoints else []
             sup.launch(python_module("learner", "services.learner.online", site,
-                                     "--publish-every", str(cfg.publish_every), "--seed", str(cfg.seed)))
+                                     "--publish-every", str(cfg.publish_every), "--seed", str(cfg.seed), *guided))
             for p, workers in enumerate(files, 1):
                 sup.launch(python_module(f"robots-{p}", "robots.sim", site, "--workers", str(workers),
-                                         "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p)))
+                                         "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p), *guided))
             say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; dashboard and logs in {site.data}")
             rc = _watch(session, sup, cfg, stop, already=len(policy_episodes(session)))
             eps = policy_episodes(session)
@@ -192,7 +195,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
         sup.stop_all()
     png = plot(eps, versions, out / "learning_curve.png")
     say(f"fleet demo: the first and the last live version on {TEST_WORLDS} test worlds ...")
-    test = test_figures(site, versions, shas)
+    test = test_figures(site, versions, shas, cfg.waypoints)
     table = summary_table(versions, eps) + "\n\n" + test_table(test)
     (out / "summary.md").write_text(table + "\n")
     (out / "summary.json").write_text(json.dumps({"config": asdict(cfg), "versions": versions, "test": test,

@@ -27,6 +27,10 @@ class CameraIntrinsics:
         f = (height / 2) / math.tan(math.radians(fovy_deg) / 2)
         return CameraIntrinsics(width, height, f, f, width / 2, height / 2)
 
+    def spaced_columns(self, n: int) -> np.ndarray:
+        """`n` evenly spaced pixel columns, the first and the last included: the floor boundary's."""
+        return np.round(np.linspace(0, self.width - 1, n)).astype(np.intp)
+
     def column_slopes(self) -> np.ndarray:
         """For each pixel column, x / z of the rays through its centre (positive = right)."""
         return (np.arange(self.width) + 0.5 - self.cx) / self.fx

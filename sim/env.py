@@ -135,7 +135,7 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         self.render_mode = render_mode
         cam = cfg.intrinsics
         self.metadata = {**self.metadata, "render_fps": cfg.control_hz}
-        self._columns = np.round(np.linspace(0, cam.width - 1, cfg.boundary_columns)).astype(np.intp)
+        self._columns = cam.spaced_columns(cfg.boundary_columns)
         self._caster = RayCaster(cam, self._columns, cfg.depth_rays, cfg.depth_range)
         self._want = want = frozenset(cfg.observations)
         # What _observe computes, decided once (it runs every step).

@@ -17,7 +17,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     add_data_arg(p)
     p.add_argument("--port", type=int, default=DEFAULT_PORT)
     for name, value in asdict(DemoConfig()).items():
-        p.add_argument(f"--{name.replace('_', '-')}", type=type(value), default=value)
+        flag = f"--{name.replace('_', '-')}"
+        if isinstance(value, bool):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+        else:
+            p.add_argument(flag, type=type(value), default=value)
     p.set_defaults(func=_run)
 
 

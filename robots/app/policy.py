@@ -6,6 +6,7 @@ mode with the learner's export contract.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +16,8 @@ import numpy as np
 import onnxruntime as ort
 
 from services.learner.observations import HISTORY, History, ObsSpec
+from services.learner.waypoints import WaypointConfig, Waypoints
+from sim.camera import CameraIntrinsics
 
 
 class PolicyRunner:
@@ -53,13 +56,17 @@ class PolicyDriver:
     the camera image (`<version>.backbone.onnx`, or the registry's live perception version, named by
     `backbone_version`: an image [1, H, W, 3] in [0, 1] in, the features out).
     `features` replaces the backbone where the features are known without one: a simulated robot gives
-    the simulator's floor boundary, as the learner's own training does."""
+    the simulator's floor boundary, as the learner's own training does.
+    With `waypoints` (a boundary policy only) the goal features point at waypoints from the robot's own
+    map of that boundary, and a robot stuck off its way turns toward it (services.learner.waypoints):
+    what `fleet eval --waypoints` measures."""
 
     policy: PolicyRunner
     version: str
     backbone: PolicyRunner | None = None
     features: Callable[[], np.ndarray] | None = None
     backbone_version: str = ""  # recorded with each policy step that the backbone's features drove
+    waypoints: WaypointConfig | None = None
 
     def __post_init__(self) -> None:
         name = self.policy.path.name
@@ -78,19 +85,40 @@ class PolicyDriver:
         if self.spec.features and self.backbone is None and self.features is None:
             raise ValueError(f"policy {name} needs {self.spec.features} {self.spec.kind} features per frame from a "
                              f"perception backbone; put {self.version}.backbone.onnx beside it")
+        if self.waypoints is not None and self.spec.kind != "boundary":
+            raise ValueError(f"policy {name} reads {self.spec.kind}, not the floor boundary that waypoints map; "
+                             "drive it without waypoints")
         self._history = History(self.spec)
         self._fresh = True
+        self._guide: Waypoints | None = None
 
     @property
     def reads_backbone(self) -> bool:
         """Its features come from the backbone on the camera image (not from `features`, nor none at all)."""
         return bool(self.spec.features) and self.features is None and self.backbone is not None
 
-    def reset(self) -> None:
-        """A new episode: the next frame fills the whole history."""
+    def reset(self, goal: tuple[float, float]) -> None:
+        """A new episode toward `goal` (in the start frame): the next frame fills the whole history."""
         self._fresh = True
+        if self.waypoints is not None:
+            cam = CameraIntrinsics()  # the camera of the learner's simulator, whose boundary the policy reads
+            self._guide = Waypoints((0.0, 0.0), goal, cam.spaced_columns(self.spec.features), cam, self.waypoints)
 
-    def observe(self, goal_distance: float, goal_angle: float, image: np.ndarray | None) -> np.ndarray:
+    def observe(self, pose: tuple[float, float, float], goal: tuple[float, float],
+                image: np.ndarray | None) -> np.ndarray:
+        """This step's observation at `pose` (x, y, yaw in the start frame) toward `goal`."""
+        features = self._features(image)
+        if self._guide is not None:
+            goal_distance, goal_angle = (float(v) for v in self._guide.goal_features(pose, features))
+        else:
+            gx, gy = goal[0] - pose[0], goal[1] - pose[1]
+            goal_distance, goal_angle = math.hypot(gx, gy), math.remainder(math.atan2(gy, gx) - pose[2], math.tau)
+        frame = self.spec.frame(np.array([[goal_distance, goal_angle]], np.float32), features[None])
+        obs = self._history.reset(frame) if self._fresh else self._history.push(frame)
+        self._fresh = False
+        return obs[0]
+
+    def _features(self, image: np.ndarray | None) -> np.ndarray:
         features = np.zeros(0, np.float32)
         if self.spec.features and self.features is not None:
             features = np.ravel(self.features()).astype(np.float32)
@@ -105,11 +133,10 @@ class PolicyDriver:
             features = np.ravel(next(iter(self.backbone.run(**{name: image[None]}).values())))
             if features.size != self.spec.features:
                 raise ValueError(f"the backbone gave {features.size} features, the policy takes {self.spec.features}")
-        frame = self.spec.frame(np.array([[goal_distance, goal_angle]], np.float32), features[None])
-        obs = self._history.reset(frame) if self._fresh else self._history.push(frame)
-        self._fresh = False
-        return obs[0]
+        return features
 
     def act(self, observation: np.ndarray) -> tuple[float, float]:
-        a = np.ravel(self.policy.run(obs=observation[None])["wheels"])
-        return float(np.clip(a[0], -1, 1)), float(np.clip(a[1], -1, 1))
+        a = np.clip(np.ravel(self.policy.run(obs=observation[None])["wheels"])[:2], -1, 1)
+        if self._guide is not None:
+            a = self._guide.wheels(a)
+        return float(a[0]), float(a[1])

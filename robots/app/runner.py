@@ -75,7 +75,7 @@ class RobotApp:
         self._start = (est.x, est.y, est.theta, self._z)
         self.recorder = Recorder(self.user, self.robot, self.ep, now_ns)
         if self.ep.mode == "policy":
-            self.policies[self.ep.policy_version].reset()
+            self.policies[self.ep.policy_version].reset(self.ep.goal)
         begin = getattr(self.operator, "begin", None)
         if begin is not None:
             begin(now_ns)
@@ -132,12 +132,11 @@ class RobotApp:
         policy_step = None
         if self.ep.mode == "policy":
             driver = self.policies[self.ep.policy_version]
-            gx, gy = self.ep.goal[0] - rel.x, self.ep.goal[1] - rel.y
             if jpeg is not None and driver.reads_backbone:
                 # OpenCV decodes to BGR; the backbone reads RGB
                 bgr = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
                 self._image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
-            obs = driver.observe(math.hypot(gx, gy), wrap(math.atan2(gy, gx) - rel.yaw), self._image)
+            obs = driver.observe((rel.x, rel.y, rel.yaw), self.ep.goal, self._image)
             command = driver.act(obs)
             policy_step = (obs, command, driver.version, driver.backbone_version if driver.reads_backbone else "")
         else:

@@ -25,6 +25,7 @@ from robots.app.runner import RobotApp
 from robots.sim.adapters import BATTERY_FULL_V, SimBody, SimCamera, SimPose
 from robots.sim.worker import SimWorker
 from robots.sim.world import WorldPlan, episode_seed
+from services.learner.waypoints import WaypointConfig
 from sim.env import ProceduralSimEnv
 
 STEP_NS = 100_000_000  # the sim's 10 Hz control step
@@ -75,8 +76,10 @@ class RigPool:
 class SimDrive:
     def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
                  camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5,
-                 pool: RigPool | None = None, depth: bool = True):
+                 pool: RigPool | None = None, depth: bool = True, waypoints: WaypointConfig | None = None):
+        """waypoints: policy episodes drive toward waypoints from the robot's own map (PolicyDriver)."""
         self.user, self.robot, self.index, self.seed = user, robot, index, seed
+        self.waypoints = waypoints
         self.plan = plan or WorldPlan()
         self.camera = camera
         self.depth = depth  # with the camera: record the depth rendered with each frame (/camera/depth)
@@ -126,9 +129,10 @@ class SimDrive:
         rig.worker.plan(spec, mode, np.random.default_rng(s + 1))
         policies = {}
         if runner is not None and backbone is not None:
-            policies[policy] = PolicyDriver(runner, policy, backbone=backbone[1], backbone_version=backbone[0])
+            policies[policy] = PolicyDriver(runner, policy, backbone=backbone[1], backbone_version=backbone[0],
+                                            waypoints=self.waypoints)
         elif runner is not None:
-            policies[policy] = PolicyDriver(runner, policy, features=rig.body.boundary)
+            policies[policy] = PolicyDriver(runner, policy, features=rig.body.boundary, waypoints=self.waypoints)
         # A new app per episode: the robot is placed anew, so the pose filter starts from the tracker again.
         self.app = app = RobotApp(self.user, self.robot, rig.body, rig.worker, rig.pose, rig.camera, policies,
                                   PoseEKF(std_bound_m=self.std_bound_m),

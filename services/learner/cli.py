@@ -93,10 +93,12 @@ def _eval(args: argparse.Namespace) -> int:
     seeds = split_seeds(split, args.episodes, first=first)
     episodes: dict[str, list[dict[str, float]]] = {}
     traces: dict[str, list[E.Trace]] = {name: [] for name in names}
+    guided: dict[str, bool] = {}  # waypoints only for the policies that see the floor boundary they map
     for name in names:
         policy = _policy(name)
+        guided[name] = args.waypoints and policy.spec.kind == "boundary"
         episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
-                                    waypoints=WaypointConfig() if args.waypoints else None, gaps=gaps)
+                                    waypoints=WaypointConfig() if guided[name] else None, gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
     if args.compare:
         base = [e["success"] for e in episodes[names[0]]]
@@ -113,12 +115,15 @@ def _eval(args: argparse.Namespace) -> int:
             failures[name] = out
     if args.json:
         # one policy: its metrics and what they were measured on; several: keyed by policy
-        worlds = {"worlds": args.worlds, "robot": robot, "split": split, "first_seed": seeds[0],
-                  "waypoints": args.waypoints}
-        print(json.dumps({**results[names[0]], "policy": names[0], **worlds} if len(names) == 1 else results))
+        worlds = {"worlds": args.worlds, "robot": robot, "split": split, "first_seed": seeds[0]}
+        one = {**results[names[0]], "policy": names[0], **worlds, "waypoints": guided[names[0]]}
+        print(json.dumps(one if len(names) == 1 else {n: {**r, "waypoints": guided[n]} for n, r in results.items()}))
         return 0
-    guided = ", toward the robot's own waypoints" if args.waypoints else ""
-    print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot{guided}")
+    toward = ", toward the robot's own waypoints" if args.waypoints else ""
+    print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot{toward}")
+    if args.waypoints and not all(guided.values()):
+        print("without waypoints (they map the floor boundary, which these do not see): "
+              + ", ".join(n for n, g in guided.items() if not g))
     print(E.table(results))
     if args.compare:
         for name in names[1:]:

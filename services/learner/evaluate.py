@@ -68,7 +68,8 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
 
     def frame(od: dict[str, np.ndarray]) -> np.ndarray:
         if guide is not None:
-            od = {**od, "goal": guide.goal_features(env.telemetry().pose_estimate, od["boundary"])}
+            tel = env.telemetry()
+            od = {**od, "goal": guide.goal_features(tel.pose_estimate, od["boundary"], tel.tracking)}
         return spec.sim_frame(od)[None]
 
     history = History(spec)
@@ -76,6 +77,8 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     dist = [float(obs_dict["goal"][0])]
     while True:
         wheels = np.asarray(policy(obs), np.float32)[0]
+        if guide is not None:
+            wheels = guide.wheels(wheels)
         obs_dict, _, terminated, truncated, info = env.step(wheels)
         dist.append(float(obs_dict["goal"][0]))
         if terminated or truncated:

@@ -5,13 +5,17 @@ The shipped policy succeeds nearly always where the goal is in straight reach an
 where the way is a detour (docs/learner.md); driven toward waypoints on the true shortest path it
 succeeds in every eval world. This is the honest version: the map is what the robot itself saw.
 
-- map: an occupancy grid (`cell_m`) around the start; each frame marks the floor-boundary hits
-  within `range_m` (a column's uppermost floor row is where the floor ends, at distance
-  h fy / (row + 0.5 - cy) ahead of the level camera) at the tracked pose;
-- plan: a wavefront from the goal over the hits inflated by `inflate_m`, unknown cells free,
-  every `replan_every` frames;
+- map: evidence per cell (`cell_m`) around the start, from each frame's floor boundary at the
+  tracked pose, within `range_m`: + where a column's floor ends (between its uppermost floor row's
+  floor point and the row above's, `hit_row`: a span of 0.1 m at 1 m, 0.4 m at 2 m), - on the floor
+  it saw up to there, so that a hit a coarse far row put in the way goes once the floor is seen;
+- plan: a wavefront from the goal over the hits inflated by the first of `inflate_m` that leaves
+  the robot a way (a door the wide one closes is taken with the narrow one), unknown cells free,
+  anew whenever that could change the way;
 - waypoint: while the map sees anything on the straight line to the goal, the farthest point in
-  sight within `look_m` along the path down the wavefront; else the goal itself.
+  sight within `look_m` along the path down the wavefront; else the goal itself;
+- unstick: a robot that holds still off its way (the policy may, facing an obstacle) turns on the
+  spot toward the waypoint.
 
 Uses only what a robot has: its tracked pose, the goal, and the boundary the policy sees.
 """
@@ -37,8 +41,22 @@ class WaypointConfig:
     range_m: float = 3.0  # boundary hits farther than this are not mapped (rows are coarse there)
     cell_m: float = 0.1
     size_m: float = 24.0  # the map's side, centred on the start
-    inflate_m: float = 0.2  # about the robot's turning radius
-    replan_every: int = 1  # frames (every 5 scored 0.803 on the selection worlds, every one 0.837)
+    inflate_m: tuple[float, ...] = (0.2, 0.1)  # about the robot's radius; tried in turn until the map has a way
+    hit_row: float = 0.0  # where between the two rows the floor is taken to end: 0.5 the near one, -0.5 the far
+    free_margin_rows: float = 0.0  # floor taken as seen only this many rows below the boundary (its noise)
+    hit_weight: int = 2  # a hit outweighs this many sightings of floor in its cell
+    evidence_max: int = 4
+    # unstick: a robot that has not moved (`stuck_m`, `stuck_rad`) for `stuck_frames` while its
+    # waypoint is off to one side turns on the spot toward it (at most `turn_frames`): the policy
+    # may hold still facing an obstacle, trading the goal for safety, and a turn in place is safe
+    # wherever the robot fits (its footprint is a disc of sim.envspec.ROBOT_RADIUS)
+    unstick: bool = True
+    stuck_frames: int = 20
+    stuck_m: float = 0.05
+    stuck_rad: float = 0.2
+    turn_frames: int = 40
+    turn_speed: float = 0.6
+    facing_rad: float = 0.2  # turned far enough
 
 
 class Waypoints:
@@ -52,36 +70,124 @@ class Waypoints:
         self.goal = np.asarray(goal_xy, np.float64)
         self.n = round(cfg.size_m / cfg.cell_m)
         self.x0, self.y0 = start_xy[0] - cfg.size_m / 2, start_xy[1] - cfg.size_m / 2
-        self.hits = np.zeros((self.n, self.n), bool)
+        # evidence per cell: + where the floor ended, - where floor was seen; a hit where it is > 0
+        self.evidence = np.zeros((self.n, self.n), np.int8)
         self.slopes = (np.asarray(columns) + 0.5 - self.cam.cx) / self.cam.fx  # right per metre ahead
         self._blocked = self.hits
-        self._dist: np.ndarray | None = None
-        self._since_plan = 0
+        self._dist: np.ndarray | None = None  # the wavefront's steps; None while the goal is in sight
+        self._planned = self.hits
+        self._level = 0  # the inflation (of inflate_m) that the plan is of
+        self._poses: list[tuple[float, float, float]] = []
+        self._angle = 0.0
+        self._turn_left = 0  # frames the turn may still take; then as many frames before another
+        self._rest = 0
 
     def cell(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         i = np.clip(((y - self.y0) / self.cfg.cell_m).astype(int), 0, self.n - 1)
         j = np.clip(((x - self.x0) / self.cfg.cell_m).astype(int), 0, self.n - 1)
         return i, j
 
-    def observe(self, pose: tuple[float, float, float], boundary: np.ndarray) -> None:
-        """Mark the floor-boundary hits of one frame (row / image height per column, 1 = no floor)."""
-        x, y, yaw = pose
-        down = (np.asarray(boundary) * self.cam.height + 0.5 - self.cam.cy) / self.cam.fy
-        ahead = np.where(down > 1e-6, CAMERA_HEIGHT_M / np.maximum(down, 1e-6), np.inf)
-        hit = ahead <= self.cfg.range_m
-        if not hit.any():
-            return
-        fwd, left = CAMERA_AHEAD_M + ahead[hit], -ahead[hit] * self.slopes[hit]
-        c, s = math.cos(yaw), math.sin(yaw)
-        i, j = self.cell(x + c * fwd - s * left, y + s * fwd + c * left)
-        self.hits[i, j] = True
+    @property
+    def hits(self) -> np.ndarray:
+        return self.evidence > 0
 
-    def _plan(self) -> None:
-        r = max(1, round(self.cfg.inflate_m / self.cfg.cell_m))
-        blocked = cv2.dilate(self.hits.astype(np.uint8), np.ones((2 * r + 1, 2 * r + 1), np.uint8)).astype(bool)
+    def _ahead(self, rows: np.ndarray, offset: float) -> np.ndarray:
+        """How far ahead of the camera the ray of `rows` + `offset` meets the floor (inf: above the horizon)."""
+        down = (rows + offset - self.cam.cy) / self.cam.fy
+        return np.where(down > 1e-6, CAMERA_HEIGHT_M / np.maximum(down, 1e-6), np.inf)
+
+    def observe(self, pose: tuple[float, float, float], boundary: np.ndarray) -> None:
+        """Map one frame's floor boundary (row / image height per column, 1 = no floor): a hit where
+        the floor ends, free cells where it was seen."""
+        cfg = self.cfg
+        x, y, yaw = pose
+        c, s = math.cos(yaw), math.sin(yaw)
+
+        def cells(ahead: np.ndarray, slopes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+            fwd, left = CAMERA_AHEAD_M + ahead, -ahead * slopes
+            return self.cell(x + c * fwd - s * left, y + s * fwd + c * left)
+
+        rows = np.asarray(boundary, np.float64) * self.cam.height
+        # the uppermost floor row sees floor, the row above it does not: the floor ends between the
+        # two rows' floor points, a span that grows as distance squared (0.1 m at 1 m, 0.4 m at 2 m)
+        seen, ends = self._ahead(rows, 0.5 + cfg.free_margin_rows), self._ahead(rows, cfg.hit_row)
+        nearest = float(self._ahead(np.array([self.cam.height - 1.0]), 0.5)[0])
+        step = cfg.cell_m / 2
+        t = np.arange(nearest, cfg.range_m, step)
+        floor = t[None, :] < np.minimum(seen, cfg.range_m)[:, None] - cfg.cell_m
+        if floor.any():
+            k, m = np.nonzero(floor)
+            i, j = cells(t[m], self.slopes[k])
+            free = np.zeros_like(self.evidence, bool)
+            free[i, j] = True
+            self.evidence[free] = np.maximum(self.evidence[free] - 1, -cfg.evidence_max)
+        hit = ends <= cfg.range_m
+        if hit.any():
+            i, j = cells(ends[hit], self.slopes[hit])
+            self.evidence[i, j] = np.minimum(self.evidence[i, j] + cfg.hit_weight, cfg.evidence_max)
+
+    def _window(self, p: np.ndarray) -> tuple[slice, slice]:
+        """The part of the map worth planning in: the robot, the goal and every hit, 1 m around
+        them (beyond it all is unknown, so free: no way round is longer outside it)."""
+        hits = self.hits
+        pts = np.stack((p, self.goal))
+        i, j = self.cell(pts[:, 0], pts[:, 1])
+        hi, hj = np.nonzero(hits.any(axis=1))[0], np.nonzero(hits.any(axis=0))[0]
+        rows = np.concatenate((i, hi[[0, -1]] if hi.size else i))
+        cols = np.concatenate((j, hj[[0, -1]] if hj.size else j))
+        pad = round(1.0 / self.cfg.cell_m)
+        return (slice(max(int(rows.min()) - pad, 0), int(rows.max()) + pad + 1),
+                slice(max(int(cols.min()) - pad, 0), int(cols.max()) + pad + 1))
+
+    def _stale(self, p: np.ndarray) -> bool:
+        """Whether planning anew could give another way: the map changed, the plan is not the
+        widest inflation's, the goal went out of sight with no steps planned, or the robot stands
+        where the steps did not reach. (Planning every frame regardless gives the same waypoints,
+        several times slower.)"""
+        if self._level > 0 or not np.array_equal(self._planned, self.hits):
+            return True
+        if self._dist is None:
+            return not self._in_sight(p, self.goal[None])[0]
+        (pi,), (pj,) = self.cell(p[:1], p[1:])
+        return bool(self._dist[pi, pj] < 0)
+
+    def _plan(self, p: np.ndarray) -> None:
+        self._planned = self.hits
         (gi,), (gj,) = self.cell(self.goal[:1], self.goal[1:])
-        blocked[gi, gj] = False
-        self._blocked, self._dist = blocked, wavefront(~blocked, (int(gi), int(gj)))
+        (pi,), (pj,) = self.cell(p[:1], p[1:])
+        rows, cols = self._window(p)
+        hits = self._planned.astype(np.uint8)
+        for level, inflate in enumerate(self.cfg.inflate_m):
+            self._level = level
+            r = max(1, round(inflate / self.cfg.cell_m))
+            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+            blocked = cv2.dilate(hits, disc).astype(bool)
+            blocked[gi, gj] = False
+            self._blocked, self._level, self._dist = blocked, level, None
+            if level == 0 and self._in_sight(p, self.goal[None])[0]:
+                return  # the goal is in sight: no steps needed while it stays so on this map
+            # the steps from the goal as far as the robot (all of the window where it stands in a hit)
+            until = None if blocked[pi, pj] else (int(pi) - rows.start, int(pj) - cols.start)
+            dist = np.full(blocked.shape, -1, np.int32)
+            dist[rows, cols] = wavefront(~blocked[rows, cols], (int(gi) - rows.start, int(gj) - cols.start), until)
+            self._dist = dist
+            if self._start(p) is not None:
+                return
+
+    def _start(self, p: np.ndarray) -> tuple[int, int] | None:
+        """The robot's cell, or the nearest with a way when it stands in an inflated hit; None
+        when none within 0.4 m has one."""
+        assert self._dist is not None
+        (pi,), (pj,) = self.cell(p[:1], p[1:])
+        if self._dist[pi, pj] >= 0:
+            return int(pi), int(pj)
+        w = 4
+        i0, j0 = max(pi - w, 0), max(pj - w, 0)
+        ii, jj = np.nonzero(self._dist[i0 : pi + w + 1, j0 : pj + w + 1] >= 0)
+        if ii.size == 0:
+            return None
+        k = int(np.argmin((ii + i0 - pi) ** 2 + (jj + j0 - pj) ** 2))
+        return int(ii[k] + i0), int(jj[k] + j0)
 
     def _in_sight(self, p: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Whether each straight segment p -> point misses the inflated hits (the robot's own
@@ -103,33 +209,54 @@ class Waypoints:
 
     def waypoint(self, pose: tuple[float, float, float]) -> np.ndarray:
         """Where the policy should drive now (the goal itself where the map has nothing better)."""
-        if self._dist is None or self._since_plan >= self.cfg.replan_every:
-            self._plan()
-            self._since_plan = 0
-        self._since_plan += 1
         p = np.asarray(pose[:2], np.float64)
+        if self._stale(p):
+            self._plan(p)
         if self._in_sight(p, self.goal[None])[0]:
             return self.goal
-        d = self._dist
-        assert d is not None
-        (pi,), (pj,) = self.cell(p[:1], p[1:])
-        if d[pi, pj] < 0:  # standing in an inflated hit: start from the nearest cell with a way
-            w = 4
-            i0, j0 = max(pi - w, 0), max(pj - w, 0)
-            ii, jj = np.nonzero(d[i0 : pi + w + 1, j0 : pj + w + 1] >= 0)
-            if ii.size == 0:
-                return self.goal  # the map knows no way: the goal, as without one
-            k = int(np.argmin((ii + i0 - pi) ** 2 + (jj + j0 - pj) ** 2))
-            pi, pj = int(ii[k] + i0), int(jj[k] + j0)
-        pts = self._path(pi, pj)
+        start = self._start(p)
+        if start is None:
+            return self.goal  # the map knows no way: the goal, as without one
+        pts = self._path(*start)
         along = np.concatenate(([0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))))
         near = np.nonzero(along <= self.cfg.look_m)[0]
         seen = near[self._in_sight(p, pts[near])]
         return pts[seen[-1]] if seen.size else pts[min(1, len(pts) - 1)]
 
-    def goal_features(self, pose: tuple[float, float, float], boundary: np.ndarray) -> np.ndarray:
-        """This frame's (distance, angle + = left) toward the waypoint, after mapping its boundary."""
-        self.observe(pose, boundary)
+    def goal_features(self, pose: tuple[float, float, float], boundary: np.ndarray,
+                      tracking: bool = True) -> np.ndarray:
+        """This frame's (distance, angle + = left) toward the waypoint, after mapping its boundary.
+        Without `tracking` the pose is stale (the tracker holds its last one): nothing is mapped,
+        and a pose that does not move is no sign of being stuck."""
+        if tracking:
+            self.observe(pose, boundary)
         w = self.waypoint(pose)
         dx, dy = w[0] - pose[0], w[1] - pose[1]
-        return np.array([math.hypot(dx, dy), math.remainder(math.atan2(dy, dx) - pose[2], math.tau)], np.float32)
+        self._angle = math.remainder(math.atan2(dy, dx) - pose[2], math.tau)
+        self._poses = [*self._poses[-self.cfg.stuck_frames :], pose] if tracking else []
+        return np.array([math.hypot(dx, dy), self._angle], np.float32)
+
+    def wheels(self, wheels: np.ndarray) -> np.ndarray:
+        """The policy's wheel commands this frame, or a turn on the spot toward the waypoint where
+        the robot is stuck (after `goal_features` of the same frame)."""
+        cfg = self.cfg
+        if not cfg.unstick:
+            return wheels
+        if self._turn_left > 0 and abs(self._angle) > cfg.facing_rad:
+            self._turn_left -= 1
+            s = cfg.turn_speed * math.copysign(1.0, self._angle)
+            return np.array([-s, s], np.float32)
+        if self._turn_left > 0:
+            self._turn_left, self._rest = 0, cfg.stuck_frames
+        if self._rest > 0:
+            self._rest -= 1
+            return wheels
+        if len(self._poses) <= cfg.stuck_frames:
+            return wheels
+        (x0, y0, a0), (x1, y1, a1) = self._poses[0], self._poses[-1]
+        stuck = (math.hypot(x1 - x0, y1 - y0) < cfg.stuck_m
+                 and abs(math.remainder(a1 - a0, math.tau)) < cfg.stuck_rad and abs(self._angle) > cfg.facing_rad)
+        if stuck:
+            self._turn_left = cfg.turn_frames
+            return self.wheels(wheels)
+        return wheels

@@ -28,6 +28,15 @@ def test_eval_with_waypoints_says_so(capsys: pytest.CaptureFixture[str]) -> None
     assert "toward the robot's own waypoints" in capsys.readouterr().out
 
 
+def test_eval_with_waypoints_guides_only_the_policies_that_see_the_boundary(capsys: pytest.CaptureFixture[str]) -> None:
+    assert run(["eval", "--policy", "depthrays", "--policy", "ours", "--episodes", "1", "--waypoints"]) == 0
+    assert "without waypoints (they map the floor boundary, which these do not see): depthrays" in (
+        capsys.readouterr().out)
+    assert run(["eval", "--policy", "depthrays", "--policy", "ours", "--episodes", "1", "--waypoints", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert (out["depthrays"]["waypoints"], out["ours"]["waypoints"]) == (False, True)
+
+
 def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     png = tmp_path / "eval.png"
     assert run(["eval", "--policy", "all", "--episodes", "2", "--plot", str(png)]) == 0
@@ -167,3 +176,18 @@ def test_eval_on_the_fleets_worlds_drives_the_fleets_robots(tmp_path: Path, caps
     calibrated_figures = figures["field"][str(cal)]
     assert calibrated_figures["return"] != figures["field"]["ours"]["return"]
     assert calibrated_figures["vs_first"]["wins"] + calibrated_figures["vs_first"]["losses"] <= 3
+
+
+def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
+    from fleet.commands import demo
+    from services.learner import online
+
+    p = argparse.ArgumentParser()
+    online.add_arguments(p)
+    assert online.config_of(p.parse_args([])).waypoints is False
+    assert online.config_of(p.parse_args(["--waypoints"])).waypoints is True
+    assert online.config_of(p.parse_args(["--waypoints", "--no-waypoints"])).waypoints is False
+    top = argparse.ArgumentParser(prog="fleet")
+    demo.register(top.add_subparsers(dest="command", required=True))
+    assert top.parse_args(["demo", "--waypoints"]).waypoints is True
+    assert top.parse_args(["demo"]).waypoints is False

@@ -15,7 +15,7 @@ def save(graph: onnx.GraphProto, path, **meta: str):
     return path
 
 
-def tiny_policy(path, history: int = 5):
+def tiny_policy(path, history: int = 5, kind: str = "boundary"):
     """wheels = tanh(0.1 * newest goal distance) on both sides: straight ahead, slower near the goal."""
     dim = history * 2
     w = [0.0] * (dim * 2)
@@ -25,7 +25,7 @@ def tiny_policy(path, history: int = 5):
         "policy", [helper.make_tensor_value_info("obs", TensorProto.FLOAT, ["N", dim])],
         [helper.make_tensor_value_info("wheels", TensorProto.FLOAT, ["N", 2])],
         initializer=[helper.make_tensor("W", TensorProto.FLOAT, [dim, 2], w)])
-    return save(graph, path, obs_kind="boundary", obs_features="0", history=str(history))
+    return save(graph, path, obs_kind=kind, obs_features="0", history=str(history))
 
 
 def tiny_backbone_and_policy(folder):

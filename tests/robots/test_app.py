@@ -135,13 +135,17 @@ def test_policy_runner_names_and_errors(tmp_path):
 
 def test_policy_observation_is_the_learners_history(tmp_path):
     driver = PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "v3.onnx")), "v3")
-    first = driver.observe(7.0, 0.1, None)
+    goal = (7.0 * math.cos(0.1), 7.0 * math.sin(0.1))
+    driver.reset(goal)
+    first = driver.observe((0.0, 0.0, 0.0), goal, None)
     assert first.tolist() == pytest.approx([5.0, 0.1] * 5)  # clipped, and the first frame fills the history
-    second = driver.observe(4.0, -0.2, None)
+    # 3 m on, turned left by 0.3 rad: the goal is 4 m away, 0.2 rad to the right
+    ahead = (goal[0] - 4.0 * math.cos(0.1), goal[1] - 4.0 * math.sin(0.1))
+    second = driver.observe((*ahead, 0.3), goal, None)
     assert second.tolist() == pytest.approx([5.0, 0.1] * 4 + [4.0, -0.2])
     assert driver.act(second) == pytest.approx((math.tanh(0.4), math.tanh(0.4)), abs=1e-6)
-    driver.reset()
-    assert driver.observe(3.0, 0.0, None).tolist() == pytest.approx([3.0, 0.0] * 5)
+    driver.reset((3.0, 0.0))
+    assert driver.observe((0.0, 0.0, 0.0), (3.0, 0.0), None).tolist() == pytest.approx([3.0, 0.0] * 5)
 
 
 def test_policy_mode_drives_only_under_the_dead_man(tmp_path):
@@ -233,11 +237,11 @@ def test_tick_delta_across_the_wrap():
 def test_policy_with_a_perception_backbone(tmp_path):
     policy, backbone = tiny_backbone_and_policy(tmp_path)
     driver = PolicyDriver(PolicyRunner(policy), "v1", PolicyRunner(backbone))
-    obs = driver.observe(3.0, 0.0, np.full((8, 8, 3), 0.5, np.float32))
+    obs = driver.observe((0.0, 0.0, 0.0), (3.0, 0.0), np.full((8, 8, 3), 0.5, np.float32))
     assert obs.tolist() == pytest.approx([3.0, 0.0, 0.5])
     assert driver.act(obs) == pytest.approx((0.5, -0.5))
     with pytest.raises(ValueError, match="needs camera frames"):
-        driver.observe(3.0, 0.0, None)
+        driver.observe((0.0, 0.0, 0.0), (3.0, 0.0), None)
     with pytest.raises(ValueError, match="perception backbone"):
         PolicyDriver(PolicyRunner(policy), "v1")
     with pytest.raises(ValueError, match="must take `obs`"):
@@ -263,7 +267,28 @@ def test_the_learners_shipped_policy_runs_with_a_backbone(tmp_path):
     driver = PolicyDriver(policy, policy.metadata.get("version", "shipped"),
                           PolicyRunner(flat_backbone(tmp_path / "b.onnx", features)))
     image = np.ones((48, 64, 3), np.float32)  # "no floor boundary in sight" (1 = no floor visible)
-    obs = driver.observe(3.0, 0.0, image)
+    obs = driver.observe((0.0, 0.0, 0.0), (3.0, 0.0), image)
     assert obs.shape == (driver.spec.dim,)
     left, right = driver.act(obs)
     assert -1 <= left <= 1 and -1 <= right <= 1
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="the learner ships no pretrained policy here")
+def test_a_policy_with_waypoints_aims_round_what_its_map_saw(tmp_path):
+    from services.learner.waypoints import WaypointConfig
+
+    policy = PolicyRunner(SHIPPED)
+    features = int(policy.metadata["obs_features"])
+    boundary = np.full(features, 0.5, np.float32)  # the horizon in every column: open floor
+    driver = PolicyDriver(policy, "v", features=lambda: boundary, waypoints=WaypointConfig())
+    goal = (3.0, 0.0)
+    driver.reset(goal)
+    assert driver.observe((0.0, 0.0, 0.0), goal, None)[:2].tolist() == pytest.approx([3.0, 0.0])  # nothing seen
+    boundary[:] = 1.0  # no floor in any column: something right in front
+    obs = driver.observe((0.0, 0.0, 0.0), goal, None)
+    assert abs(obs[-(2 + features) + 1]) > 0.3, "the waypoint is off to a side of what is in front"
+    driver.reset(goal)  # a new episode: a new map
+    boundary[:] = 0.5
+    assert driver.observe((0.0, 0.0, 0.0), goal, None)[-(2 + features):][:2].tolist() == pytest.approx([3.0, 0.0])
+    with pytest.raises(ValueError, match="waypoints"):
+        PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "rays.onnx", kind="rays")), "r", waypoints=WaypointConfig())

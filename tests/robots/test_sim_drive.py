@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import collections
 import itertools
+import math
 from pathlib import Path
 
 from fleet import recording
@@ -12,6 +13,7 @@ from robots.app import episode as E
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
 from robots.sim.world import WorldPlan, episode_seed
+from services.learner.waypoints import WaypointConfig
 from sim.envspec import Ranges
 from sim.gaps import Gaps
 
@@ -101,3 +103,22 @@ def test_a_failed_check_does_not_start():
     d = SimDrive("alice", "alice-r0", 0, seed=4)
     assert d.begin("req", "alice/c1", "teleop", "t", lambda: False) == ["network"]
     assert d.app.ep.phase == E.Phase.CHECKS
+
+
+def test_policy_mode_with_waypoints_records_the_goal_features_it_drove_by():
+    runner = PolicyRunner(POLICY)
+
+    def gaps(waypoints: WaypointConfig | None) -> list[float]:
+        """Per policy step: the straight distance to the goal less the recorded goal distance."""
+        d = SimDrive("alice", "alice-r0", 0, seed=3, max_duration_s=60, waypoints=waypoints)
+        _, data = drive_one(d, "control-v1", runner)
+        assert data is not None and recording.inspect(data).rejection is None
+        msgs = list(recording.messages(data, ["/goal", "/pose", "/policy"]))
+        goal = next(m["pose"]["position"] for t, _, m in msgs if t == "/goal")
+        poses = [m["pose"]["position"] for t, _, m in msgs if t == "/pose"]
+        steps = [m["observation"][-34:-32] for t, _, m in msgs if t == "/policy"]  # the newest frame's goal
+        return [min(math.dist((p["x"], p["y"]), (goal["x"], goal["y"])), 5.0) - d
+                for p, (d, _) in zip(poses, steps, strict=False)]
+
+    assert max(abs(g) for g in gaps(None)) < 1e-3  # straight at the goal
+    assert max(gaps(WaypointConfig())) > 0.3, "some steps aimed at a waypoint short of the goal"
