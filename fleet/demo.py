@@ -42,7 +42,10 @@ class DemoConfig:
     publish_every: int = 20
     speed: float = 1.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
     seed: int = 0
-    waypoints: bool = False  # the robots drive toward waypoints from their own maps (services.learner.waypoints)
+    # the robots drive toward waypoints from their own maps (services.learner.waypoints), and the
+    # learner measures its versions so: 0.91 on the test worlds within 37 fleet episodes, against 0.78
+    # without (docs/learner.md, "Measured")
+    waypoints: bool = True
 
 
 def worker_names(n: int) -> list[str]:

@@ -12,7 +12,8 @@ from fleet.testing import free_port
 def test_fleet_demo_runs_the_loop_and_leaves_its_figures(tmp_path):
     data = tmp_path / "demo-data"
     argv = [sys.executable, "-m", "fleet.cli", "demo", "--data", str(data), "--port", str(free_port()),
-            "--robots", "2", "--processes", "1", "--episodes", "6", "--speed", "0", "--minutes", "4"]
+            "--robots", "2", "--processes", "1", "--episodes", "6", "--speed", "0", "--minutes", "4",
+            "--no-waypoints"]  # the held-out and test evaluations 3 times faster; tests/robots and learner cover them
     done = subprocess.run(argv, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     out = data / "demo"

@@ -189,5 +189,5 @@ def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
     assert online.config_of(p.parse_args(["--waypoints", "--no-waypoints"])).waypoints is False
     top = argparse.ArgumentParser(prog="fleet")
     demo.register(top.add_subparsers(dest="command", required=True))
-    assert top.parse_args(["demo", "--waypoints"]).waypoints is True
-    assert top.parse_args(["demo"]).waypoints is False
+    assert top.parse_args(["demo"]).waypoints is True
+    assert top.parse_args(["demo", "--no-waypoints"]).waypoints is False
