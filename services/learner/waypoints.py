@@ -43,7 +43,6 @@ class WaypointConfig:
     size_m: float = 24.0  # the map's side, centred on the start
     inflate_m: tuple[float, ...] = (0.2, 0.1)  # about the robot's radius; tried in turn until the map has a way
     hit_row: float = 0.0  # where between the two rows the floor is taken to end: 0.5 the near one, -0.5 the far
-    free_margin_rows: float = 0.0  # floor taken as seen only this many rows below the boundary (its noise)
     hit_weight: int = 2  # a hit outweighs this many sightings of floor in its cell
     evidence_max: int = 4
     # unstick: a robot that has not moved (`stuck_m`, `stuck_rad`) for `stuck_frames` while its
@@ -110,7 +109,7 @@ class Waypoints:
         rows = np.asarray(boundary, np.float64) * self.cam.height
         # the uppermost floor row sees floor, the row above it does not: the floor ends between the
         # two rows' floor points, a span that grows as distance squared (0.1 m at 1 m, 0.4 m at 2 m)
-        seen, ends = self._ahead(rows, 0.5 + cfg.free_margin_rows), self._ahead(rows, cfg.hit_row)
+        seen, ends = self._ahead(rows, 0.5), self._ahead(rows, cfg.hit_row)
         nearest = float(self._ahead(np.array([self.cam.height - 1.0]), 0.5)[0])
         step = cfg.cell_m / 2
         t = np.arange(nearest, cfg.range_m, step)
