@@ -1,6 +1,7 @@
 """The full stack in the simulator: the suite agrees with the learner's evaluation, and the shipped
 backbone's boundary from the rendered camera is the simulator's own boundary within a pixel or two."""
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -59,7 +60,8 @@ def test_the_robots_policy_driver_runs_the_backbone_contract():
     env = ProceduralSimEnv(LE.sim_config(ObsSpec("boundary", 32)), render_mode="rgb_array")
     try:
         obs, _ = env.reset(options={"world_seed": stack.eval_seeds(1, first=3)[0]})
-        o = driver.observe(float(obs["goal"][0]), float(obs["goal"][1]), env.render().astype(np.float32) / 255)
+        d, a = (float(v) for v in obs["goal"])  # the goal from the start pose, in the start frame
+        o = driver.observe((0.0, 0.0, 0.0), (d * math.cos(a), d * math.sin(a)), env.render().astype(np.float32) / 255)
     finally:
         env.close()
     features = o.reshape(driver.spec.history, -1)[-1, 2:]
