@@ -292,3 +292,14 @@ def test_a_policy_with_waypoints_aims_round_what_its_map_saw(tmp_path):
     assert driver.observe((0.0, 0.0, 0.0), goal, None)[-(2 + features):][:2].tolist() == pytest.approx([3.0, 0.0])
     with pytest.raises(ValueError, match="waypoints"):
         PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "rays.onnx", kind="rays")), "r", waypoints=WaypointConfig())
+
+
+def test_the_serial_robot_loads_waypoints_for_the_policies_that_read_the_boundary(tmp_path):
+    from robots.real.adapter import load_policies
+    from services.learner.waypoints import WaypointConfig
+
+    tiny_policy(tmp_path / "b1.onnx")
+    tiny_policy(tmp_path / "r1.onnx", kind="rays")
+    drivers = load_policies(tmp_path, WaypointConfig())
+    assert drivers["b1"].waypoints == WaypointConfig() and drivers["r1"].waypoints is None
+    assert all(d.waypoints is None for d in load_policies(tmp_path).values())
