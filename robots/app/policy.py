@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
+from robots.app.ekf import wrap
 from services.learner.observations import HISTORY, History, ObsSpec
 from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.camera import CameraIntrinsics
@@ -112,7 +113,7 @@ class PolicyDriver:
             goal_distance, goal_angle = (float(v) for v in self._guide.goal_features(pose, features))
         else:
             gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-            goal_distance, goal_angle = math.hypot(gx, gy), math.remainder(math.atan2(gy, gx) - pose[2], math.tau)
+            goal_distance, goal_angle = math.hypot(gx, gy), wrap(math.atan2(gy, gx) - pose[2])
         frame = self.spec.frame(np.array([[goal_distance, goal_angle]], np.float32), features[None])
         obs = self._history.reset(frame) if self._fresh else self._history.push(frame)
         self._fresh = False

@@ -128,7 +128,7 @@ class Waypoints:
     def _window(self, p: np.ndarray) -> tuple[slice, slice]:
         """The part of the map worth planning in: the robot, the goal and every hit, 1 m around
         them (beyond it all is unknown, so free: no way round is longer outside it)."""
-        hits = self.hits
+        hits = self._planned
         pts = np.stack((p, self.goal))
         i, j = self.cell(pts[:, 0], pts[:, 1])
         hi, hj = np.nonzero(hits.any(axis=1))[0], np.nonzero(hits.any(axis=0))[0]
