@@ -10,6 +10,12 @@ fp32 and with bf16 matmuls (`SACConfig.bf16`, the setting pretraining uses); `sa
 is the latter. The rounds alternate between the three so that the machine's load (it is shared)
 falls on all alike; figures are medians over rounds, with their spread.
 
+The roofline: an update's matmul FLOPs (`SAC.update_flops`, nearly all of its arithmetic) over the
+rate this machine multiplies fp32 matrices of the update's largest shape ([2 x 256, 256] by
+[256, 256], timed in the same rounds) give the most updates per second any implementation of
+this update could reach here (`roofline_updates_per_s`), and so the highest ratio to SB3 this CPU
+allows (`roofline_ratio_vs_sb3`).
+
 Also reported, not measured here: the wall time of the run that made the shipped pretrained
 policy and its success rate on the eval split (services/learner/pretrained/meta.json).
 """
@@ -64,6 +70,15 @@ def time_ours(sac: SAC, buf: ReplayBuffer, k: int) -> tuple[float, float]:
     return timed(run, k)
 
 
+def time_matmul(k: int) -> float:
+    """GFLOP/s of k fp32 matmuls of the update's largest shape."""
+    x, w = torch.randn(2 * BATCH, 256), torch.randn(256, 256)
+    w_s = time.perf_counter()
+    for _ in range(k):
+        torch.mm(x, w)
+    return k * 2 * x.shape[0] * 256 * 256 / (time.perf_counter() - w_s) / 1e9
+
+
 def sb3(rng: np.random.Generator):  # a stable_baselines3.SAC (an optional dependency: not in the signature)
     import gymnasium as gym
     from stable_baselines3 import SAC as SB3SAC
@@ -106,11 +121,14 @@ def main() -> int:
     fp32, bf16, base = ours(False, rng), ours(True, rng), sb3(rng)
     runs: dict[str, list[float]] = {"ours_fp32": [], "ours_bf16": [], "sb3": []}
     cpu: dict[str, list[float]] = {n: [] for n in runs}
+    matmul: list[float] = []
     # warm-up: first calls allocate and pick kernels
     time_ours(*fp32, 5)
     time_ours(*bf16, 5)
     time_sb3(base, 5)
+    time_matmul(20)
     for _ in range(rounds):
+        matmul.append(time_matmul(10 * k))
         for name, (w, c) in (("ours_fp32", time_ours(*fp32, k)), ("ours_bf16", time_ours(*bf16, k)),
                              ("sb3", time_sb3(base, k))):
             runs[name].append(w)
@@ -120,6 +138,11 @@ def main() -> int:
     print(f"{'SAC updates/s (batch 256, 256-256, CPU)':<40}{'median':>10}{'min':>10}{'max':>10}{'per CPU s':>12}")
     for n, v in runs.items():
         print(f"{n:<40}{med[n]:>10.1f}{min(v):>10.1f}{max(v):>10.1f}{med_cpu[n]:>12.1f}")
+    flops, gflops = fp32[0].update_flops(), statistics.median(matmul)
+    roofline = gflops * 1e9 / flops
+    print(f"roofline: {flops / 1e6:.0f} MFLOP of matmuls per update at this machine's {gflops:.1f} GFLOP/s: "
+          f"at most {roofline:.1f} updates/s, {roofline / med['sb3']:.2f}x SB3; ours reach "
+          f"{med['ours_fp32'] / roofline:.0%} of it")
     result = {
         "sac_updates_per_s": round(med["ours_bf16"], 1),
         "sac_fp32_updates_per_s": round(med["ours_fp32"], 1),
@@ -132,6 +155,11 @@ def main() -> int:
         "sac_updates_per_cpu_s": round(med_cpu["ours_bf16"], 1),
         "sb3_updates_per_cpu_s": round(med_cpu["sb3"], 1),
         "ratio_vs_sb3_cpu": round(med_cpu["ours_bf16"] / med_cpu["sb3"], 2),
+        "update_mflop": round(flops / 1e6, 1),
+        "matmul_gflops": round(gflops, 1),
+        "roofline_updates_per_s": round(roofline, 1),
+        "roofline_ratio_vs_sb3": round(roofline / med["sb3"], 2),
+        "fraction_of_roofline": round(med["ours_fp32"] / roofline, 2),
         "threads": args.threads,
         "rounds": rounds,
         "updates_per_round": k,

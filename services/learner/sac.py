@@ -176,6 +176,23 @@ class SAC(nn.Module):
             torch._foreach_lerp_(self._targets, self._online, self.config.tau)
         return losses
 
+    def update_flops(self) -> int:
+        """The matmul FLOPs (2 per multiply-add) of one `update` at the config's batch size, as
+        `gradients` runs them: nearly all of its arithmetic, and on a CPU what bounds its speed
+        (bench/learner.py sets them against the machine's matmul rate)."""
+        B, D, A, H = self.config.batch_size, self.obs_dim, self.act_dim, self.config.hidden
+
+        def mm(m: int, k: int, n: int) -> int:
+            return 2 * m * k * n
+
+        actor = mm(2 * B, D, H) + mm(2 * B, H, H) + mm(2 * B, H, 2 * A)  # on [s'; s]
+        targets = 2 * (mm(B, D + A, H) + mm(B, H, H) + mm(B, H, 1))
+        critics = 2 * (mm(B, D, H) + mm(2 * B, A, H) + mm(2 * B, H, H) + mm(2 * B, H, 1))
+        critics_back = 2 * (mm(H, B, 1) + mm(B, H, H) + mm(H, B, H) + mm(D + A, B, H))
+        action_back = mm(B, H, H) + mm(B, H, A)  # each (s, a~) row through its smaller critic
+        actor_back = mm(2 * A, B, H) + mm(B, 2 * A, H) + mm(H, B, H) + mm(B, H, H) + mm(H, B, D)
+        return actor + targets + critics + critics_back + action_back + actor_back
+
     def _adam_step(self, grads: list[Tensor | None]) -> None:
         """`self.optimizer.step()` with these gradients, without its per-call Python bookkeeping
         (~0.4 ms here, near a tenth of an update): the fused Adam kernel it runs (fused=True), on the
@@ -263,9 +280,13 @@ class SAC(nn.Module):
         ]).squeeze(-1).min(0).values
         target = rew + discount * (q_next - alpha * next_logp)
 
-        # critics at [(s, a); (s, a~)]
-        xc = torch.cat((s2[cur].repeat(2, 1), torch.cat((act.to(dt), a_lo[cur]))), -1)
-        h1 = [_linear_relu(xc, cw0[i], cb0[i]) for i in range(2)]
+        # critics at [(s, a); (s, a~)]: the first layer's observation part once for both halves
+        s_lo, acts = s2[cur], torch.cat((act.to(dt), a_lo[cur]))
+        h1 = []
+        for i in range(2):
+            z = torch.addmm(cb0[i], acts, cw0[i][D:])
+            z.view(2, B, -1).add_(s_lo @ cw0[i][:D])
+            h1.append(z.relu_())
         h2 = [_linear_relu(h1[i], cw1[i], cb1[i]) for i in range(2)]
         h2f = [h.float() for h in h2]
         q_all = torch.stack([torch.addmm(cb2[i], h2f[i], cw2[i]) for i in range(2)]).squeeze(-1)  # [2, 2B]
@@ -278,29 +299,31 @@ class SAC(nn.Module):
             actor_loss = actor_loss + cfg.bc_weight * (a_pi - act).pow(2).sum(-1).mean()
         losses = {"q_loss": q_loss, "actor_loss": actor_loss, "alpha": alpha}
 
-        # critic backward: dL/dQ is the TD error on the (s, a) rows and, for the actor's loss,
-        # -1/B on the smaller critic on the (s, a~) rows (not needed when the actor is not trained)
-        rows = 2 * B if train_actor else B
-        dq = torch.zeros_like(q_all)
-        dq[:, :B] = td * (2.0 / B)
-        dq[:, B:].scatter_(0, which[None], -1.0 / B)
+        # critic backward: dL/dQ is the TD error on the (s, a) rows, from which the critics' weight
+        # gradients come; the actor's loss reaches each critic only on the (s, a~) rows where it is
+        # the smaller one (dL/dQ = -1/B there), and only the action input's gradient is needed
+        dq = td * (2.0 / B)
+        xc = torch.cat((s_lo, acts[:B]), -1)
         g0, g1 = torch.empty_like(cw0), torch.empty_like(cw1)
         gb0, gb1 = torch.empty_like(cb0), torch.empty_like(cb1)
         g2 = torch.empty_like(cw2)
         da = torch.zeros_like(a_pi)
         for i in range(2):
-            torch.mm(h2f[i][:B].t(), dq[i, :B, None], out=g2[i])
+            torch.mm(h2f[i][:B].t(), dq[i, :, None], out=g2[i])
             # in fp32 (faster than bf16 elementwise on this CPU), on the fp32 h2 the output layer used
-            dz2 = relu_grad(torch.outer(dq[i, :rows], cw2[i][:, 0]), h2f[i][:rows], 0).to(dt)
-            dz1 = relu_grad(dz2 @ cw1[i].t(), h1[i][:rows], 0)
-            # weight gradients X^T dZ from the (s, a) rows, the action's gradient from the (s, a~) rows
-            torch.mm(h1[i][:B].t(), dz2[:B], out=g1[i])
-            torch.mm(xc[:B].t(), dz1[:B], out=g0[i])
-            torch.sum(dz2[:B], 0, keepdim=True, out=gb1[i])
-            torch.sum(dz1[:B], 0, keepdim=True, out=gb0[i])
+            dz2 = relu_grad(torch.outer(dq[i], cw2[i][:, 0]), h2f[i][:B], 0).to(dt)
+            dz1 = relu_grad(dz2 @ cw1[i].t(), h1[i][:B], 0)
+            torch.mm(h1[i][:B].t(), dz2, out=g1[i])
+            torch.mm(xc.t(), dz1, out=g0[i])
+            torch.sum(dz2, 0, keepdim=True, out=gb1[i])
+            torch.sum(dz1, 0, keepdim=True, out=gb0[i])
             if train_actor:
-                da += (dz1[B:] @ cw0[i][D:].t()).float()
-        critic_grads = [g0.float(), g1.float(), g2, gb0.float(), gb1.float(), dq[:, :B, None].sum(1, keepdim=True)]
+                mine = (which == i).nonzero().squeeze(1)
+                pi_rows = mine + B
+                dz2 = relu_grad(cw2[i][:, 0].mul(-1.0 / B).expand(len(mine), -1), h2f[i][pi_rows], 0).to(dt)
+                dz1 = relu_grad(dz2 @ cw1[i].t(), h1[i][pi_rows], 0)
+                da.index_add_(0, mine, (dz1 @ cw0[i][D:].t()).float())
+        critic_grads = [g0.float(), g1.float(), g2, gb0.float(), gb1.float(), dq[:, None, :].sum(2, keepdim=True)]
         if not train_actor:
             return losses, [*critic_grads, *(None for _ in actor.parameters()), None]
 

@@ -2,7 +2,9 @@ import math
 
 import pytest
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
+from services.learner import sac as sac_module
 from services.learner.sac import BF16_NATIVE, SAC, SACConfig
 
 OBS = 12
@@ -155,6 +157,17 @@ def test_hand_written_gradients_equal_autograd(bc_weight: float, train_actor: bo
         else:
             assert g is not None and g.shape == e.shape and g.dtype == torch.float32
             torch.testing.assert_close(g, e, rtol=1e-4, atol=1e-6)
+
+
+def test_update_flops_counts_every_matmul_of_an_update(monkeypatch: pytest.MonkeyPatch) -> None:
+    # oneDNN's fused linears are invisible to the counter; their addmm fallback is counted
+    monkeypatch.setattr(sac_module, "_FUSED_LINEAR", False)
+    sac = SAC(OBS, SACConfig(hidden=32, batch_size=64))
+    batch = fixed_batch(64)
+    sac.update(*batch)
+    with FlopCounterMode(display=False) as counter:
+        sac.update(*batch)
+    assert counter.get_total_flops() == sac.update_flops() > 0
 
 
 @pytest.mark.skipif(not BF16_NATIVE, reason="this CPU has no native bf16 matmuls: SACConfig.bf16 runs in fp32")
