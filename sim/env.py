@@ -393,6 +393,16 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         """The image columns (pixel indices) of the `boundary` observation, left to right."""
         return self._columns
 
+    @property
+    def pose_estimate(self) -> tuple[float, float, float]:
+        """The tracked pose (x, y, yaw) as the phone reports it: the true one without gaps."""
+        return self._est
+
+    @property
+    def tracking(self) -> bool:
+        """Whether the phone's tracking holds (False: `pose_estimate` is stale)."""
+        return self._tracking
+
     def telemetry(self) -> Telemetry:
         """Everything a robot's log records, with sensor noise of the gaps applied."""
         w, d, g = self.world, self._d, self._gap

@@ -2,9 +2,9 @@
 
 Lighter than gymnasium's SyncVectorEnv: no per-env wrappers, observations written straight into
 preallocated batch arrays. Episodes reset on the step they end ("same-step" autoreset): the
-returned observation is the new episode's first, the last one is in infos["final_obs"]. An
-autoreset builds a new world (~2.6 ms, as long as ~30 steps) unless `episodes_per_world` > 1 lets
-it reuse the compiled one (~0.25 ms).
+returned observation is the new episode's first, the last one is in infos["final_obs"] (its
+tracked pose and tracking in infos["final_pose"]). An autoreset builds a new world (~2.6 ms, as
+long as ~30 steps) unless `episodes_per_world` > 1 lets it reuse the compiled one (~0.25 ms).
 """
 
 from __future__ import annotations
@@ -66,17 +66,20 @@ class VecProceduralSim(VectorEnv):
         actions = np.asarray(actions)
         reasons: list[str | None] = [None] * self.num_envs
         final: dict[int, dict[str, np.ndarray]] = {}
+        final_pose: dict[int, tuple[tuple[float, float, float], bool]] = {}
         for i, env in enumerate(self.envs):
             obs, r, te, tr, info = env.step(actions[i])
             self._rew[i], self._term[i], self._trunc[i] = r, te, tr
             if te or tr:
                 reasons[i] = info["reason"]
                 final[i] = obs
+                final_pose[i] = (env.pose_estimate, env.tracking)
                 obs, _ = env.reset()
             self._put(i, obs)
         infos: dict[str, Any] = {"reason": np.array(reasons, dtype=object)}
         if final:
             infos["final_obs"] = final
+            infos["final_pose"] = final_pose
         return self._batch(), self._rew.copy(), self._term.copy(), self._trunc.copy(), infos
 
     def close_extras(self, **kwargs: Any) -> None:

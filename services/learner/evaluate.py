@@ -53,6 +53,12 @@ def _length(points: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum()) if len(points) > 1 else 0.0
 
 
+def guide_of(env: ProceduralSimEnv, config: WaypointConfig) -> Waypoints:
+    """The waypoints of the env's current episode, mapped from what its robot sees."""
+    w = env.world_spec
+    return Waypoints(w.start[:2], w.goal, env.boundary_columns, env.config.intrinsics, config)
+
+
 def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int,
                 traces: list[Trace] | None = None, waypoints: WaypointConfig | None = None) -> dict[str, float]:
     """One episode; with `waypoints` the policy sees its goal features toward the robot's own
@@ -63,13 +69,11 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     if waypoints is not None:
         if spec.kind != "boundary":
             raise ValueError(f"waypoints map the floor boundary: a {spec.kind} policy does not see it")
-        w = env.world_spec
-        guide = Waypoints(w.start[:2], w.goal, env.boundary_columns, env.config.intrinsics, waypoints)
+        guide = guide_of(env, waypoints)
 
     def frame(od: dict[str, np.ndarray]) -> np.ndarray:
         if guide is not None:
-            tel = env.telemetry()
-            od = {**od, "goal": guide.goal_features(tel.pose_estimate, od["boundary"], tel.tracking)}
+            od = {**od, "goal": guide.goal_features(env.pose_estimate, od["boundary"], env.tracking)}
         return spec.sim_frame(od)[None]
 
     history = History(spec)

@@ -14,7 +14,9 @@ resumes its step count, the replay buffer refills first (it is not saved: 100s o
 `--init CHECKPOINT` starts a new run from another run's networks and optimiser (its buffer fills
 with the new run's episodes first); `--gaps randomized` drives (and validates) with the actuation,
 tracking and sensor gaps of TRAINING_GAPS drawn per episode, so that the policy does not rely on
-an ideal robot.
+an ideal robot. `--waypoints` trains (and validates) the policy as `fleet eval --waypoints` and the
+fleet drive it: its goal features point at the waypoints its robot's own map gives
+(services.learner.waypoints), the rewards stay the goal's.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ from services.learner.observations import History, ObsSpec
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import from_sim, transitions
+from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
 from sim.vec import VecProceduralSim
@@ -80,6 +83,7 @@ class PretrainConfig:
     threads: int = 1
     gaps: str = "none"  # a key of GAPS
     init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
+    waypoints: bool = False  # goal features toward the map's waypoints (services.learner.waypoints)
     # learning rates linearly down to 0 at the last step: SAC's policy swings by 10-20 points of
     # validation success between checks at constant rates; a run that anneals ends where it settled
     anneal: bool = False
@@ -114,10 +118,11 @@ def validate(actor: torch.nn.Module, cfg: PretrainConfig) -> dict[str, float]:
     spec = cfg.obs_spec()
     seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
     policy = policy_of(actor, spec, cfg.sac.reverse_to_turn)
-    val = E.evaluate(policy, spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps])
+    waypoints = WaypointConfig() if cfg.waypoints else None
+    val = E.evaluate(policy, spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps], waypoints=waypoints)
     if cfg.gaps == "none":
         return {**val, "score": val["success_rate"]}
-    ideal = E.evaluate(policy, spec, seeds, cfg.ranges)
+    ideal = E.evaluate(policy, spec, seeds, cfg.ranges, waypoints=waypoints)
     return {**val, **{f"ideal_{k}": v for k, v in ideal.items() if k != "episodes"},
             "score": (val["success_rate"] + ideal["success_rate"]) / 2}
 
@@ -151,8 +156,9 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
                       detour_fraction=cfg.detour_fraction)
     )
     obs_dict, _ = envs.reset(seed=int(rng.integers(2**31)))
+    guides = [E.guide_of(env, WaypointConfig()) for env in envs.envs] if cfg.waypoints else []
     history = History(spec, n)
-    obs = history.reset(spec.sim_frame(obs_dict))
+    obs = history.reset(spec.sim_frame(_guided(obs_dict, envs, guides)))
     ep_obs: list[list[np.ndarray]] = [[] for _ in range(n)]
     ep_wheels: list[list[np.ndarray]] = [[] for _ in range(n)]
     ep_dist: list[list[float]] = [[float(d)] for d in obs_dict["goal"][:, 0]]
@@ -171,13 +177,23 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             with torch.inference_mode():
                 residual = sac.actor.sample(torch.from_numpy(obs))[0].numpy()
         wheels = unicycle_policy.command(obs[:, spec.angle_index], residual, cfg.sac.reverse_to_turn)
+        for i, guide in enumerate(guides):
+            wheels[i] = guide.wheels(wheels[i])
         obs_dict, _, term, trunc, infos = envs.step(wheels)
-        frames = spec.sim_frame(obs_dict)
-        dist = obs_dict["goal"][:, 0].astype(np.float64)
+        dist = obs_dict["goal"][:, 0].astype(np.float64)  # the goal's: rewards are the goal's
         done = term | trunc
+        finals = {}
         for i, last in infos.get("final_obs", {}).items():
-            frames[i] = spec.sim_frame(last)
             dist[i] = float(last["goal"][0])
+            if guides:  # the ended episode's last frame through its own map, then a new map
+                pose, tracking = infos["final_pose"][i]
+                last = {**last, "goal": guides[i].goal_features(pose, last["boundary"], tracking)}
+                guides[i] = E.guide_of(envs.envs[i], WaypointConfig())
+            finals[i] = spec.sim_frame(last)
+        first = spec.sim_frame(_guided(obs_dict, envs, guides))  # a new episode's first frame where one ended
+        frames = first.copy()
+        for i, last in finals.items():
+            frames[i] = last
         next_obs = history.push(frames)
         for i in range(n):
             ep_obs[i].append(obs[i])
@@ -189,7 +205,7 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
                 buffer.add(transitions(episode, spec, returns))
                 recent = [*recent[-99:], reason]
                 ep_obs[i], ep_wheels[i], ep_dist[i] = [], [], [float(obs_dict["goal"][i, 0])]
-        obs = history.reset(spec.sim_frame(obs_dict), which=done) if done.any() else next_obs
+        obs = history.reset(first, which=done) if done.any() else next_obs
         step += n
         if fresh < cfg.learning_starts:
             fresh += n
@@ -235,6 +251,16 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     return summary
 
 
+def _guided(obs_dict: dict[str, np.ndarray], envs: VecProceduralSim, guides: list[Waypoints]) -> dict[str, np.ndarray]:
+    """The batch with each env's goal features toward its waypoints (unchanged without guides)."""
+    if not guides:
+        return obs_dict
+    goal = obs_dict["goal"].copy()
+    for i, (env, guide) in enumerate(zip(envs.envs, guides, strict=True)):
+        goal[i] = guide.goal_features(env.pose_estimate, obs_dict["boundary"][i], env.tracking)
+    return {**obs_dict, "goal": goal}
+
+
 def _replace(path: Path, write: Callable[[Path], object]) -> None:
     """`write` a temporary file, then rename it to `path`: a run killed while saving keeps the previous file."""
     tmp = path.with_name(f".{path.name}.tmp")
@@ -247,10 +273,14 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
     (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
     if args.init is not None and not Path(args.init).is_file():
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
+    if args.waypoints and args.obs == "rays":
+        raise SystemExit("pretrain: --waypoints maps the floor boundary, which a rays policy does not see; "
+                         "drop --waypoints or train --obs boundary")
     given = {k: getattr(args, k) for k in ("seed", "steps", "obs", "num_envs", "threads", "gaps", "init",
                                            "eval_every", "eval_episodes", "learning_starts", "detour_fraction")}
     rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr", "n_step") if getattr(args, k) is not None}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
+                          waypoints=args.waypoints,
                           sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn, **rates))
 
 
@@ -266,7 +296,8 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
     if cfg.sac.n_step != default_sac.n_step:
         flags += f" --n-step {cfg.sac.n_step}"
-    flags += " --anneal" * cfg.anneal + " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
+    flags += " --anneal" * cfg.anneal + " --waypoints" * cfg.waypoints
+    flags += " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
     return f"python -m services.learner.pretrain {flags} --out {out}"
 
 

@@ -6,10 +6,12 @@ unicycle's."""
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from services.learner import evaluate as E
+from services.learner import pretrain
 from services.learner.export import actor_of
 from services.learner.pretrain import PretrainConfig, policy_of, train, validate
 from services.learner.sac import SACConfig
@@ -77,3 +79,26 @@ def test_a_run_with_gaps_is_validated_on_the_ideal_robot_too() -> None:
     both = validate(actor, PretrainConfig(eval_episodes=4, ranges=EASY, gaps="randomized"))
     assert ideal["score"] == ideal["success_rate"] == both["ideal_success_rate"]
     assert both["score"] == pytest.approx((both["success_rate"] + both["ideal_success_rate"]) / 2)
+
+
+@pytest.mark.parametrize("waypoints", [False, True])
+def test_a_run_with_waypoints_learns_from_guided_frames_and_the_goals_rewards(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, waypoints: bool) -> None:
+    logs: list[tuple[np.ndarray, np.ndarray]] = []
+    record = pretrain.from_sim
+
+    def from_sim(observations, wheels, goal_distance, reason, final_observation):
+        logs.append((np.asarray(observations), np.asarray(goal_distance)))
+        return record(observations, wheels, goal_distance, reason, final_observation)
+
+    monkeypatch.setattr(pretrain, "from_sim", from_sim)
+    cfg = PretrainConfig(seed=4, steps=800, num_envs=4, learning_starts=10**6, buffer_size=5000, eval_every=10**9,
+                         eval_episodes=1, checkpoint_every=10**9, waypoints=waypoints, sac=SACConfig(hidden=16))
+    train(cfg, tmp_path, progress=False)
+    assert len(logs) >= 4
+    spec = cfg.obs_spec()
+    # the newest frame's goal distance: toward a waypoint short of the goal in some frames with waypoints,
+    # the goal's own without; the rewards' distances are the goal's either way
+    seen = np.concatenate([obs[:, (spec.history - 1) * spec.frame_dim] for obs, _ in logs])
+    goal = np.minimum(np.concatenate([dist[:-1] for _, dist in logs]), 5.0)
+    assert (np.abs(seen - goal) > 0.05).any() == waypoints

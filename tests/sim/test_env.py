@@ -237,6 +237,7 @@ def test_vectorised_env_batches_and_autoresets():
         obs, rew, term, trunc, infos = vec.step(np.full((8, 2), 0.1))
     assert rew.shape == (8,) and (term | trunc).all(), "every env ended by timeout or earlier"
     assert set(infos["final_obs"]) == set(range(8))
+    assert all(len(pose) == 3 and tracking for pose, tracking in infos["final_pose"].values())
     obs, *_ = vec.step(np.zeros((8, 2)))  # new episodes running
     assert np.isfinite(obs["goal"]).all()
     reuse = VecProceduralSim(4, max_steps=3, episodes_per_world=2)
