@@ -6,7 +6,6 @@ mode with the learner's export contract.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,10 +14,10 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from robots.app.ekf import wrap
 from services.learner.observations import HISTORY, History, ObsSpec
 from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.camera import CameraIntrinsics
+from sim.unicycle import heading_to
 
 
 class PolicyRunner:
@@ -109,12 +108,8 @@ class PolicyDriver:
                 image: np.ndarray | None) -> np.ndarray:
         """This step's observation at `pose` (x, y, yaw in the start frame) toward `goal`."""
         features = self._features(image)
-        if self._guide is not None:
-            goal_distance, goal_angle = (float(v) for v in self._guide.goal_features(pose, features))
-        else:
-            gx, gy = goal[0] - pose[0], goal[1] - pose[1]
-            goal_distance, goal_angle = math.hypot(gx, gy), wrap(math.atan2(gy, gx) - pose[2])
-        frame = self.spec.frame(np.array([[goal_distance, goal_angle]], np.float32), features[None])
+        toward = self._guide.goal_features(pose, features) if self._guide is not None else heading_to(pose, goal)
+        frame = self.spec.frame(np.array([toward], np.float32), features[None])
         obs = self._history.reset(frame) if self._fresh else self._history.push(frame)
         self._fresh = False
         return obs[0]

@@ -30,6 +30,7 @@ import numpy as np
 
 from sim.camera import CameraIntrinsics
 from sim.envspec import descend, wavefront
+from sim.unicycle import heading_to
 
 CAMERA_HEIGHT_M = 0.1  # the phone camera above the floor (sim/robot/openbot/openbot.xml)
 CAMERA_AHEAD_M = 0.105  # and ahead of the axle midpoint
@@ -229,11 +230,9 @@ class Waypoints:
         and a pose that does not move is no sign of being stuck."""
         if tracking:
             self.observe(pose, boundary)
-        w = self.waypoint(pose)
-        dx, dy = w[0] - pose[0], w[1] - pose[1]
-        self._angle = math.remainder(math.atan2(dy, dx) - pose[2], math.tau)
+        distance, self._angle = heading_to(pose, self.waypoint(pose))
         self._poses = [*self._poses[-self.cfg.stuck_frames :], pose] if tracking else []
-        return np.array([math.hypot(dx, dy), self._angle], np.float32)
+        return np.array([distance, self._angle], np.float32)
 
     def wheels(self, wheels: np.ndarray) -> np.ndarray:
         """The policy's wheel commands this frame, or a turn on the spot toward the waypoint where
