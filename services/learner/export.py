@@ -181,12 +181,22 @@ def _run_record(ckpt: dict, checkpoint: Path) -> dict:
         "validation": ckpt.get("validation"),
     }
     if cfg.init is not None:
-        # a run started from another run's checkpoint (pretrain --init): that one's command too, and the
-        # pretraining wall time of both together
-        first = torch.load(cfg.init, weights_only=False)
-        record["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
-                          "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
-        record["wall_s_with_init"] = wall + (first.get("wall_s") or 0.0)
+        # a run started from another run's checkpoint (pretrain --init): how that one was made too, and
+        # the pretraining wall time of both together
+        init = Path(cfg.init)
+        first = torch.load(init, weights_only=False)
+        if "config" in first:
+            record["init"] = {"checkpoint": cfg.init, "step": first["step"], "wall_s": first.get("wall_s"),
+                              "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
+        elif (init.parent / "meta.json").exists():  # a shipped sac.pt: its meta.json has its record
+            meta = json.loads((init.parent / "meta.json").read_text())
+            record["init"] = {"checkpoint": cfg.init, **_shipped_record(init.parent / "meta.json"),
+                              "ship_command": meta.get("ship_command")}
+        else:
+            raise ValueError(f"{checkpoint}: its run started from {cfg.init}, which has no training record "
+                             "(no config, no meta.json beside it); ship the run it came from instead")
+        before = record["init"].get("wall_s_with_init", record["init"]["wall_s"])
+        record["wall_s_with_init"] = wall + (before or 0.0)
     return record
 
 

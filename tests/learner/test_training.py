@@ -4,6 +4,7 @@ so the same run every time on one kind of CPU (about 30-60 s). Float kernels dif
 one world of ten on a Zen 1 AMD, where seeds 1 and 2 pass with the return 0.10-0.16 above the
 unicycle's."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,7 @@ import pytest
 import torch
 
 from services.learner import evaluate as E
-from services.learner import pretrain
+from services.learner import export, pretrain
 from services.learner.export import actor_of
 from services.learner.pretrain import PretrainConfig, policy_of, train, validate
 from services.learner.sac import SACConfig
@@ -59,6 +60,11 @@ def test_a_run_started_from_a_checkpoint_starts_from_its_networks(tmp_path: Path
     assert run["config"]["init"] == str(shipped) and run["config"]["gaps"] == "randomized"
     for k, v in start["sac"]["model"].items():
         assert torch.equal(run["sac"]["model"][k], v), k
+    # shipped, it says how the policy it started from was made, and the wall time of both
+    record = export._run_record(run, tmp_path / "latest.pt")
+    meta = json.loads((shipped.parent / "meta.json").read_text())
+    assert record["init"]["command"] == meta["command"] and record["init"]["ship_command"] == meta["ship_command"]
+    assert record["wall_s_with_init"] == pytest.approx(record["wall_s"] + meta.get("wall_s_with_init", meta["wall_s"]))
 
 
 def test_a_started_run_takes_its_own_learning_rates_and_anneals_them_to_zero(tmp_path: Path) -> None:
