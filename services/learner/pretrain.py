@@ -16,7 +16,8 @@ with the new run's episodes first); `--gaps randomized` drives (and validates) w
 tracking and sensor gaps of TRAINING_GAPS drawn per episode, so that the policy does not rely on
 an ideal robot. `--waypoints` trains (and validates) the policy as `fleet eval --waypoints` and the
 fleet drive it: its goal features point at the waypoints its robot's own map gives
-(services.learner.waypoints), the rewards stay the goal's.
+(services.learner.waypoints), the rewards stay the goal's; `--waypoints 0.5` so half of the
+episodes (drawn per episode), the rest straight at the goal, and validates both ways.
 """
 
 from __future__ import annotations
@@ -45,6 +46,7 @@ from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import from_sim, transitions
 from services.learner.waypoints import WaypointConfig, Waypoints
+from sim.env import ProceduralSimEnv
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
 from sim.vec import VecProceduralSim
@@ -83,7 +85,9 @@ class PretrainConfig:
     threads: int = 1
     gaps: str = "none"  # a key of GAPS
     init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
-    waypoints: bool = False  # goal features toward the map's waypoints (services.learner.waypoints)
+    # the share of episodes whose goal features point at the map's waypoints (services.learner.waypoints):
+    # 0 none, 1 all; a policy trained on all of them no longer avoids what lies between it and the goal
+    waypoints: float = 0.0
     # learning rates linearly down to 0 at the last step: SAC's policy swings by 10-20 points of
     # validation success between checks at constant rates; a run that anneals ends where it settled
     anneal: bool = False
@@ -118,13 +122,19 @@ def validate(actor: torch.nn.Module, cfg: PretrainConfig) -> dict[str, float]:
     spec = cfg.obs_spec()
     seeds = split_seeds("train", cfg.eval_episodes, first=VALIDATION_FIRST)
     policy = policy_of(actor, spec, cfg.sac.reverse_to_turn)
-    waypoints = WaypointConfig() if cfg.waypoints else None
-    val = E.evaluate(policy, spec, seeds, cfg.ranges, gaps=GAPS[cfg.gaps], waypoints=waypoints)
-    if cfg.gaps == "none":
-        return {**val, "score": val["success_rate"]}
-    ideal = E.evaluate(policy, spec, seeds, cfg.ranges, waypoints=waypoints)
-    return {**val, **{f"ideal_{k}": v for k, v in ideal.items() if k != "episodes"},
-            "score": (val["success_rate"] + ideal["success_rate"]) / 2}
+    # each way the run drives: straight at the goal, toward waypoints, or both (the guided ones "waypoints_")
+    guided = WaypointConfig()
+    ways: dict[str, WaypointConfig | None] = (
+        {"": None} if cfg.waypoints == 0 else {"": guided} if cfg.waypoints >= 1 else {"": None, "waypoints_": guided})
+    robots = {"": GAPS[cfg.gaps]} if cfg.gaps == "none" else {"": GAPS[cfg.gaps], "ideal_": GAPS["none"]}
+    out: dict[str, float] = {}
+    successes = []
+    for robot, gaps in robots.items():
+        for way, waypoints in ways.items():
+            val = E.evaluate(policy, spec, seeds, cfg.ranges, gaps=gaps, waypoints=waypoints)
+            out.update({f"{robot}{way}{k}": v for k, v in val.items() if not (robot or way) or k != "episodes"})
+            successes.append(val["success_rate"])
+    return {**out, "score": sum(successes) / len(successes)}
 
 
 def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
@@ -156,7 +166,13 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
                       detour_fraction=cfg.detour_fraction)
     )
     obs_dict, _ = envs.reset(seed=int(rng.integers(2**31)))
-    guides = [E.guide_of(env, WaypointConfig()) for env in envs.envs] if cfg.waypoints else []
+
+    def guide(env: ProceduralSimEnv) -> Waypoints | None:
+        """The waypoints of the episode just begun in `env`, or None where it drives straight at the goal."""
+        share = cfg.waypoints  # drawn only for a share in (0, 1): runs of 0 or 1 draw what they drew before
+        return E.guide_of(env, WaypointConfig()) if share >= 1 or rng.random() < share else None
+
+    guides = [guide(env) for env in envs.envs] if cfg.waypoints else []
     history = History(spec, n)
     obs = history.reset(spec.sim_frame(_guided(obs_dict, envs, guides)))
     ep_obs: list[list[np.ndarray]] = [[] for _ in range(n)]
@@ -177,18 +193,21 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
             with torch.inference_mode():
                 residual = sac.actor.sample(torch.from_numpy(obs))[0].numpy()
         wheels = unicycle_policy.command(obs[:, spec.angle_index], residual, cfg.sac.reverse_to_turn)
-        for i, guide in enumerate(guides):
-            wheels[i] = guide.wheels(wheels[i])
+        for i, g in enumerate(guides):
+            if g is not None:
+                wheels[i] = g.wheels(wheels[i])
         obs_dict, _, term, trunc, infos = envs.step(wheels)
         dist = obs_dict["goal"][:, 0].astype(np.float64)  # the goal's: rewards are the goal's
         done = term | trunc
         finals = {}
         for i, last in infos.get("final_obs", {}).items():
             dist[i] = float(last["goal"][0])
-            if guides:  # the ended episode's last frame through its own map, then a new map
-                pose, tracking = infos["final_pose"][i]
-                last = {**last, "goal": guides[i].goal_features(pose, last["boundary"], tracking)}
-                guides[i] = E.guide_of(envs.envs[i], WaypointConfig())
+            if guides:  # the ended episode's last frame through its own map, then the next episode's
+                ended = guides[i]
+                if ended is not None:
+                    pose, tracking = infos["final_pose"][i]
+                    last = {**last, "goal": ended.goal_features(pose, last["boundary"], tracking)}
+                guides[i] = guide(envs.envs[i])
             finals[i] = spec.sim_frame(last)
         first = spec.sim_frame(_guided(obs_dict, envs, guides))  # a new episode's first frame where one ended
         frames = first.copy()
@@ -251,13 +270,15 @@ def train(cfg: PretrainConfig, out: Path, progress: bool = True) -> dict:
     return summary
 
 
-def _guided(obs_dict: dict[str, np.ndarray], envs: VecProceduralSim, guides: list[Waypoints]) -> dict[str, np.ndarray]:
-    """The batch with each env's goal features toward its waypoints (unchanged without guides)."""
+def _guided(obs_dict: dict[str, np.ndarray], envs: VecProceduralSim,
+            guides: list[Waypoints | None]) -> dict[str, np.ndarray]:
+    """The batch with each guided env's goal features toward its waypoints (the rest unchanged)."""
     if not guides:
         return obs_dict
     goal = obs_dict["goal"].copy()
     for i, (env, guide) in enumerate(zip(envs.envs, guides, strict=True)):
-        goal[i] = guide.goal_features(env.pose_estimate, obs_dict["boundary"][i], env.tracking)
+        if guide is not None:
+            goal[i] = guide.goal_features(env.pose_estimate, obs_dict["boundary"][i], env.tracking)
     return {**obs_dict, "goal": goal}
 
 
@@ -273,6 +294,9 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
     (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
     if args.init is not None and not Path(args.init).is_file():
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
+    if args.waypoints is not None and not 0.0 <= args.waypoints <= 1.0:
+        raise SystemExit(f"pretrain: --waypoints {args.waypoints}: give the share of episodes in [0, 1] "
+                         "(--waypoints alone: all of them)")
     if args.waypoints and args.obs == "rays":
         raise SystemExit("pretrain: --waypoints maps the floor boundary, which a rays policy does not see; "
                          "drop --waypoints or train --obs boundary")
@@ -280,7 +304,7 @@ def config_of(args: argparse.Namespace) -> PretrainConfig:
                                            "eval_every", "eval_episodes", "learning_starts", "detour_fraction")}
     rates = {k: getattr(args, k) for k in ("policy_lr", "q_lr", "n_step") if getattr(args, k) is not None}
     return PretrainConfig(**{k: v for k, v in given.items() if v is not None}, anneal=args.anneal,
-                          waypoints=args.waypoints,
+                          waypoints=args.waypoints or 0.0,
                           sac=SACConfig(bf16=args.bf16, reverse_to_turn=args.reverse_to_turn, **rates))
 
 
@@ -296,7 +320,9 @@ def command_of(cfg: PretrainConfig, out: str) -> str:
             flags += f" --{name.replace('_', '-')} {getattr(cfg.sac, name):g}"
     if cfg.sac.n_step != default_sac.n_step:
         flags += f" --n-step {cfg.sac.n_step}"
-    flags += " --anneal" * cfg.anneal + " --waypoints" * cfg.waypoints
+    flags += " --anneal" * cfg.anneal
+    if cfg.waypoints:
+        flags += " --waypoints" if cfg.waypoints >= 1 else f" --waypoints {cfg.waypoints:g}"
     flags += " --bf16" * cfg.sac.bf16 + " --reverse-to-turn" * cfg.sac.reverse_to_turn
     return f"python -m services.learner.pretrain {flags} --out {out}"
 

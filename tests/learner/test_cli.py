@@ -106,6 +106,15 @@ def test_pretrain_command_records_init_and_gaps() -> None:
             tuned.sac.reverse_to_turn, tuned.sac.n_step, tuned.detour_fraction) == (
                 True, 1e-4, 3e-4, 500, 20, True, 3, 0.5)
     assert pretrain.config_of(p.parse_args(pretrain.command_of(tuned, "r").split()[3:])) == tuned
+    # --waypoints: all episodes, or a share of them; a rays policy does not see what they map
+    for args, share in ((["--waypoints"], 1.0), (["--waypoints", "0.5"], 0.5), ([], 0.0)):
+        cfg = pretrain.config_of(p.parse_args(["--out", "r", *args]))
+        assert cfg.waypoints == share
+        assert pretrain.config_of(p.parse_args(pretrain.command_of(cfg, "r").split()[3:])) == cfg
+    with pytest.raises(SystemExit, match="share of episodes in"):
+        pretrain.config_of(p.parse_args(["--out", "r", "--waypoints", "2"]))
+    with pytest.raises(SystemExit, match="rays policy does not see"):
+        pretrain.config_of(p.parse_args(["--out", "r", "--waypoints", "--obs", "rays"]))
 
 
 def test_eval_compare_is_paired_on_the_selection_worlds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
