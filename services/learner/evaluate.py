@@ -88,23 +88,28 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
         if terminated or truncated:
             break
         obs = history.push(frame(obs_dict))
-    success = info["reason"] == "goal"
+    out = outcome(env, info["reason"], float(obs_dict["goal"][0]))
+    if traces is not None:
+        traces.append(Trace(world_seed, info["reason"], bool(out["rear_collision"]), env.trajectory().copy(),
+                            env.world_spec))
+    return {**out, "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum())}
+
+
+def outcome(env: ProceduralSimEnv, reason: str, goal_distance: float) -> dict[str, float]:
+    """The metrics of the episode `env` has just ended (its info["reason"]), whatever drove it."""
     world = env.world_spec
+    success = reason == "goal"
     shortest = shortest_path_length(world)
     driven = _length(env.trajectory())
-    rear = info["reason"] == "collision" and env.telemetry().bump_back
-    if traces is not None:
-        traces.append(Trace(world_seed, info["reason"], rear, env.trajectory().copy(), env.world_spec))
     return {
         "success": float(success),
-        "goal_distance_m": float(obs_dict["goal"][0]),
-        "collision": float(info["reason"] == "collision"),
-        "rear_collision": float(rear),
+        "goal_distance_m": goal_distance,
+        "collision": float(reason == "collision"),
+        "rear_collision": float(reason == "collision" and env.telemetry().bump_back),
         "spl": float(success) * shortest / max(driven, shortest, 1e-9),
         # the way to the goal is a detour (sim.env.DETOUR): where a reactive policy fails most
         "detour": float(shortest >= DETOUR * math.dist(world.start[:2], world.goal)),
         "steps": float(len(env.trajectory()) - 1),
-        "return": float(R.rewards(np.asarray(dist), SIM_REASONS[info["reason"]]).sum()),
     }
 
 

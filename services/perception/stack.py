@@ -25,7 +25,7 @@ from services.learner import evaluate as E
 from services.learner.export import OnnxPolicy
 from services.learner.observations import History, ObsSpec
 from sim.env import ProceduralSimEnv
-from sim.envspec import Ranges, shortest_path_length, split_seeds
+from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -83,7 +83,8 @@ def eval_seeds(episodes: int, first: int = 0) -> list[int]:
 
 
 def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[str, float]:
-    """services.learner.evaluate.run_episode, the wheels from `driver` (which may look at the camera)."""
+    """One episode of the learner's metrics (services.learner.evaluate.outcome), the wheels from
+    `driver` (which may look at the camera)."""
     if hasattr(driver, "reset"):
         driver.reset()
     # seeded as the learner's evaluation is: with the sim's gaps, their noise is the same for every driver
@@ -92,12 +93,7 @@ def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[
         obs_dict, _, terminated, truncated, info = env.step(np.asarray(driver(env, obs_dict), np.float32))
         if terminated or truncated:
             break
-    success = info["reason"] == "goal"
-    shortest = shortest_path_length(env.world_spec)
-    driven = E._length(env.trajectory())
-    return {"success": float(success), "goal_distance_m": float(obs_dict["goal"][0]),
-            "collision": float(info["reason"] == "collision"),
-            "spl": float(success) * shortest / max(driven, shortest, 1e-9)}
+    return E.outcome(env, info["reason"], float(obs_dict["goal"][0]))
 
 
 def evaluate_driver(driver: Driver, seeds: list[int], ranges: Ranges = E.EVAL_RANGES,
