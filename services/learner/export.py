@@ -128,7 +128,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
     ckpt = torch.load(checkpoint, weights_only=False)
     shipped = checkpoint.parent / "meta.json"
     again = checkpoint.name == "sac.pt" and shipped.exists()
-    record = _shipped_record(shipped) if again else _run_record(ckpt, checkpoint)
+    record = _training_record(json.loads(shipped.read_text())) if again else _run_record(ckpt, checkpoint)
     if reverse_to_turn is not None:
         ckpt["sac"]["config"] = {**ckpt["sac"]["config"], "reverse_to_turn": reverse_to_turn}
     actor, spec, cfg = actor_of(ckpt)
@@ -153,8 +153,9 @@ TRAINING_RECORD = ("command", "seed", "steps_requested", "steps", "run_steps", "
                    "validation", "init", "wall_s_with_init")
 
 
-def _shipped_record(meta: Path) -> dict:
-    return {k: v for k, v in json.loads(meta.read_text()).items() if k in TRAINING_RECORD}
+def _training_record(meta: dict) -> dict:
+    """The keys of a shipped policy's meta.json that say how it was trained."""
+    return {k: v for k, v in meta.items() if k in TRAINING_RECORD}
 
 
 def _run_record(ckpt: dict, checkpoint: Path) -> dict:
@@ -190,7 +191,7 @@ def _run_record(ckpt: dict, checkpoint: Path) -> dict:
                               "command": command_of(PretrainConfig.from_saved(first["config"]), "<its run folder>")}
         elif (init.parent / "meta.json").exists():  # a shipped sac.pt: its meta.json has its record
             meta = json.loads((init.parent / "meta.json").read_text())
-            record["init"] = {"checkpoint": cfg.init, **_shipped_record(init.parent / "meta.json"),
+            record["init"] = {"checkpoint": cfg.init, **_training_record(meta),
                               "ship_command": meta.get("ship_command")}
         else:
             raise ValueError(f"{checkpoint}: its run started from {cfg.init}, which has no training record "
