@@ -42,10 +42,9 @@ class DemoConfig:
     publish_every: int = 20
     speed: float = 1.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
     seed: int = 0
-    # the robots drive toward waypoints from their own maps (services.learner.waypoints), and the
-    # learner measures its versions so: 0.91 on the test worlds within 37 fleet episodes, against 0.78
-    # without (docs/learner.md, "Measured")
-    waypoints: bool = True
+    # the robots drive toward waypoints from their own maps (services.learner.waypoints), or straight at
+    # the goal, and the learner measures its versions so; unset: as the policy was trained (ObsSpec.guided)
+    waypoints: bool | None = None
 
 
 def worker_names(n: int) -> list[str]:
@@ -139,7 +138,7 @@ def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> 
 
 
 def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str],
-                 waypoints: bool = False) -> dict[str, dict[str, Any]]:
+                 waypoints: bool | None = None) -> dict[str, dict[str, Any]]:
     """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
@@ -181,7 +180,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
         session = open_session(site.bus("admin"))
         try:
             files = add_workers(session, site, cfg)
-            guided = ["--waypoints"] if cfg.waypoints else []
+            guided = {None: [], True: ["--waypoints"], False: ["--no-waypoints"]}[cfg.waypoints]
             sup.launch(python_module("learner", "services.learner.online", site,
                                      "--publish-every", str(cfg.publish_every), "--seed", str(cfg.seed), *guided))
             for p, workers in enumerate(files, 1):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import signal
 import threading
-from dataclasses import asdict
+from dataclasses import asdict, fields
 
 from fleet.commands.common import add_data_arg
 from fleet.demo import DemoConfig, run
@@ -16,12 +16,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="the whole loop: site, learner and simulated robots, learning online")
     add_data_arg(p)
     p.add_argument("--port", type=int, default=DEFAULT_PORT)
-    for name, value in asdict(DemoConfig()).items():
-        flag = f"--{name.replace('_', '-')}"
-        if isinstance(value, bool):
-            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=value)
+    for f in fields(DemoConfig):
+        flag = f"--{f.name.replace('_', '-')}"
+        if f.type in ("bool", "bool | None"):
+            p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
         else:
-            p.add_argument(flag, type=type(value), default=value)
+            p.add_argument(flag, type=type(f.default), default=f.default)
     p.set_defaults(func=_run)
 
 

@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from services.learner.observations import HISTORY, History, ObsSpec
-from services.learner.waypoints import WaypointConfig, Waypoints
+from services.learner.observations import History, ObsSpec
+from services.learner.waypoints import Waypoints, config_for
 from sim.camera import CameraIntrinsics
 from sim.unicycle import heading_to
 
@@ -49,7 +49,7 @@ class PolicyRunner:
 class PolicyDriver:
     """Policy mode, with the learner's model contract (services/learner/export.py): input `obs`
     [N, history * (2 + features)], output `wheels` [N, 2] in [-1, 1]; the model's metadata names
-    `obs_kind`, `obs_features` and `history`. The observation is built by the learner's own code
+    `obs_kind`, `obs_features`, `history` and `obs_toward`. The observation is built by the learner's own code
     (services.learner.observations), so robot and simulator cannot disagree: per step a frame
     [goal distance (clipped), goal angle, features...], the last `history` frames stacked, the first
     frame repeated at the start. On a robot the features are the perception backbone's output for
@@ -57,16 +57,17 @@ class PolicyDriver:
     `backbone_version`: an image [1, H, W, 3] in [0, 1] in, the features out).
     `features` replaces the backbone where the features are known without one: a simulated robot gives
     the simulator's floor boundary, as the learner's own training does.
-    With `waypoints` (a boundary policy only) the goal features point at waypoints from the robot's own
-    map of that boundary, and a robot stuck off its way turns toward it (services.learner.waypoints):
-    what `fleet eval --waypoints` measures."""
+    A policy trained toward waypoints (obs_toward), or any boundary policy with `waypoints` True, sees
+    its goal features toward waypoints from the robot's own map of that boundary, and a robot stuck off
+    its way turns toward it (services.learner.waypoints): what `fleet eval` measures (`waypoints` False:
+    straight at the goal, whatever it was trained on)."""
 
     policy: PolicyRunner
     version: str
     backbone: PolicyRunner | None = None
     features: Callable[[], np.ndarray] | None = None
     backbone_version: str = ""  # recorded with each policy step that the backbone's features drove
-    waypoints: WaypointConfig | None = None
+    waypoints: bool | None = None  # unset: as the policy was trained (ObsSpec.guided)
 
     def __post_init__(self) -> None:
         name = self.policy.path.name
@@ -75,8 +76,7 @@ class PolicyDriver:
                              f"it takes {sorted(self.policy.inputs)} and gives {self.policy.output_names}")
         meta = self.policy.metadata
         try:
-            self.spec = ObsSpec(kind=meta.get("obs_kind", "boundary"), features=int(meta.get("obs_features", "0")),
-                                history=int(meta.get("history", str(HISTORY))))
+            self.spec = ObsSpec.from_metadata(meta)
         except ValueError as e:
             raise ValueError(f"policy {name} has unreadable observation metadata {meta}: {e}") from e
         width = self.policy.inputs["obs"].shape[-1]
@@ -85,12 +85,18 @@ class PolicyDriver:
         if self.spec.features and self.backbone is None and self.features is None:
             raise ValueError(f"policy {name} needs {self.spec.features} {self.spec.kind} features per frame from a "
                              f"perception backbone; put {self.version}.backbone.onnx beside it")
-        if self.waypoints is not None and self.spec.kind != "boundary":
-            raise ValueError(f"policy {name} reads {self.spec.kind}, not the floor boundary that waypoints map; "
-                             "drive it without waypoints")
+        try:
+            self._waypoints = config_for(self.spec, self.waypoints)
+        except ValueError as e:
+            raise ValueError(f"policy {name}: {e}") from e
         self._history = History(self.spec)
         self._fresh = True
         self._guide: Waypoints | None = None
+
+    @property
+    def guided(self) -> bool:
+        """Its goal features point at the robot's own waypoints."""
+        return self._waypoints is not None
 
     @property
     def reads_backbone(self) -> bool:
@@ -100,9 +106,9 @@ class PolicyDriver:
     def reset(self, goal: tuple[float, float]) -> None:
         """A new episode toward `goal` (in the start frame): the next frame fills the whole history."""
         self._fresh = True
-        if self.waypoints is not None:
+        if self._waypoints is not None:
             cam = CameraIntrinsics()  # the camera of the learner's simulator, whose boundary the policy reads
-            self._guide = Waypoints((0.0, 0.0), goal, cam.spaced_columns(self.spec.features), cam, self.waypoints)
+            self._guide = Waypoints((0.0, 0.0), goal, cam.spaced_columns(self.spec.features), cam, self._waypoints)
 
     def observe(self, pose: tuple[float, float, float], goal: tuple[float, float],
                 image: np.ndarray | None) -> np.ndarray:

@@ -41,7 +41,6 @@ from robots.real.camera import OpenCvCamera
 from robots.real.controller import UdpController
 from robots.real.pose_source import BusPoseSource, UdpPoseSource
 from robots.real.serial_link import SerialLink
-from services.learner.waypoints import WaypointConfig
 
 log = logging.getLogger("robots.real")
 
@@ -249,9 +248,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--controller", default="udp:127.0.0.1:5006", help="the remote control: udp:HOST:PORT")
     p.add_argument("--operator", type=Path, help="a scripted operator (JSON) instead of the controller")
     p.add_argument("--policy-dir", type=Path, help="policies as <version>.onnx (+ <version>.backbone.onnx)")
-    p.add_argument("--waypoints", action="store_true",
+    p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
                    help="policies that read the floor boundary drive toward waypoints from the robot's own map "
-                        "(services.learner.waypoints; the camera must match the simulator's the backbone learned)")
+                        "(services.learner.waypoints; the camera must match the simulator's the backbone learned), "
+                        "or straight at the goal; default: as each policy was trained (its metadata's obs_toward)")
     p.add_argument("--outbox", type=Path, help="durable upload queue; default ~/.openbot-fleet/outbox/USER-ROBOT")
     p.add_argument("--goal", type=_pair, default=(3.0, 0.0), help="X,Y of the goal from the start, metres")
     p.add_argument("--auto", action="store_true", help="claim the first request, keep every uploadable episode")
@@ -262,8 +262,9 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     return p.parse_args(argv)
 
 
-def load_policies(folder: Path | None, waypoints: WaypointConfig | None = None) -> dict[str, PolicyDriver]:
-    """<version>.onnx of `folder` as drivers; `waypoints` for those that read the floor boundary."""
+def load_policies(folder: Path | None, waypoints: bool | None = None) -> dict[str, PolicyDriver]:
+    """<version>.onnx of `folder` as drivers, toward waypoints as each was trained, or as `waypoints`
+    says for those that read the floor boundary."""
     if folder is None:
         return {}
     out = {}
@@ -273,7 +274,7 @@ def load_policies(folder: Path | None, waypoints: WaypointConfig | None = None) 
         version = f.stem
         backbone = folder / f"{version}.backbone.onnx"
         runner = PolicyRunner(f)
-        guide = waypoints if runner.metadata.get("obs_kind", "boundary") == "boundary" else None
+        guide = None if waypoints and runner.metadata.get("obs_kind", "boundary") != "boundary" else waypoints
         out[version] = PolicyDriver(runner, version, PolicyRunner(backbone) if backbone.exists() else None,
                                     waypoints=guide)
     return out
@@ -322,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     camera: Camera | None = None
     if args.camera is not None:
         camera = OpenCvCamera(int(args.camera) if args.camera.isdigit() else args.camera)
-    policies = load_policies(args.policy_dir, WaypointConfig() if args.waypoints else None)
+    policies = load_policies(args.policy_dir, args.waypoints)
     app = RobotApp(args.user, args.robot, SerialBody(serial), operator, pose, camera, policies,
                    PoseEKF(std_bound_m=args.std_bound))
     shell = Shell(app, link, args.goal, args.auto, args.episodes)

@@ -43,7 +43,6 @@ from robots.sim.models import Models, SharedRunners
 from robots.sim.robot import SimRobot
 from robots.sim.stepper import Slots, Stepper
 from robots.sim.world import FIELD_GAPS, WorldPlan
-from services.learner.waypoints import WaypointConfig
 from sim.gaps import Gaps
 
 log = logging.getLogger("robots.sim")
@@ -73,8 +72,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--max-duration", type=float, default=120.0, help="an episode's timeout, sim seconds")
     p.add_argument("--split", choices=("eval", "train"), default="eval", help="world seeds (default: unseen layouts)")
     p.add_argument("--no-gaps", action="store_true", help="an ideal robot: no actuation, tracking or sensor noise")
-    p.add_argument("--waypoints", action="store_true",
-                   help="policy episodes drive toward waypoints from each robot's own map (services.learner.waypoints)")
+    p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
+                   help="policy episodes drive toward waypoints from each robot's own map "
+                        "(services.learner.waypoints), or straight at the goal; default: as each policy was "
+                        "trained (its metadata's obs_toward)")
     p.add_argument("--std-bound", type=float, default=0.5, help="position std (m) past which tracking is lost")
     p.add_argument("--site-id", help="default: DATA/site.json")
     p.add_argument("--endpoint", action="append",
@@ -164,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
             link = bus.add(name, args.data / "robots" / user / name / "outbox")
             drive = SimDrive(user, name, len(robots), args.seed, plan, args.camera or backbone, args.max_duration,
                              args.std_bound, pool=pool, depth=args.camera,
-                             waypoints=WaypointConfig() if args.waypoints else None)
+                             waypoints=args.waypoints)
             robot = SimRobot(drive, link, models, stepper, args.max_episodes, slots, backbones)
             robot.finishing = finishing
             robots.append(robot)

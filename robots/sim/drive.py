@@ -25,7 +25,6 @@ from robots.app.runner import RobotApp
 from robots.sim.adapters import BATTERY_FULL_V, SimBody, SimCamera, SimPose
 from robots.sim.worker import SimWorker
 from robots.sim.world import WorldPlan, episode_seed
-from services.learner.waypoints import WaypointConfig
 from sim.env import ProceduralSimEnv
 
 STEP_NS = 100_000_000  # the sim's 10 Hz control step
@@ -76,8 +75,9 @@ class RigPool:
 class SimDrive:
     def __init__(self, user: str, robot: str, index: int, seed: int = 0, plan: WorldPlan | None = None,
                  camera: bool = False, max_duration_s: float = 120.0, std_bound_m: float = 0.5,
-                 pool: RigPool | None = None, depth: bool = True, waypoints: WaypointConfig | None = None):
-        """waypoints: policy episodes drive toward waypoints from the robot's own map (PolicyDriver)."""
+                 pool: RigPool | None = None, depth: bool = True, waypoints: bool | None = None):
+        """waypoints: policy episodes drive toward waypoints from the robot's own map, or straight at the
+        goal; unset: as each policy was trained (PolicyDriver)."""
         self.user, self.robot, self.index, self.seed = user, robot, index, seed
         self.waypoints = waypoints
         self.plan = plan or WorldPlan()

@@ -93,10 +93,10 @@ def _eval(args: argparse.Namespace) -> int:
     seeds = split_seeds(split, args.episodes, first=first)
     episodes: dict[str, list[dict[str, float]]] = {}
     traces: dict[str, list[E.Trace]] = {name: [] for name in names}
-    guided: dict[str, bool] = {}  # waypoints only for the policies that see the floor boundary they map
+    guided: dict[str, bool] = {}  # as each was trained, or as --(no-)waypoints says for those that see the boundary
     for name in names:
         policy = _policy(name)
-        guided[name] = args.waypoints and policy.spec.kind == "boundary"
+        guided[name] = policy.spec.kind == "boundary" and policy.spec.guided(args.waypoints)
         episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
                                     waypoints=WaypointConfig() if guided[name] else None, gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
@@ -119,11 +119,11 @@ def _eval(args: argparse.Namespace) -> int:
         one = {**results[names[0]], "policy": names[0], **worlds, "waypoints": guided[names[0]]}
         print(json.dumps(one if len(names) == 1 else {n: {**r, "waypoints": guided[n]} for n, r in results.items()}))
         return 0
-    toward = ", toward the robot's own waypoints" if args.waypoints else ""
+    toward = ", toward the robot's own waypoints" if all(guided.values()) else ""
     print(f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}..{seeds[-1]}), {robot} robot{toward}")
-    if args.waypoints and not all(guided.values()):
-        print("without waypoints (they map the floor boundary, which these do not see): "
-              + ", ".join(n for n, g in guided.items() if not g))
+    if any(guided.values()) and not all(guided.values()):
+        print("toward the robot's own waypoints: " + ", ".join(n for n, g in guided.items() if g)
+              + "; straight at the goal: " + ", ".join(n for n, g in guided.items() if not g))
     print(E.table(results))
     if args.compare:
         for name in names[1:]:
@@ -242,8 +242,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="ideal: no gaps; field: the fleet's robots (FIELD_GAPS). Default: what the worlds are for")
     p.add_argument("--compare", action="store_true",
                    help="paired: each policy against the first on the same worlds (wins, losses, sign test)")
-    p.add_argument("--waypoints", action="store_true",
-                   help="drive toward waypoints from the robot's own map of what it saw (services.learner.waypoints)")
+    p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
+                   help="drive toward waypoints from the robot's own map of what it saw (services.learner.waypoints), "
+                        "or (--no-waypoints) straight at the goal; default: as each policy was trained (its "
+                        "metadata's obs_toward; the unicycle and DepthRays straight)")
     p.add_argument("--json", action="store_true")
     p.add_argument("--plot", type=Path, help="write a PNG bar chart of the metrics")
     p.add_argument("--failures", type=Path,

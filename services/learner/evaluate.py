@@ -67,8 +67,7 @@ def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed
     obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
     guide = None
     if waypoints is not None:
-        if spec.kind != "boundary":
-            raise ValueError(f"waypoints map the floor boundary: a {spec.kind} policy does not see it")
+        spec.guided(True)  # refuses a policy that does not see the floor boundary the waypoints map
         guide = guide_of(env, waypoints)
 
     def frame(od: dict[str, np.ndarray]) -> np.ndarray:

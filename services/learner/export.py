@@ -12,7 +12,9 @@ robot needs nothing but the file.
                   services.learner.calibration), its fleet's motors evened out
 
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
-(boundary | rays), obs_features, history, angle_index, plus the policy's name and version.
+(boundary | rays), obs_features, history, angle_index, obs_toward (goal | waypoints: whether its
+goal features point at the goal or at the robot's own waypoints, as it was trained and as every
+driver then runs it; services.learner.observations), plus the policy's name and version.
 `OnnxPolicy` runs a file with onnxruntime, as the robots and `fleet eval` do.
 
     python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained
@@ -62,23 +64,26 @@ def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec, SACConfig]:
     """The actor, observation spec and SAC config of a pretrain checkpoint (best.pt / latest.pt)."""
     sac = checkpoint["sac"]
     cfg = SACConfig(**sac["config"])
-    spec = ObsSpec(**checkpoint["obs"]) if "obs" in checkpoint else ObsSpec(**_spec_of(checkpoint))
+    spec = spec_of(checkpoint)
     actor = Actor(sac["obs_dim"], cfg.hidden, cfg.residual_scale)
     prefix = "actor."
     actor.load_state_dict({k[len(prefix):]: v for k, v in sac["model"].items() if k.startswith(prefix)})
     return actor.eval(), spec, cfg
 
 
-def _spec_of(checkpoint: dict) -> dict:
-    obs = checkpoint["config"]["obs"]
-    return {"kind": "boundary", "features": 32} if obs == "boundary" else {"kind": "rays", "features": 11}
+def spec_of(checkpoint: dict) -> ObsSpec:
+    """The observation of a checkpoint: its run's (pretrain's checkpoints carry the run's config), or
+    the one saved with it (a shipped sac.pt, the online and offline learners' checkpoints)."""
+    from services.learner.pretrain import PretrainConfig
+
+    if "config" in checkpoint:
+        return PretrainConfig.from_saved(checkpoint["config"]).obs_spec()
+    return ObsSpec(**checkpoint["obs"])
 
 
 def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "",
                 reverse_to_turn: bool = False) -> Path:
-    meta = {"policy": name, "version": version, "obs_kind": spec.kind, "obs_features": str(spec.features),
-            "history": str(spec.history), "angle_index": str(spec.angle_index), "obs_dim": str(spec.dim),
-            "reverse_to_turn": str(reverse_to_turn).lower()}
+    meta = {"policy": name, "version": version, **spec.metadata(), "reverse_to_turn": str(reverse_to_turn).lower()}
     return onnx_export.export(DeployedPolicy(actor, spec, reverse_to_turn), torch.zeros(1, spec.dim), out, ["obs"],
                               ["wheels"], meta, __doc__.split("\n\n")[1])
 
@@ -94,7 +99,7 @@ class OnnxPolicy:
         self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         meta = self.session.get_modelmeta().custom_metadata_map
         self.name = meta.get("policy", Path(path).stem)
-        self.spec = ObsSpec(meta["obs_kind"], int(meta["obs_features"]), int(meta["history"]))  # type: ignore[arg-type]
+        self.spec = ObsSpec.from_metadata(meta)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.session.run(["wheels"], {"obs": np.asarray(obs, np.float32)})[0]
@@ -123,6 +128,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
     meta.json beside it, shipped again (its training record kept). `reverse_to_turn` sets the
     output stage (SACConfig.reverse_to_turn) in place of the checkpoint's."""
     from services.learner import evaluate as E
+    from services.learner.waypoints import config_for
     from sim.envspec import split_seeds
 
     ckpt = torch.load(checkpoint, weights_only=False)
@@ -141,7 +147,7 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
     flag = {None: "", True: " --reverse-to-turn", False: " --no-reverse-to-turn"}[reverse_to_turn]
     meta = {"policy": name, **record, "ship_command": f"fleet learner ship --checkpoint {checkpoint} --out {out}{flag}",
             "sac": cfg.__dict__, "obs": spec.__dict__,
-            "eval": E.evaluate(OnnxPolicy(onnx_path), spec, seeds),
+            "eval": E.evaluate(OnnxPolicy(onnx_path), spec, seeds, waypoints=config_for(spec)),
             "eval_seeds": f"eval split {seeds[0]}..{seeds[-1]}",
             "eval_command": f"fleet eval --policy {onnx_path} --episodes {episodes} --seed 0 --json"}
     (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")

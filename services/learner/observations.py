@@ -8,6 +8,11 @@ features...] where the features are
              backbone's output on a robot (ours)
   rays       11 depth rays parallel to the floor, distance / depth range (DepthRays baseline)
 
+The goal distance and angle are `toward` the goal itself, or toward the next of the waypoints that
+the robot's own map of the floor boundary gives (services.learner.waypoints): a policy trained on
+either drives as it was trained (`ObsSpec.guided`), which the ONNX model's metadata says
+(`metadata` / `from_metadata`).
+
 At the start of an episode the history is the first frame repeated. The newest frame is last, so
 its goal angle, the unicycle's input, sits at index (HISTORY - 1) * frame_dim + 1.
 The same code builds it in the simulator (vectorised over envs) and on a robot (one env).
@@ -23,6 +28,7 @@ import numpy as np
 HISTORY = 5  # as the paper
 MAX_GOAL_DISTANCE = 5.0  # m; beyond it the goal is just "far"
 Kind = Literal["boundary", "rays"]
+Toward = Literal["goal", "waypoints"]
 
 
 @dataclass(frozen=True)
@@ -30,6 +36,39 @@ class ObsSpec:
     kind: Kind = "boundary"
     features: int = 32  # boundary columns (SimConfig.boundary_columns) or depth rays
     history: int = HISTORY
+    toward: Toward = "goal"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("boundary", "rays"):
+            raise ValueError(f"obs kind {self.kind!r}: give boundary or rays")
+        if self.toward not in ("goal", "waypoints"):
+            raise ValueError(f"goal features toward {self.toward!r}: give goal or waypoints")
+        self.guided(self.toward == "waypoints")
+
+    def guided(self, waypoints: bool | None = None) -> bool:
+        """Whether its goal features point at the robot's own waypoints: as it was trained unless
+        `waypoints` says otherwise. The waypoints map the floor boundary: a policy that does not see
+        it cannot drive toward them."""
+        on = self.toward == "waypoints" if waypoints is None else waypoints
+        if on and self.kind != "boundary":
+            raise ValueError(f"waypoints map the floor boundary, which a {self.kind} policy does not see; "
+                             "drive it without waypoints")
+        return on
+
+    def metadata(self) -> dict[str, str]:
+        """What an exported model's metadata says of the observation it takes."""
+        return {"obs_kind": self.kind, "obs_features": str(self.features), "history": str(self.history),
+                "angle_index": str(self.angle_index), "obs_dim": str(self.dim), "obs_toward": self.toward}
+
+    @classmethod
+    def from_metadata(cls, meta: dict[str, str]) -> ObsSpec:
+        """The spec of an exported model's metadata (`metadata`; models from before `obs_toward` drive
+        toward the goal)."""
+        missing = [k for k in ("obs_kind", "obs_features", "history") if k not in meta]
+        if missing:
+            raise ValueError(f"its metadata has no {', '.join(missing)}: not a policy services.learner.export wrote")
+        return cls(meta["obs_kind"], int(meta["obs_features"]), int(meta["history"]),  # type: ignore[arg-type]
+                   meta.get("obs_toward", "goal"))  # type: ignore[arg-type]
 
     @property
     def frame_dim(self) -> int:

@@ -57,7 +57,7 @@ from services.learner.observations import ObsSpec
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC
 from services.learner.transitions import Transitions, of_recording
-from services.learner.waypoints import WaypointConfig
+from services.learner.waypoints import config_for
 from sim.envspec import split_seeds
 
 NAME = "learner"
@@ -83,7 +83,9 @@ class OnlineConfig:
     scale_tolerance: float = 0.03  # a wheel scale this close to the live one's is no reason to recalibrate
     seed: int = 0
     threads: int = 1
-    waypoints: bool = False  # held-out episodes drive toward waypoints, as the fleet does (robots.sim --waypoints)
+    # held-out episodes drive toward waypoints as the fleet does (robots.sim --waypoints); unset: as the
+    # policy was trained (ObsSpec.guided)
+    waypoints: bool | None = None
 
 
 class Stopped(Exception):
@@ -112,7 +114,7 @@ class Heldout:
 def heldout(policy: E.Policy, spec: ObsSpec, cfg: OnlineConfig) -> Heldout:
     plan = WorldPlan()
     eps = E.episodes(policy, spec, heldout_seeds(cfg), plan.ranges, gaps=plan.gaps,
-                     waypoints=WaypointConfig() if cfg.waypoints else None)
+                     waypoints=config_for(spec, cfg.waypoints))
     return Heldout(E.summary(eps), tuple(e["success"] == 1.0 for e in eps))
 
 
@@ -434,7 +436,7 @@ def config_of(args: argparse.Namespace) -> OnlineConfig:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     for f in fields(OnlineConfig):
         flag = f"--{f.name.replace('_', '-')}"
-        if isinstance(f.default, bool):
+        if f.type in ("bool", "bool | None"):
             p.add_argument(flag, action=argparse.BooleanOptionalAction, default=f.default)
             continue
         choices = ("better", "always") if f.name == "promote" else None

@@ -101,7 +101,11 @@ class PretrainConfig:
         return cls(**{k: v for k, v in saved.items() if k != "ranges"}, sac=sac)
 
     def obs_spec(self) -> ObsSpec:
-        return ObsSpec("boundary", 32) if self.obs == "boundary" else ObsSpec("rays", 11)
+        """What the policy sees: toward the waypoints where it trained on them alone (its contract:
+        ObsSpec.guided), else toward the goal (a share trains it for both, and validates both)."""
+        if self.obs == "rays":
+            return ObsSpec("rays", 11)
+        return ObsSpec("boundary", 32, toward="waypoints" if self.waypoints >= 1 else "goal")
 
 
 def policy_of(actor: torch.nn.Module, spec: ObsSpec, reverse_to_turn: bool = False) -> E.Policy:

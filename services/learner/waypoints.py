@@ -28,6 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from services.learner.observations import ObsSpec
 from sim.camera import CameraIntrinsics
 from sim.envspec import descend, wavefront
 from sim.unicycle import heading_to
@@ -57,6 +58,12 @@ class WaypointConfig:
     turn_frames: int = 40
     turn_speed: float = 0.6
     facing_rad: float = 0.2  # turned far enough
+
+
+def config_for(spec: ObsSpec, waypoints: bool | None = None) -> WaypointConfig | None:
+    """The waypoints that a policy of `spec` drives toward: as it was trained unless `waypoints`
+    says otherwise (ObsSpec.guided); None where it drives straight at the goal."""
+    return WaypointConfig() if spec.guided(waypoints) else None
 
 
 class Waypoints:

@@ -7,7 +7,8 @@ contract): once with the simulator's floor boundary as its features (what it was
 services.learner.evaluate measures it) and once with the boundary the backbone computes from the
 robot's rendered camera image at every step (what a robot runs: robots/app/policy.py feeds the
 backbone's first output to the policy the same way). Same worlds, same starts and goals, same
-metrics (success rate, goal distance, collision rate, SPL).
+metrics (success rate, goal distance, collision rate, SPL). A policy trained toward waypoints
+(its metadata's obs_toward) drives toward those of the robot's own map of the features it is given.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ import numpy as np
 from services.learner import evaluate as E
 from services.learner.export import OnnxPolicy
 from services.learner.observations import History, ObsSpec
+from services.learner.waypoints import Waypoints, config_for
 from sim.env import ProceduralSimEnv
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
@@ -54,25 +56,34 @@ def backbone_features(backbone_path: Path | bytes) -> Features:
 
 class PolicyDriver:
     """A boundary policy as a driver: (env, obs) -> wheels, its features from `features`, its
-    observation history as services.learner.evaluate builds it (reset at each episode)."""
+    observation history as services.learner.evaluate builds it (reset at each episode), toward the
+    waypoints of the robot's own map of those features where it was trained so (or `waypoints` says)."""
 
-    def __init__(self, policy: OnnxPolicy, features: Features):
+    def __init__(self, policy: OnnxPolicy, features: Features, waypoints: bool | None = None):
         if policy.spec.kind != "boundary":
             raise ValueError(f"the policy reads {policy.spec.kind}, not the floor boundary")
         self.policy, self.spec, self.features = policy, policy.spec, features
+        self.waypoints = config_for(self.spec, waypoints)
         self.history: History | None = None
+        self.guide: Waypoints | None = None
 
     def reset(self) -> None:
         self.history = None
 
     def __call__(self, env: ProceduralSimEnv, obs: dict) -> np.ndarray:
-        f = self.spec.frame(obs["goal"][None], np.asarray(self.features(env, obs), np.float32)[None])
+        features = np.asarray(self.features(env, obs), np.float32)
+        if self.history is None and self.waypoints is not None:  # an episode's first step: a new map
+            self.guide = E.guide_of(env, self.waypoints)
+        goal = obs["goal"] if self.guide is None else self.guide.goal_features(env.pose_estimate, features,
+                                                                                env.tracking)
+        f = self.spec.frame(np.asarray(goal, np.float32)[None], features[None])
         if self.history is None:
             self.history = History(self.spec)
             o = self.history.reset(f)
         else:
             o = self.history.push(f)
-        return np.asarray(self.policy(o), np.float32)[0]
+        wheels = np.asarray(self.policy(o), np.float32)[0]
+        return wheels if self.guide is None else self.guide.wheels(wheels)
 
 
 Driver = Callable[[ProceduralSimEnv, dict], np.ndarray]

@@ -133,8 +133,19 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
                 return sum(r["measured"] for r in view["motors"]["robots"])
 
             # (events reach the dashboard a moment after the learner's status has them)
-            view = wait(lambda: (d := dashboard_view(dashboard_url(data))) and measured(d) == st["wheel_ratio_episodes"]
-                        and made(d).get(recal["version"]) and d, what="the dashboard's motors and versions")
+            seen: list[dict] = []
+
+            def caught_up() -> dict | None:
+                d = dashboard_view(dashboard_url(data))
+                seen[:] = [d] if d else seen
+                return d if d and measured(d) == st["wheel_ratio_episodes"] and made(d).get(recal["version"]) else None
+
+            try:
+                view = wait(caught_up, what="the dashboard's motors and versions")
+            except AssertionError as e:  # what each side had, for a failure that is rare and so far unexplained
+                last = seen[0] if seen else {}
+                raise AssertionError(f"{e}; learner status {st}; dashboard motors {last.get('motors')}, "
+                                     f"versions {last.get('policies')}, seq {last.get('seq')}") from None
             motors = {r["id"]: r for r in view["motors"]["robots"]}
             assert set(motors) == {"alice/alice-r0", "alice/alice-r1"}
             assert all(abs(r["ratio"] - 0.8) < 0.1 and not r["check"] for r in motors.values()), motors  # one build

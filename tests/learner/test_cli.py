@@ -30,11 +30,21 @@ def test_eval_with_waypoints_says_so(capsys: pytest.CaptureFixture[str]) -> None
 
 def test_eval_with_waypoints_guides_only_the_policies_that_see_the_boundary(capsys: pytest.CaptureFixture[str]) -> None:
     assert run(["eval", "--policy", "depthrays", "--policy", "ours", "--episodes", "1", "--waypoints"]) == 0
-    assert "without waypoints (they map the floor boundary, which these do not see): depthrays" in (
-        capsys.readouterr().out)
+    assert "toward the robot's own waypoints: ours; straight at the goal: depthrays" in capsys.readouterr().out
     assert run(["eval", "--policy", "depthrays", "--policy", "ours", "--episodes", "1", "--waypoints", "--json"]) == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert (out["depthrays"]["waypoints"], out["ours"]["waypoints"]) == (False, True)
+
+
+def test_eval_drives_each_policy_as_it_was_trained_unless_told(capsys: pytest.CaptureFixture[str]) -> None:
+    def guided(*flags: str) -> tuple[bool, bool]:
+        assert run(["eval", "--policy", "unicycle", "--policy", "ours", "--episodes", "1", "--json", *flags]) == 0
+        out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        return out["unicycle"]["waypoints"], out["ours"]["waypoints"]
+
+    assert guided() == (False, True)  # the shipped policy was trained toward waypoints, the unicycle is straight
+    assert guided("--no-waypoints") == (False, False)
+    assert guided("--waypoints") == (True, True)
 
 
 def test_eval_all_prints_a_table_and_a_plot(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -193,10 +203,11 @@ def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
 
     p = argparse.ArgumentParser()
     online.add_arguments(p)
-    assert online.config_of(p.parse_args([])).waypoints is False
+    assert online.config_of(p.parse_args([])).waypoints is None  # as the policy was trained
     assert online.config_of(p.parse_args(["--waypoints"])).waypoints is True
     assert online.config_of(p.parse_args(["--waypoints", "--no-waypoints"])).waypoints is False
     top = argparse.ArgumentParser(prog="fleet")
     demo.register(top.add_subparsers(dest="command", required=True))
-    assert top.parse_args(["demo"]).waypoints is True
+    assert top.parse_args(["demo"]).waypoints is None
+    assert top.parse_args(["demo", "--waypoints"]).waypoints is True
     assert top.parse_args(["demo", "--no-waypoints"]).waypoints is False

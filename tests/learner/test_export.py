@@ -36,6 +36,29 @@ def test_onnx_equals_torch(tmp_path: Path) -> None:
     assert [i.name for i in m.graph.input] == ["obs"] and [o.name for o in m.graph.output] == ["wheels"]
 
 
+def test_a_policy_trained_toward_waypoints_says_so_in_its_model_and_checkpoint(tmp_path: Path) -> None:
+    import pytest
+
+    from services.learner.export import spec_of
+    from services.learner.pretrain import PretrainConfig
+
+    spec = ObsSpec("boundary", 32, toward="waypoints")
+    path = export_onnx(Actor(spec.dim, 16).eval(), spec, tmp_path / "p.onnx")
+    assert OnnxPolicy(path).spec == spec and OnnxPolicy(path).spec.guided()
+    assert not OnnxPolicy(path).spec.guided(False)  # told otherwise
+    # a run's checkpoints carry its config: all episodes toward waypoints makes it the policy's contract
+    for share, toward in ((1.0, "waypoints"), (0.5, "goal"), (0.0, "goal")):
+        cfg = PretrainConfig(waypoints=share)
+        assert spec_of({"config": {**cfg.__dict__, "sac": cfg.sac.__dict__}}).toward == toward
+    assert spec_of({"obs": {"kind": "boundary", "features": 32, "history": 5}}).toward == "goal"  # older ones
+    with pytest.raises(ValueError, match="does not see"):
+        ObsSpec("rays", 11, toward="waypoints")
+    with pytest.raises(ValueError, match="give goal or waypoints"):
+        ObsSpec("boundary", 32, toward="sideways")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="does not see"):
+        ObsSpec("rays", 11).guided(True)
+
+
 def test_reverse_to_turn_onnx_equals_torch_and_never_reverses(tmp_path: Path) -> None:
     torch.manual_seed(1)
     spec = ObsSpec("boundary", 32)
@@ -76,3 +99,7 @@ def test_the_shipped_policies_load_and_say_how_they_were_made() -> None:
     ours = {p.key: p.value for p in onnx.load(str(SHIPPED["ours"])).metadata_props}
     sac = torch.load(PRETRAINED / "sac.pt", weights_only=False)["sac"]["config"]
     assert ours["reverse_to_turn"] == "true" and sac["reverse_to_turn"] is True
+    # it was trained toward the robot's own waypoints, and every driver reads that from its model
+    assert ours["obs_toward"] == "waypoints" and torch.load(PRETRAINED / "sac.pt", weights_only=False)["obs"] == {
+        "kind": "boundary", "features": 32, "history": 5, "toward": "waypoints"}  # the online learner's start
+    assert OnnxPolicy(SHIPPED["depthrays"]).spec.toward == "goal"

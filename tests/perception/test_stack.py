@@ -9,6 +9,7 @@ import pytest
 
 from services.learner import evaluate as LE
 from services.learner.export import OnnxPolicy
+from services.learner.waypoints import config_for
 from services.perception import stack
 from services.perception.export import OnnxBackbone
 
@@ -21,7 +22,7 @@ def test_gt_boundary_driver_is_the_learners_evaluation():
     policy = OnnxPolicy(POLICY)
     seeds = stack.eval_seeds(3, first=7)
     ours = stack.evaluate_driver(stack.PolicyDriver(policy, stack.gt_features), seeds)
-    ref = LE.evaluate(policy, policy.spec, seeds)
+    ref = LE.evaluate(policy, policy.spec, seeds, waypoints=config_for(policy.spec))  # as it was trained
     for k in ("success_rate", "goal_distance_m", "collision_rate", "spl"):
         assert ours[k] == pytest.approx(ref[k]), k
 

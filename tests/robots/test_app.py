@@ -275,12 +275,10 @@ def test_the_learners_shipped_policy_runs_with_a_backbone(tmp_path):
 
 @pytest.mark.skipif(not SHIPPED.exists(), reason="the learner ships no pretrained policy here")
 def test_a_policy_with_waypoints_aims_round_what_its_map_saw(tmp_path):
-    from services.learner.waypoints import WaypointConfig
-
     policy = PolicyRunner(SHIPPED)
     features = int(policy.metadata["obs_features"])
     boundary = np.full(features, 0.5, np.float32)  # the horizon in every column: open floor
-    driver = PolicyDriver(policy, "v", features=lambda: boundary, waypoints=WaypointConfig())
+    driver = PolicyDriver(policy, "v", features=lambda: boundary, waypoints=True)
     goal = (3.0, 0.0)
     driver.reset(goal)
     assert driver.observe((0.0, 0.0, 0.0), goal, None)[:2].tolist() == pytest.approx([3.0, 0.0])  # nothing seen
@@ -291,15 +289,42 @@ def test_a_policy_with_waypoints_aims_round_what_its_map_saw(tmp_path):
     boundary[:] = 0.5
     assert driver.observe((0.0, 0.0, 0.0), goal, None)[-(2 + features):][:2].tolist() == pytest.approx([3.0, 0.0])
     with pytest.raises(ValueError, match="waypoints"):
-        PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "rays.onnx", kind="rays")), "r", waypoints=WaypointConfig())
+        PolicyDriver(PolicyRunner(tiny_policy(tmp_path / "rays.onnx", kind="rays")), "r", waypoints=True)
+
+
+@pytest.mark.skipif(not SHIPPED.exists(), reason="the learner ships no pretrained policy here")
+@pytest.mark.parametrize("toward", ["goal", "waypoints"])
+def test_a_policy_drives_toward_waypoints_as_it_was_trained_unless_told(tmp_path, toward):
+    import onnx
+
+    def shipped_toward(value: str) -> PolicyRunner:
+        model = onnx.load(str(SHIPPED))
+        kept = [p for p in model.metadata_props if p.key != "obs_toward"]
+        del model.metadata_props[:]
+        model.metadata_props.extend(kept)
+        model.metadata_props.add(key="obs_toward", value=value)
+        onnx.save(model, str(tmp_path / f"{value}.onnx"))
+        return PolicyRunner(tmp_path / f"{value}.onnx")
+
+    policy = shipped_toward(toward)
+    boundary = np.ones(int(policy.metadata["obs_features"]), np.float32)  # something right in front
+
+    def goal_angle(waypoints: bool | None) -> float:
+        driver = PolicyDriver(policy, "v", features=lambda: boundary, waypoints=waypoints)
+        driver.reset((3.0, 0.0))
+        return float(driver.observe((0.0, 0.0, 0.0), (3.0, 0.0), None)[driver.spec.angle_index])
+
+    assert (abs(goal_angle(None)) > 0.3) == (toward == "waypoints"), "unset: as its metadata says"
+    assert goal_angle(False) == 0.0 and abs(goal_angle(True)) > 0.3, "told: as told"
+    with pytest.raises(ValueError, match="unreadable observation metadata"):
+        PolicyDriver(shipped_toward("sideways"), "v", features=lambda: boundary)
 
 
 def test_the_serial_robot_loads_waypoints_for_the_policies_that_read_the_boundary(tmp_path):
     from robots.real.adapter import load_policies
-    from services.learner.waypoints import WaypointConfig
 
     tiny_policy(tmp_path / "b1.onnx")
     tiny_policy(tmp_path / "r1.onnx", kind="rays")
-    drivers = load_policies(tmp_path, WaypointConfig())
-    assert drivers["b1"].waypoints == WaypointConfig() and drivers["r1"].waypoints is None
-    assert all(d.waypoints is None for d in load_policies(tmp_path).values())
+    drivers = load_policies(tmp_path, True)
+    assert drivers["b1"].guided and not drivers["r1"].guided
+    assert not any(d.guided for d in load_policies(tmp_path).values())  # as they were trained: toward the goal

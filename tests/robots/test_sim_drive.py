@@ -13,7 +13,6 @@ from robots.app import episode as E
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
 from robots.sim.world import WorldPlan, episode_seed
-from services.learner.waypoints import WaypointConfig
 from sim.envspec import Ranges
 from sim.gaps import Gaps
 
@@ -108,7 +107,7 @@ def test_a_failed_check_does_not_start():
 def test_policy_mode_with_waypoints_records_the_goal_features_it_drove_by():
     runner = PolicyRunner(POLICY)
 
-    def gaps(waypoints: WaypointConfig | None) -> list[float]:
+    def gaps(waypoints: bool) -> list[float]:
         """Per policy step: the straight distance to the goal less the recorded goal distance."""
         d = SimDrive("alice", "alice-r0", 0, seed=3, max_duration_s=60, waypoints=waypoints)
         _, data = drive_one(d, "control-v1", runner)
@@ -120,5 +119,5 @@ def test_policy_mode_with_waypoints_records_the_goal_features_it_drove_by():
         return [min(math.dist((p["x"], p["y"]), (goal["x"], goal["y"])), 5.0) - d
                 for p, (d, _) in zip(poses, steps, strict=False)]
 
-    assert max(abs(g) for g in gaps(None)) < 1e-3  # straight at the goal
-    assert max(gaps(WaypointConfig())) > 0.3, "some steps aimed at a waypoint short of the goal"
+    assert max(abs(g) for g in gaps(False)) < 1e-3  # straight at the goal
+    assert max(gaps(True)) > 0.3, "some steps aimed at a waypoint short of the goal"
