@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import cv2
+import numba
 import numpy as np
 
 #: Radius of the circle that the robot sweeps when it turns on the spot (m): the chassis corner
@@ -238,48 +239,70 @@ def _components(grid: Grid) -> np.ndarray:
     return labels
 
 
-#: The 8 neighbours of a grid cell, straight ones first.
-_NEIGHBOURS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
-
-
 def wavefront(free: np.ndarray, source: tuple[int, int], until: tuple[int, int] | None = None) -> np.ndarray:
-    """8-connected breadth-first steps from `source` over the `free` cells (-1 where not reached),
-    by OpenCV dilations; it stops once `until` is reached."""
-    dist = np.full(free.shape, -1, dtype=np.int32)
-    dist[source] = 0
-    frontier = np.zeros(free.shape, dtype=np.uint8)
-    frontier[source] = 1
-    kernel = np.ones((3, 3), np.uint8)
-    step = 0
-    while until is None or dist[until] < 0:
-        step += 1
-        grown = cv2.dilate(frontier, kernel).astype(bool) & free & (dist < 0)
-        if not grown.any():
-            break
-        dist[grown] = step
-        frontier = grown.astype(np.uint8)
+    """8-connected breadth-first steps from `source` over the `free` cells (-1 where not reached);
+    it stops once the layer that reaches `until` is complete."""
+    ui, uj = until if until is not None else (-1, -1)
+    return _breadth_first(np.ascontiguousarray(free, dtype=np.bool_), int(source[0]), int(source[1]), int(ui), int(uj))
+
+
+@numba.njit(cache=True, nogil=True)
+def _breadth_first(free: np.ndarray, si: int, sj: int, ui: int, uj: int) -> np.ndarray:
+    # compiled: the waypoints plan anew most frames, and a wavefront of OpenCV dilations took ~2 ms
+    h, w = free.shape
+    dist = np.full((h, w), -1, np.int32)
+    dist[si, sj] = 0
+    queue = np.empty(h * w + 1, np.int32)  # cells as i * w + j, layer after layer
+    queue[0] = si * w + sj
+    head, tail = 0, 1
+    while head < tail and not (ui >= 0 and dist[ui, uj] >= 0):
+        end = tail
+        while head < end:
+            i, j = queue[head] // w, queue[head] % w
+            head += 1
+            for ni in range(max(i - 1, 0), min(i + 2, h)):
+                for nj in range(max(j - 1, 0), min(j + 2, w)):
+                    if dist[ni, nj] < 0 and free[ni, nj]:
+                        dist[ni, nj] = dist[i, j] + 1
+                        queue[tail] = ni * w + nj
+                        tail += 1
     return dist
 
 
-def descend(dist: np.ndarray, cell: tuple[int, int]) -> list[tuple[int, int]]:
-    """The cells from `cell` (reached by a `wavefront`) down its steps to the source."""
-    i, j = cell
-    path = [(i, j)]
+def descend(dist: np.ndarray, cell: tuple[int, int]) -> np.ndarray:
+    """The cells [k, 2] (i, j) from `cell` (reached by a `wavefront`) down its steps to the source,
+    at each step to the first neighbour one step nearer, straight ones first."""
+    return _descend(np.ascontiguousarray(dist, dtype=np.int32), int(cell[0]), int(cell[1]), _STEPS)
+
+
+#: The 8 neighbours of a grid cell, straight ones first.
+_STEPS = np.array(((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)), np.int64)
+
+
+@numba.njit(cache=True, nogil=True)
+def _descend(dist: np.ndarray, i: int, j: int, steps: np.ndarray) -> np.ndarray:
+    h, w = dist.shape
+    path = np.empty((max(dist[i, j], 0) + 1, 2), np.int64)
+    path[0] = i, j
+    k = 0
     while dist[i, j] > 0:
-        want = dist[i, j] - 1
-        for di, dj in _NEIGHBOURS:
-            ni, nj = i + di, j + dj
-            if 0 <= ni < dist.shape[0] and 0 <= nj < dist.shape[1] and dist[ni, nj] == want:
-                i, j = ni, nj
+        want, found = dist[i, j] - 1, False
+        for d in range(len(steps)):
+            ni, nj = i + steps[d, 0], j + steps[d, 1]
+            if 0 <= ni < h and 0 <= nj < w and dist[ni, nj] == want:
+                i, j, found = ni, nj, True
                 break
-        path.append((i, j))
+        if not found:  # not a wavefront's field: no way down from here
+            raise ValueError("descend: no neighbour one step nearer the source")
+        k += 1
+        path[k] = i, j
     return path
 
 
 def plan_path(spec: EnvSpec, res: float = 0.05) -> list[tuple[float, float]]:
     """A collision-free path (cell centres, 8-connected) from start to goal.
 
-    Raises ValueError when there is none. Breadth-first wavefront with OpenCV dilations, then a
+    Raises ValueError when there is none. A breadth-first wavefront from the start, then a
     walk back down the distance field.
     """
     grid = occupancy(spec, res)
@@ -291,7 +314,7 @@ def plan_path(spec: EnvSpec, res: float = 0.05) -> list[tuple[float, float]]:
     dist = wavefront(grid.free, (si, sj), until=(gi, gj))
     if dist[gi, gj] < 0:
         raise ValueError(f"no path from start {spec.start[:2]} to goal {spec.goal}")
-    return [grid.centre(i, j) for i, j in reversed(descend(dist, (gi, gj)))]
+    return [grid.centre(int(i), int(j)) for i, j in descend(dist, (gi, gj))[::-1]]
 
 
 def shortest_path_length(spec: EnvSpec) -> float:

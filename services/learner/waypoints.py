@@ -90,8 +90,9 @@ class Waypoints:
         self._rest = 0
 
     def cell(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        i = np.clip(((y - self.y0) / self.cfg.cell_m).astype(int), 0, self.n - 1)
-        j = np.clip(((x - self.x0) / self.cfg.cell_m).astype(int), 0, self.n - 1)
+        # minimum(maximum()): np.clip's checks cost more than the clipping at these sizes
+        i = np.minimum(np.maximum(((y - self.y0) / self.cfg.cell_m).astype(int), 0), self.n - 1)
+        j = np.minimum(np.maximum(((x - self.x0) / self.cfg.cell_m).astype(int), 0), self.n - 1)
         return i, j
 
     @property
@@ -163,12 +164,14 @@ class Waypoints:
         (gi,), (gj,) = self.cell(self.goal[:1], self.goal[1:])
         (pi,), (pj,) = self.cell(p[:1], p[1:])
         rows, cols = self._window(p)
-        hits = self._planned.astype(np.uint8)
+        # every hit lies in the window, 1 m inside its edge: outside it nothing is blocked
+        hits = self._planned[rows, cols].astype(np.uint8)
         for level, inflate in enumerate(self.cfg.inflate_m):
             self._level = level
             r = max(1, round(inflate / self.cfg.cell_m))
             disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
-            blocked = cv2.dilate(hits, disc).astype(bool)
+            blocked = np.zeros_like(self._planned)
+            blocked[rows, cols] = cv2.dilate(hits, disc).astype(bool)
             blocked[gi, gj] = False
             self._blocked, self._level, self._dist = blocked, level, None
             if level == 0 and self._in_sight(p, self.goal[None])[0]:
@@ -199,10 +202,12 @@ class Waypoints:
     def _in_sight(self, p: np.ndarray, points: np.ndarray) -> np.ndarray:
         """Whether each straight segment p -> point misses the inflated hits (the robot's own
         surroundings, 0.25 m, excepted: it may stand within the inflation of a wall it passes)."""
-        longest = float(np.linalg.norm(points - p, axis=1).max())
+        d = points - p
+        longest = math.sqrt(float((d * d).sum(axis=1).max()))
         t = np.linspace(0.0, 1.0, 2 + math.ceil(2 * longest / self.cfg.cell_m))  # half-cell steps
-        seg = p + (points[:, None, :] - p) * t[None, :, None]
-        near = np.linalg.norm(seg - p, axis=2) < 0.25
+        off = d[:, None, :] * t[None, :, None]
+        seg = p + off
+        near = (off * off).sum(axis=2) < 0.25**2
         i, j = self.cell(seg[..., 0], seg[..., 1])
         return (~self._blocked[i, j] | near).all(axis=1)
 

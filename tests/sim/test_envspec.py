@@ -90,3 +90,50 @@ def test_validate_rejects_bad_explicit_specs(make_room):
         validate(make_room((-2.0, 0.0, 0.0), (2.0, 0.0), (wall,)))
     with pytest.raises(ValueError, match="not free"):
         validate(make_room((-2.0, 0.0, 0.0), (2.0, 0.0), (Shape("cylinder", 2.0, 0.0, 0.3, 0.3, 0.5),)))
+
+
+def _layers(free: np.ndarray, source: tuple[int, int], until: tuple[int, int] | None) -> np.ndarray:
+    """A plain breadth-first search, layer by layer: what `wavefront` must give."""
+    dist = np.full(free.shape, -1, np.int32)
+    dist[source] = 0
+    layer, step = [source], 0
+    while layer and not (until is not None and dist[until] >= 0):
+        step += 1
+        nxt = []
+        for i, j in layer:
+            for ni in range(i - 1, i + 2):
+                for nj in range(j - 1, j + 2):
+                    if 0 <= ni < free.shape[0] and 0 <= nj < free.shape[1] and free[ni, nj] and dist[ni, nj] < 0:
+                        dist[ni, nj] = step
+                        nxt.append((ni, nj))
+        layer = nxt
+    return dist
+
+
+def test_wavefront_is_a_breadth_first_search_that_stops_at_its_target():
+    from sim.envspec import wavefront
+
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        h, w = (int(n) for n in rng.integers(1, 40, 2))
+        free = rng.random((h, w)) > rng.uniform(0.0, 0.6)
+        source = (int(rng.integers(h)), int(rng.integers(w)))
+        until = (int(rng.integers(h)), int(rng.integers(w))) if rng.random() < 0.7 else None
+        np.testing.assert_array_equal(wavefront(free, source, until), _layers(free, source, until))
+    # stopped at the target's layer: cells beyond it are left unreached
+    corridor = np.ones((1, 10), bool)
+    assert wavefront(corridor, (0, 0), (0, 3)).tolist() == [[0, 1, 2, 3, -1, -1, -1, -1, -1, -1]]
+
+
+def test_descend_walks_down_the_wavefront_to_its_source():
+    from sim.envspec import descend, wavefront
+
+    free = np.ones((6, 8), bool)
+    free[1:5, 3] = False  # a wall to go round
+    dist = wavefront(free, (2, 0))
+    path = descend(dist, (2, 7))
+    assert path[0].tolist() == [2, 7] and path[-1].tolist() == [2, 0]
+    assert [dist[i, j] for i, j in path] == list(range(dist[2, 7], -1, -1))  # one step nearer each time
+    assert (np.abs(np.diff(path, axis=0)) <= 1).all() and all(free[i, j] for i, j in path[1:])
+    with pytest.raises(ValueError, match="no neighbour"):
+        descend(np.array([[5, -1], [-1, -1]], np.int32), (0, 0))
