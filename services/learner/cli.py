@@ -212,9 +212,10 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
     p.add_argument("--q-lr", type=float, help="critic learning rate (SACConfig.q_lr)")
     p.add_argument("--anneal", action="store_true", help="learning rates linearly down to 0 at the last step")
     p.add_argument("--waypoints", type=float, nargs="?", const=1.0, metavar="SHARE",
-                   help="drive (and validate) toward the waypoints of each robot's own map, as fleet eval "
-                        "--waypoints and the fleet do (a boundary policy only); with SHARE, that share of "
-                        "the episodes, the rest straight at the goal (validated both ways)")
+                   help="drive (and validate) toward the waypoints of each robot's own map (a boundary policy "
+                        "only); the policy is then trained so, and every driver runs it so (its metadata's "
+                        "obs_toward); with SHARE, that share of the episodes, the rest straight at the goal "
+                        "(validated both ways; the policy drives straight unless told)")
     p.add_argument("--n-step", type=int, help="rewards summed per transition before bootstrapping (SACConfig.n_step)")
     p.add_argument("--reverse-to-turn", action="store_true",
                    help="drive with the command that turns where it would reverse (SACConfig.reverse_to_turn)")

@@ -14,10 +14,11 @@ resumes its step count, the replay buffer refills first (it is not saved: 100s o
 `--init CHECKPOINT` starts a new run from another run's networks and optimiser (its buffer fills
 with the new run's episodes first); `--gaps randomized` drives (and validates) with the actuation,
 tracking and sensor gaps of TRAINING_GAPS drawn per episode, so that the policy does not rely on
-an ideal robot. `--waypoints` trains (and validates) the policy as `fleet eval --waypoints` and the
-fleet drive it: its goal features point at the waypoints its robot's own map gives
-(services.learner.waypoints), the rewards stay the goal's; `--waypoints 0.5` so half of the
-episodes (drawn per episode), the rest straight at the goal, and validates both ways.
+an ideal robot. `--waypoints` trains (and validates) the policy toward waypoints: its goal
+features point at the waypoints its robot's own map gives (services.learner.waypoints), the
+rewards stay the goal's, and its checkpoints and exports say so (ObsSpec.toward), so that every
+driver runs it so; `--waypoints 0.5` so half of the episodes (drawn per episode), the rest straight
+at the goal, and validates both ways (such a policy drives straight unless told).
 """
 
 from __future__ import annotations
