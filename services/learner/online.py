@@ -33,7 +33,7 @@ import threading
 from collections.abc import Callable
 from concurrent.futures import Future
 from concurrent.futures import TimeoutError as FutureTimeout
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -96,6 +96,13 @@ def load_sac(path: Path) -> tuple[SAC, ObsSpec]:
     """A SAC from a shipped sac.pt (networks only) or the learner's own checkpoint (with its optimiser)."""
     ckpt = torch.load(path, weights_only=False)
     return SAC.from_checkpoint(ckpt["sac"]), ObsSpec(**ckpt["obs"])
+
+
+def as_driven(spec: ObsSpec, cfg: OnlineConfig) -> ObsSpec:
+    """The spec of the policy the learner fine-tunes: its own, or where the fleet is told how to drive
+    (`waypoints` set, as `fleet demo` passes it to robots and learner alike) that way, so that its
+    versions say what they were trained on."""
+    return spec if cfg.waypoints is None else replace(spec, toward="waypoints" if cfg.waypoints else "goal")
 
 
 def heldout_seeds(cfg: OnlineConfig) -> list[int]:
@@ -163,7 +170,8 @@ class LearnerShell(ServiceShell):
         torch.manual_seed(cfg.seed)
         self.cfg, self.folder = cfg, folder
         own = folder / "sac.pt"
-        self.sac, self.spec = load_sac(own if own.exists() else PRETRAINED / "sac.pt")
+        self.sac, spec = load_sac(own if own.exists() else PRETRAINED / "sac.pt")
+        self.spec = as_driven(spec, cfg)
         self.sac.config.bc_weight = cfg.bc_weight
         self.critic_only = 0 if own.exists() else cfg.critic_warmup
         self.buffer = ReplayBuffer(cfg.buffer_size, self.spec.dim, seed=cfg.seed)

@@ -206,6 +206,10 @@ def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
     assert online.config_of(p.parse_args([])).waypoints is None  # as the policy was trained
     assert online.config_of(p.parse_args(["--waypoints"])).waypoints is True
     assert online.config_of(p.parse_args(["--waypoints", "--no-waypoints"])).waypoints is False
+    # the versions it trains say how the fleet drove, where it is told
+    shipped = online.load_sac(online.PRETRAINED / "sac.pt")[1]
+    assert online.as_driven(shipped, online.OnlineConfig()) == shipped and shipped.toward == "waypoints"
+    assert online.as_driven(shipped, online.OnlineConfig(waypoints=False)).toward == "goal"
     top = argparse.ArgumentParser(prog="fleet")
     demo.register(top.add_subparsers(dest="command", required=True))
     assert top.parse_args(["demo"]).waypoints is None
