@@ -26,6 +26,7 @@ import math
 from dataclasses import dataclass
 
 import cv2
+import numba
 import numpy as np
 
 from services.learner.observations import ObsSpec
@@ -66,6 +67,28 @@ def config_for(spec: ObsSpec, waypoints: bool | None = None) -> WaypointConfig |
     return WaypointConfig() if spec.guided(waypoints) else None
 
 
+@numba.njit(cache=True, nogil=True)
+def _segments_clear(blocked: np.ndarray, p: np.ndarray, d: np.ndarray, samples: int, x0: float, y0: float,
+                    cell_m: float, near_m2: float) -> np.ndarray:
+    """Whether each segment p -> p + d[k], at `samples` evenly spaced points (np.linspace's), meets no
+    blocked cell farther than sqrt(near_m2) from p (compiled: the guide asks it several times a frame)."""
+    n = blocked.shape[0]
+    step = 1.0 / (samples - 1)
+    out = np.ones(len(d), np.bool_)
+    for k in range(len(d)):
+        for s in range(samples):
+            t = s * step if s < samples - 1 else 1.0
+            ox, oy = d[k, 0] * t, d[k, 1] * t
+            if ox * ox + oy * oy < near_m2:
+                continue
+            i = min(max(int((p[1] + oy - y0) / cell_m), 0), n - 1)
+            j = min(max(int((p[0] + ox - x0) / cell_m), 0), n - 1)
+            if blocked[i, j]:
+                out[k] = False
+                break
+    return out
+
+
 class Waypoints:
     """One episode's map and plan. `goal_features(pose, boundary)` each frame gives the (distance,
     angle) the policy should see."""
@@ -84,10 +107,17 @@ class Waypoints:
         self._dist: np.ndarray | None = None  # the wavefront's steps; None while the goal is in sight
         self._planned = self.hits
         self._level = 0  # the inflation (of inflate_m) that the plan is of
+        self._discs = [cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+                       for r in (max(1, round(m / cfg.cell_m)) for m in cfg.inflate_m)]
         self._poses: list[tuple[float, float, float]] = []
         self._angle = 0.0
         self._turn_left = 0  # frames the turn may still take; then as many frames before another
         self._rest = 0
+
+    def cell_of(self, xy: np.ndarray) -> tuple[int, int]:
+        """The cell of one point: `cell` without arrays (the planner asks it a few times a frame)."""
+        return (min(max(int((xy[1] - self.y0) / self.cfg.cell_m), 0), self.n - 1),
+                min(max(int((xy[0] - self.x0) / self.cfg.cell_m), 0), self.n - 1))
 
     def cell(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         # minimum(maximum()): np.clip's checks cost more than the clipping at these sizes
@@ -126,9 +156,9 @@ class Waypoints:
         if floor.any():
             k, m = np.nonzero(floor)
             i, j = cells(t[m], self.slopes[k])
-            free = np.zeros_like(self.evidence, bool)
-            free[i, j] = True
-            self.evidence[free] = np.maximum(self.evidence[free] - 1, -cfg.evidence_max)
+            # each cell seen as floor counts once a frame: the values are read before any is written
+            free, ev = i * self.n + j, self.evidence.reshape(-1)
+            ev[free] = np.maximum(ev[free] - 1, -cfg.evidence_max)
         hit = ends <= cfg.range_m
         if hit.any():
             i, j = cells(ends[hit], self.slopes[hit])
@@ -138,14 +168,13 @@ class Waypoints:
         """The part of the map worth planning in: the robot, the goal and every hit, 1 m around
         them (beyond it all is unknown, so free: no way round is longer outside it)."""
         hits = self._planned
-        pts = np.stack((p, self.goal))
-        i, j = self.cell(pts[:, 0], pts[:, 1])
+        (pi, pj), (gi, gj) = self.cell_of(p), self.cell_of(self.goal)
         hi, hj = np.nonzero(hits.any(axis=1))[0], np.nonzero(hits.any(axis=0))[0]
-        rows = np.concatenate((i, hi[[0, -1]] if hi.size else i))
-        cols = np.concatenate((j, hj[[0, -1]] if hj.size else j))
+        rows = [pi, gi, *((int(hi[0]), int(hi[-1])) if hi.size else ())]
+        cols = [pj, gj, *((int(hj[0]), int(hj[-1])) if hj.size else ())]
         pad = round(1.0 / self.cfg.cell_m)
-        return (slice(max(int(rows.min()) - pad, 0), int(rows.max()) + pad + 1),
-                slice(max(int(cols.min()) - pad, 0), int(cols.max()) + pad + 1))
+        return (slice(max(min(rows) - pad, 0), max(rows) + pad + 1),
+                slice(max(min(cols) - pad, 0), max(cols) + pad + 1))
 
     def _stale(self, p: np.ndarray) -> bool:
         """Whether planning anew could give another way: the map changed, the plan is not the
@@ -156,20 +185,16 @@ class Waypoints:
             return True
         if self._dist is None:
             return not self._in_sight(p, self.goal[None])[0]
-        (pi,), (pj,) = self.cell(p[:1], p[1:])
-        return bool(self._dist[pi, pj] < 0)
+        return bool(self._dist[self.cell_of(p)] < 0)
 
     def _plan(self, p: np.ndarray) -> None:
         self._planned = self.hits
-        (gi,), (gj,) = self.cell(self.goal[:1], self.goal[1:])
-        (pi,), (pj,) = self.cell(p[:1], p[1:])
+        (gi, gj), (pi, pj) = self.cell_of(self.goal), self.cell_of(p)
         rows, cols = self._window(p)
         # every hit lies in the window, 1 m inside its edge: outside it nothing is blocked
         hits = self._planned[rows, cols].astype(np.uint8)
-        for level, inflate in enumerate(self.cfg.inflate_m):
+        for level, disc in enumerate(self._discs):
             self._level = level
-            r = max(1, round(inflate / self.cfg.cell_m))
-            disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
             blocked = np.zeros_like(self._planned)
             blocked[rows, cols] = cv2.dilate(hits, disc).astype(bool)
             blocked[gi, gj] = False
@@ -188,9 +213,9 @@ class Waypoints:
         """The robot's cell, or the nearest with a way when it stands in an inflated hit; None
         when none within 0.4 m has one."""
         assert self._dist is not None
-        (pi,), (pj,) = self.cell(p[:1], p[1:])
+        pi, pj = self.cell_of(p)
         if self._dist[pi, pj] >= 0:
-            return int(pi), int(pj)
+            return pi, pj
         w = 4
         i0, j0 = max(pi - w, 0), max(pj - w, 0)
         ii, jj = np.nonzero(self._dist[i0 : pi + w + 1, j0 : pj + w + 1] >= 0)
@@ -204,12 +229,8 @@ class Waypoints:
         surroundings, 0.25 m, excepted: it may stand within the inflation of a wall it passes)."""
         d = points - p
         longest = math.sqrt(float((d * d).sum(axis=1).max()))
-        t = np.linspace(0.0, 1.0, 2 + math.ceil(2 * longest / self.cfg.cell_m))  # half-cell steps
-        off = d[:, None, :] * t[None, :, None]
-        seg = p + off
-        near = (off * off).sum(axis=2) < 0.25**2
-        i, j = self.cell(seg[..., 0], seg[..., 1])
-        return (~self._blocked[i, j] | near).all(axis=1)
+        samples = 2 + math.ceil(2 * longest / self.cfg.cell_m)  # half-cell steps
+        return _segments_clear(self._blocked, p, d, samples, self.x0, self.y0, self.cfg.cell_m, 0.25**2)
 
     def _path(self, i: int, j: int) -> np.ndarray:
         """Cell centres from (i, j) down the wavefront to the goal, the goal itself last."""
