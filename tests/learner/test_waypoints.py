@@ -124,3 +124,23 @@ def test_a_stale_pose_maps_nothing_and_is_no_sign_of_being_stuck() -> None:
         w.goal_features((0.0, 0.0, 0.0), np.array([1.0]), tracking=False)
         assert w.wheels(policy).tolist() == [0.0, 0.0]
     assert not w.hits.any()
+
+
+def test_sight_lines_skip_the_robots_surroundings_and_stop_at_blocked_cells() -> None:
+    w = Waypoints((0.0, 0.0), (4.0, 0.0), CENTRE)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        w._blocked = rng.random(w.hits.shape) < 0.02  # the plan's inflated hits
+        p = rng.uniform(-2.0, 2.0, 2)
+        points = p + rng.uniform(-4.0, 4.0, (16, 2))
+        # the rule, in numpy: samples every half cell along each segment, blocked ones beyond 0.25 m count
+        d = points - p
+        t = np.linspace(0.0, 1.0, 2 + math.ceil(2 * np.linalg.norm(d, axis=1).max() / w.cfg.cell_m))
+        seg = p + d[:, None, :] * t[None, :, None]
+        i, j = w.cell(seg[..., 0], seg[..., 1])
+        near = np.linalg.norm(seg - p, axis=2) < 0.25
+        np.testing.assert_array_equal(w._in_sight(p, points), (~w._blocked[i, j] | near).all(axis=1))
+    w._blocked = np.zeros_like(w.hits)
+    w._blocked[w.cell_of(np.array([0.1, 0.0]))] = True  # within 0.25 m of the robot: not in the way
+    w._blocked[w.cell_of(np.array([1.0, 0.0]))] = True
+    assert w._in_sight(np.zeros(2), np.array([[0.8, 0.0], [2.0, 0.0], [0.0, 2.0]])).tolist() == [True, False, True]
