@@ -42,25 +42,20 @@ class GuideClock:
         self.seconds, self.frames = 0.0, 0
         self._features, self._wheels = Waypoints.goal_features, Waypoints.wheels
 
+    def _timed(self, call, frame: bool):
+        def timed(guide: Waypoints, *args, **kwargs):
+            t = time.perf_counter()
+            try:
+                return call(guide, *args, **kwargs)
+            finally:
+                self.seconds += time.perf_counter() - t
+                self.frames += frame
+
+        return timed
+
     def __enter__(self) -> GuideClock:
-        features, wheels = self._features, self._wheels
-
-        def timed_features(guide: Waypoints, *args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return features(guide, *args, **kwargs)
-            finally:
-                self.seconds += time.perf_counter() - t
-                self.frames += 1
-
-        def timed_wheels(guide: Waypoints, *args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return wheels(guide, *args, **kwargs)
-            finally:
-                self.seconds += time.perf_counter() - t
-
-        Waypoints.goal_features, Waypoints.wheels = timed_features, timed_wheels  # type: ignore[method-assign]
+        Waypoints.goal_features = self._timed(self._features, True)  # type: ignore[method-assign]
+        Waypoints.wheels = self._timed(self._wheels, False)  # type: ignore[method-assign]
         return self
 
     def __exit__(self, *exc: object) -> None:
