@@ -1,7 +1,8 @@
 """The site's Zenoh router, with user/password auth and the ACL generated from the users.
 
 It reloads when the gateway rewrites the users file: the router session is closed and opened
-again with the new dictionary and ACL, and the clients reconnect on their own (about 2 s).
+again with the new dictionary and ACL, and the clients reconnect on their own (about 2 s). It
+reopens the same way when Zenoh's runtime panics (`PanicWatch`).
 
 On a site endpoint `tls/...` it listens with TLS and mutual TLS (fleet/certs.py). More routers of
 the same site (one per host or network, sharing the data folder's users and secrets) run with
@@ -14,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import signal
 import sys
 import threading
@@ -89,8 +91,46 @@ def redacted(cfg: dict) -> dict:
     return out
 
 
+class PanicWatch:
+    """Zenoh's runtime (Rust) at times panics in the task that reads one link (seen: an unwrap in the
+    router's subscriber routing while clients declare again after a reload); the task dies, and
+    with it the routing of that client's declarations, which then hangs unserved while its link
+    stays up. The panic shows only on stderr: this sends the process's fd 2 through a pipe, copies
+    all of it to where fd 2 went, and sets `panicked` at a Rust panic message, so that the router
+    reopens and every client reconnects."""
+
+    MARK = b" panicked at "
+
+    def __init__(self) -> None:
+        self.panicked = threading.Event()
+        self._stderr = os.dup(2)
+        read, write = os.pipe()
+        os.dup2(write, 2)
+        os.close(write)
+        self._pump = threading.Thread(target=self._copy, args=(read,), name="stderr", daemon=True)
+        self._pump.start()
+
+    def _copy(self, read: int) -> None:
+        tail = b""
+        while chunk := os.read(read, 65536):
+            os.write(self._stderr, chunk)
+            if self.MARK in tail + chunk:
+                self.panicked.set()
+            tail = chunk[-len(self.MARK):]
+        os.close(read)
+
+    def close(self) -> None:
+        """fd 2 back where it was; what is still in the pipe is copied first."""
+        sys.stderr.flush()
+        os.dup2(self._stderr, 2)  # the pipe's last writer gone: the copy reads to its end
+        self._pump.join(5)
+
+
 def run(site: Site, stop: threading.Event, poll_s: float = 0.3, name: str = "router", listen: str | None = None,
-        connect: list[str] | None = None, lease_ms: int | None = None) -> None:
+        connect: list[str] | None = None, lease_ms: int | None = None, panicked: threading.Event | None = None) -> None:
+    """Serves until `stop`, reopened when the users change and when `panicked` is set (PanicWatch)."""
+    panicked = panicked or threading.Event()
+
     def stamp() -> int:
         try:
             return site.users_path.stat().st_mtime_ns
@@ -100,10 +140,15 @@ def run(site: Site, stop: threading.Event, poll_s: float = 0.3, name: str = "rou
     while not stop.is_set():
         seen = stamp()
         session = open_router(site, name, listen, connect, lease_ms)
-        while not stop.wait(poll_s) and stamp() == seen:
+        while not stop.wait(poll_s) and stamp() == seen and not panicked.is_set():
             pass
         session.close()
-        if not stop.is_set():
+        if stop.is_set():
+            break
+        if panicked.is_set():
+            panicked.clear()
+            log.error("the Zenoh runtime panicked (above): reopening the router, so that every client reconnects")
+        else:
             log.info("users changed: reloading the router")
 
 
@@ -148,7 +193,12 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):
         signal.signal(sig, lambda *_: stop.set())
-    run(site, stop, name=args.name, listen=args.listen, connect=args.connect, lease_ms=args.lease_ms)
+    watch = PanicWatch()
+    try:
+        run(site, stop, name=args.name, listen=args.listen, connect=args.connect, lease_ms=args.lease_ms,
+            panicked=watch.panicked)
+    finally:
+        watch.close()
     return 0
 
 
