@@ -20,35 +20,18 @@ import collections
 import os
 import sys
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # before bench/, whose sim.py would shadow the sim package
 
-from fleet.benchmark import emit  # noqa: E402
+from fleet.benchmark import Clock, emit  # noqa: E402
 from robots.app.policy import PolicyRunner  # noqa: E402
 from robots.sim.drive import RigPool, SimDrive  # noqa: E402
 
 POLICY = ROOT / "services" / "learner" / "pretrained" / "policy.onnx"
 BACKBONE = ROOT / "services" / "perception" / "pretrained" / "backbone.onnx"
-
-
-class Clock:
-    """Wall seconds spent in wrapped calls."""
-
-    def __init__(self) -> None:
-        self.s: collections.Counter[str] = collections.Counter()
-
-    def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        def timed(*a: Any, **kw: Any) -> Any:
-            t = time.perf_counter()
-            try:
-                return fn(*a, **kw)
-            finally:
-                self.s[name] += time.perf_counter() - t
-        return timed
 
 
 class TimedRunner:

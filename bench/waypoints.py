@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # before bench/, whose sim.py would shadow sim
 
-from fleet.benchmark import emit
+from fleet.benchmark import Clock, emit
 from robots.sim.world import WorldPlan
 from services.learner import evaluate as E
 from services.learner.cli import SHIPPED
@@ -35,31 +35,25 @@ from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.envspec import split_seeds
 
 
-class GuideClock:
-    """Counts the time spent in the guide's per-frame calls, and the frames."""
-
-    def __init__(self) -> None:
-        self.seconds, self.frames = 0.0, 0
-        self._features, self._wheels = Waypoints.goal_features, Waypoints.wheels
-
-    def _timed(self, call, frame: bool):
-        def timed(guide: Waypoints, *args, **kwargs):
-            t = time.perf_counter()
-            try:
-                return call(guide, *args, **kwargs)
-            finally:
-                self.seconds += time.perf_counter() - t
-                self.frames += frame
-
-        return timed
+class GuideClock(Clock):
+    """The time spent in the guide's per-frame calls (`seconds`), and the frames it guided."""
 
     def __enter__(self) -> GuideClock:
-        Waypoints.goal_features = self._timed(self._features, True)  # type: ignore[method-assign]
-        Waypoints.wheels = self._timed(self._wheels, False)  # type: ignore[method-assign]
+        self._features, self._wheels = Waypoints.goal_features, Waypoints.wheels
+        Waypoints.goal_features = self.wrap("features", self._features)  # type: ignore[method-assign]
+        Waypoints.wheels = self.wrap("wheels", self._wheels)  # type: ignore[method-assign]
         return self
 
     def __exit__(self, *exc: object) -> None:
         Waypoints.goal_features, Waypoints.wheels = self._features, self._wheels  # type: ignore[method-assign]
+
+    @property
+    def seconds(self) -> float:
+        return self.s["features"] + self.s["wheels"]
+
+    @property
+    def frames(self) -> int:
+        return self.calls["features"]
 
 
 def main(argv: list[str] | None = None) -> int:
