@@ -53,6 +53,11 @@ def user_notify(name: str, kind: str) -> str:
     return user(name, "notify", kind)
 
 
+def probe(name: str) -> str:
+    """Served by nobody: the router's prompt "no one has it" shows a session still heard (fleet.watchdog)."""
+    return f"{prefix()}/probe/{name}"
+
+
 def blob(sha256: str) -> str:
     return f"{prefix()}/blob/{sha256}"
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from fleet.errors import FleetError
 from fleet.site import Site
+from fleet.watchdog import DEAF_EXIT
 
 
 @dataclass
@@ -118,26 +119,27 @@ class Supervisor:
             time.sleep(0.1)
 
     def check(self) -> list[str]:
-        """Reports each process that died; restarts it if asked. Returns the names that died."""
+        """Reports each process that died and restarts it if asked (--restart, or its exit code
+        DEAF_EXIT: fleet.watchdog). Returns the names that died and stay down."""
         dead = []
         for name, r in list(self.running.items()):
             rc = r.proc.poll()
             if rc is None:
                 continue
-            dead.append(name)
             self.say(f"!! {name} died with exit code {rc} after {time.monotonic() - r.started:.0f} s; "
                      f"last lines of {self.site.log_path(name)}:\n{tail(self.site.log_path(name))}")
-            if self.restart:
+            if self.restart or rc == DEAF_EXIT:
                 self.say(f"!! restarting {name} (restart {r.restarts + 1})")
                 self._spawn(r.spec, r.restarts + 1)
             else:
+                dead.append(name)
                 del self.running[name]
                 self.failed.append(name)
         return dead
 
     def watch(self, stop: threading.Event, interval: float = 0.5) -> int:
         while not stop.wait(interval):
-            if self.check() and not self.restart:
+            if self.check():
                 return 1
         return 0
 

@@ -18,6 +18,7 @@ from fleet.errors import FleetError
 from fleet.service import ServiceShell
 from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
+from fleet.watchdog import DEAF_EXIT, Watchdog
 
 
 def setup_logging(name: str) -> None:
@@ -34,6 +35,13 @@ def exit_process(code: int) -> NoReturn:
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code)
+
+
+def exit_for_restart(why: str) -> NoReturn:
+    """The watchdog's verdict (fleet.watchdog): log it and exit DEAF_EXIT, which `fleet up` restarts."""
+    logging.getLogger(__name__).error("%s; exiting with code %d so that the supervisor starts this process "
+                                      "afresh", why, DEAF_EXIT)
+    exit_process(DEAF_EXIT)
 
 
 def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Namespace], ServiceShell],
@@ -57,9 +65,11 @@ def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Names
     shell.stop = stop
     shell.start()
     logging.getLogger(name).info("%s up: %d events replayed, serving", name, shell.folded.seq)
+    watchdog = Watchdog(session, name, exit_for_restart).start()
     try:
         shell.run()
     finally:
+        watchdog.close()
         shell.close()
         close_session(session)
     return 0

@@ -93,6 +93,15 @@ def dashboard_view(url: str) -> dict[str, Any]:
         return json.loads(r.read())
 
 
+def site_trouble(data: Path, lines: int = 30) -> str:
+    """The last warnings, errors and Rust panics in a site's logs, each with its log's name: for a
+    test's failure message."""
+    found = [f"{log.stem}: {line}" for log in sorted((Path(data) / "logs").glob("*.log"))
+             for line in log.read_text(errors="replace").splitlines()
+             if " WARNING " in line or " ERROR " in line or " panicked at " in line]
+    return "\n".join(found[-lines:]) or "(nothing)"
+
+
 class LocalSite:
     """`fleet up` in a subprocess on a free loopback port, as a user would start it."""
 

@@ -15,6 +15,7 @@ import queue
 import signal
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,9 +25,10 @@ import zenoh
 from fleet import client, codec, keys
 from fleet.envelope import Event
 from fleet.errors import FleetError
-from fleet.runner import setup_logging
+from fleet.runner import exit_for_restart, setup_logging
 from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
+from fleet.watchdog import Watchdog
 from services.dashboard import web
 from services.dashboard.order import Reorder
 from services.dashboard.view import STREAMS, View, presence, snapshot
@@ -38,6 +40,7 @@ RESYNC_S = 30.0  # read each journal's tail this often anyway: a lost last event
 JOURNAL_TIMEOUT_S = 5.0
 RETRY_S = 2.0  # after a journal read that failed
 MAX_EVENT_BYTES = 1 << 20
+STALL_S = 60.0  # a worker turn takes at most a few journal pages (JOURNAL_TIMEOUT_S each): longer is stuck
 
 log = logging.getLogger(NAME)
 
@@ -80,11 +83,12 @@ class Dashboard:
     def _hear_live(self, s: zenoh.Sample) -> None:
         self.inbox.put(Heard(live_key=str(s.key_expr), alive=s.kind == zenoh.SampleKind.PUT))
 
-    def run(self) -> None:
-        """The worker loop; returns when `stop` is set."""
+    def run(self, beat: Callable[[], None] = lambda: None) -> None:
+        """The worker loop, `beat` at each turn; returns when `stop` is set."""
         next_resync = time.monotonic() + RESYNC_S
         last_push = 0.0
         while not self.stop.is_set():
+            beat()
             try:
                 item: Heard | None = self.inbox.get(timeout=0.1)
             except queue.Empty:
@@ -190,12 +194,15 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if stop.is_set() else 1
     dash = Dashboard(session, hub, stop)
     http = threading.Thread(target=server.serve_forever, name="http", daemon=True)
+    watchdog = Watchdog(session, NAME, exit_for_restart, stall_s=STALL_S)
     try:
         dash.start()
         http.start()
         log.info("%s up: %s", NAME, url)
-        dash.run()
+        watchdog.start()
+        dash.run(watchdog.beat)
     finally:
+        watchdog.close()
         dash.close()
         hub.close()
         if http.is_alive():

@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fleet import client, keys
 from fleet.journal import Journal
-from fleet.testing import LocalSite, dashboard_url, dashboard_view, wait_until
+from fleet.testing import LocalSite, dashboard_url, dashboard_view, site_trouble, wait_until
 from services.learner.calibration import MIN_EPISODES
 from services.learner.export import OnnxPolicy
 from services.learner.offline import PRETRAINED, logged_transitions
@@ -140,12 +140,13 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
                 seen[:] = [d] if d else seen
                 return d if d and measured(d) == st["wheel_ratio_episodes"] and made(d).get(recal["version"]) else None
 
-            try:
-                view = wait(caught_up, what="the dashboard's motors and versions")
-            except AssertionError as e:  # what each side had, for a failure that is rare and so far unexplained
+            try:  # a deaf dashboard is restarted by its watchdog within ~20 s (fleet.watchdog)
+                view = wait(caught_up, timeout=90, what="the dashboard's motors and versions")
+            except AssertionError as e:  # what each side had, for a failure that is rare
                 last = seen[0] if seen else {}
                 raise AssertionError(f"{e}; learner status {st}; dashboard motors {last.get('motors')}, "
-                                     f"versions {last.get('policies')}, seq {last.get('seq')}") from None
+                                     f"versions {last.get('policies')}, seq {last.get('seq')}; "
+                                     f"the site's logs said:\n{site_trouble(data)}") from None
             motors = {r["id"]: r for r in view["motors"]["robots"]}
             assert set(motors) == {"alice/alice-r0", "alice/alice-r1"}
             assert all(abs(r["ratio"] - 0.8) < 0.1 and not r["check"] for r in motors.values()), motors  # one build
