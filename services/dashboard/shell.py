@@ -36,7 +36,9 @@ from services.dashboard.view import STREAMS, View, presence, snapshot
 NAME = "dashboard"
 DEFAULT_PORT = 8765
 PUSH_S = 0.2  # snapshots to the page at most this often (a burst of events is one push)
-RESYNC_S = 30.0  # read each journal's tail this often anyway: a lost last event has no later one to show the hole
+# Read every journal's tail this often anyway, its writer seen online or not: a lost last event has no
+# later one to show the hole, and a subscription or presence the router lost shows nothing at all.
+RESYNC_S = 10.0
 JOURNAL_TIMEOUT_S = 5.0
 RETRY_S = 2.0  # after a journal read that failed
 MAX_EVENT_BYTES = 1 << 20
@@ -65,6 +67,7 @@ class Dashboard:
         self._declared: list[Any] = []  # subscribers and the token, undeclared on close
         self._live_prefix = f"{keys.prefix()}/live/"
         self._stale = set(STREAMS)  # streams whose journal tail to read next
+        self._resyncing: set[str] = set()  # of those, the ones read only because RESYNC_S passed
         self._retry_at: dict[str, float] = {}  # stream -> no journal read before (after a failed one)
         self._dirty = True
 
@@ -102,7 +105,8 @@ class Dashboard:
             self._stale |= set(self.order.holes(self.view))
             if time.monotonic() >= next_resync:
                 next_resync = time.monotonic() + RESYNC_S
-                self._stale |= set(STREAMS) & set(self.view.services)  # an offline writer cannot answer
+                self._resyncing = set(STREAMS) - self._stale
+                self._stale |= set(STREAMS)
             now = time.monotonic()
             for stream in sorted(self._stale):
                 if now >= self._retry_at.get(stream, 0.0):
@@ -130,6 +134,7 @@ class Dashboard:
 
     def _catch_up(self, stream: str) -> None:
         """Reads the stream's journal after the last applied seq, page by page, to its end."""
+        first = self.view.seq[stream]
         while not self.stop.is_set():
             after = self.view.seq[stream]
             try:
@@ -149,6 +154,11 @@ class Dashboard:
             if not events or self.view.seq[stream] >= page["last_seq"] or self.view.seq[stream] == after:
                 break
         self._stale.discard(stream)
+        if stream in self._resyncing and self.view.seq[stream] > first:
+            # Nothing showed these as missing: the subscription did not hear them (docs/bus.md).
+            log.warning("the %s journal had events %d-%d that this dashboard had not heard: caught up",
+                        stream, first + 1, self.view.seq[stream])
+        self._resyncing.discard(stream)
 
     def close(self) -> None:
         self.stop.set()
