@@ -41,6 +41,7 @@ from robots.real.camera import OpenCvCamera
 from robots.real.controller import UdpController
 from robots.real.pose_source import BusPoseSource, UdpPoseSource
 from robots.real.serial_link import SerialLink
+from services.learner.observations import ObsSpec
 
 log = logging.getLogger("robots.real")
 
@@ -274,7 +275,10 @@ def load_policies(folder: Path | None, waypoints: bool | None = None) -> dict[st
         version = f.stem
         backbone = folder / f"{version}.backbone.onnx"
         runner = PolicyRunner(f)
-        guide = None if waypoints and runner.metadata.get("obs_kind", "boundary") != "boundary" else waypoints
+        try:
+            guide = ObsSpec.from_metadata(runner.metadata).guided_where_it_can(waypoints)
+        except ValueError:
+            guide = waypoints  # a model without the metadata: PolicyDriver refuses it, saying what it lacks
         out[version] = PolicyDriver(runner, version, PolicyRunner(backbone) if backbone.exists() else None,
                                     waypoints=guide)
     return out

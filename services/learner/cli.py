@@ -96,7 +96,7 @@ def _eval(args: argparse.Namespace) -> int:
     guided: dict[str, bool] = {}  # as each was trained, or as --(no-)waypoints says for those that see the boundary
     for name in names:
         policy = _policy(name)
-        guided[name] = policy.spec.kind == "boundary" and policy.spec.guided(args.waypoints)
+        guided[name] = policy.spec.guided_where_it_can(args.waypoints)
         episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
                                     waypoints=WaypointConfig() if guided[name] else None, gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}

@@ -55,6 +55,11 @@ class ObsSpec:
                              "drive it without waypoints")
         return on
 
+    def guided_where_it_can(self, waypoints: bool | None = None) -> bool:
+        """`guided`, for one switch given to many policies at once (`fleet eval --policy all`, a robot's
+        folder of versions): a policy that does not see the floor boundary drives straight at the goal."""
+        return self.kind == "boundary" and self.guided(waypoints)
+
     def metadata(self) -> dict[str, str]:
         """What an exported model's metadata says of the observation it takes."""
         return {"obs_kind": self.kind, "obs_features": str(self.features), "history": str(self.history),

@@ -57,6 +57,11 @@ def test_a_policy_trained_toward_waypoints_says_so_in_its_model_and_checkpoint(t
         ObsSpec("boundary", 32, toward="sideways")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="does not see"):
         ObsSpec("rays", 11).guided(True)
+    # One switch for many policies: those that do not see the boundary go straight, the rest as told.
+    assert not ObsSpec("rays", 11).guided_where_it_can(True)
+    assert ObsSpec("boundary", 32).guided_where_it_can(True)
+    assert not ObsSpec("boundary", 32, toward="waypoints").guided_where_it_can(False)
+    assert ObsSpec("boundary", 32, toward="waypoints").guided_where_it_can()
 
 
 def test_reverse_to_turn_onnx_equals_torch_and_never_reverses(tmp_path: Path) -> None:
