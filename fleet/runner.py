@@ -14,6 +14,7 @@ from typing import NoReturn
 
 import zenoh
 
+from fleet import keys
 from fleet.errors import FleetError
 from fleet.service import ServiceShell
 from fleet.session import close_session, open_session
@@ -65,7 +66,7 @@ def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Names
     shell.stop = stop
     shell.start()
     logging.getLogger(name).info("%s up: %d events replayed, serving", name, shell.folded.seq)
-    watchdog = Watchdog(session, name, exit_for_restart).start()
+    watchdog = Watchdog(session, keys.probe(name), exit_for_restart).start()
     try:
         shell.run()
     finally:

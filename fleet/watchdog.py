@@ -1,14 +1,15 @@
-"""A process whose bus session has gone deaf, or whose worker has stopped turning, ends itself so
-that its supervisor starts it afresh: it exits DEAF_EXIT (75, EX_TEMPFAIL), which `fleet up`
-restarts always (with or without --restart).
+"""A bus session that has gone deaf, or a worker that has stopped turning, noticed. A service then
+ends itself so that its supervisor starts it afresh: it exits DEAF_EXIT (75, EX_TEMPFAIL), which
+`fleet up` restarts always (with or without --restart); a robot's link opens a new session.
 
 Why: Zenoh (eclipse-zenoh 1.10.2) at times panics in the task that reads one link, in the router or
 in a client; the link stays up, so the session never reconnects, and nothing it declared is heard
 again (docs/bus.md). A session cannot tell from inside. So it asks the router, every PERIOD_S, for a
-key nobody serves (`keys.probe(name)`): the router answers at once that no one has it (~0.3 ms), and
-a deaf link leaves the query to time out. MISSES silent answers in a row, while the session still
-names a router (without one it is reconnecting by itself), make it deaf. A restart is safe: every
-service is SIGKILL-safe, and a follower (the dashboard) rebuilds its view from the journals.
+key nobody serves (a service's `keys.probe(name)`, a worker's `keys.user(u, "probe")`): the router
+answers at once that no one has it (~0.3 ms), and a deaf link leaves the query to time out. MISSES
+silent answers in a row, while the session still names a router (without one it is reconnecting by
+itself), make it deaf. A restart is safe: every service is SIGKILL-safe, and a follower (the
+dashboard) rebuilds its view from the journals.
 """
 
 from __future__ import annotations
@@ -20,8 +21,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import zenoh
-
-from fleet import keys
 
 DEAF_EXIT = 75
 PERIOD_S = 2.0
@@ -54,11 +53,11 @@ class Watchdog:
     """Probes the session from its own thread; `beat()` from a worker loop that `stall_s` watches.
     On deafness or a stall it calls `on_fail(why)` (a process: `runner.exit_for_restart`), once."""
 
-    def __init__(self, session: zenoh.Session, name: str, on_fail: Callable[[str], None],
+    def __init__(self, session: zenoh.Session, key: str, on_fail: Callable[[str], None],
                  stall_s: float | None = None, period_s: float = PERIOD_S,
                  timeout_s: float = TIMEOUT_S, misses: int = MISSES):
         self.session = session
-        self.key = keys.probe(name)
+        self.key = key
         self.stall_s = stall_s
         self.on_fail = on_fail
         self.period_s, self.timeout_s, self.misses = period_s, timeout_s, misses

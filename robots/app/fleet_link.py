@@ -30,6 +30,7 @@ from fleet import client, keys
 from fleet.blobs import sha256
 from fleet.errors import FleetError
 from fleet.session import BusConfig, close_session, open_session
+from fleet.watchdog import Watchdog
 
 log = logging.getLogger(__name__)
 
@@ -175,6 +176,8 @@ class UserBus:
         self._ready = threading.Event()
         self._threads: list[threading.Thread] = []
         self._sub: Any = None
+        self._watchdog: Watchdog | None = None
+        self.replaced = 0  # sessions replaced for deafness
         self.upload_cpu_s = 0.0  # CPU of this worker's upload thread (reading the outbox, sending)
         # The worker's open requests, asked once for all of their robots here: an answer younger than
         # REQUESTS_TTL_S, with no notification since, is given again (a stale one costs a refused claim).
@@ -200,16 +203,33 @@ class UserBus:
         return self._ready.wait(timeout)
 
     def _connect(self) -> None:
+        """Opens the session (waiting for the router), declares the robots' presence and the worker's
+        notifications, and watches the session: one gone deaf (fleet.watchdog: a Zenoh link task that
+        panicked) is replaced by a new one, here, the robots driving on."""
         try:
             session = open_session(self.cfg, persistent=True, stop=self._stop)
         except FleetError:
             return  # closed before the router ever answered
+        old, old_sub = self.session, self._sub
         for r in self.robots:
-            r._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{r.robot}"))
+            if old is None or r._token is not None:  # not those that left meanwhile
+                r._token = session.liveliness().declare_token(keys.live("robot", f"{self.user}/{r.robot}"))
         self._sub = session.declare_subscriber(keys.user_notify(self.user, "request"), self._on_notify)
         self.session = session
+        self._watchdog = Watchdog(session, keys.user(self.user, "probe"), self._replace).start()
+        if old is not None:
+            with contextlib.suppress(Exception):
+                old_sub.undeclare()
+            close_session(old)  # and the old tokens with it
         self._ready.set()
         self._wake.set()
+
+    def _replace(self, why: str) -> None:
+        if self._stop.is_set():
+            return
+        self.replaced += 1
+        log.warning("%s: %s; opening a new session", self.user, why)
+        self._connect()
 
     def requests(self) -> list[dict[str, Any]]:
         with self._requests_lock:
@@ -254,6 +274,8 @@ class UserBus:
     def close(self) -> None:
         self._stop.set()
         self._wake.set()
+        if self._watchdog is not None:
+            self._watchdog.close()
         for t in self._threads:
             t.join(timeout=65)  # an upload in flight finishes or times out (60 s)
         for r in self.robots:

@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if stop.is_set() else 1
     dash = Dashboard(session, hub, stop)
     http = threading.Thread(target=server.serve_forever, name="http", daemon=True)
-    watchdog = Watchdog(session, NAME, exit_for_restart, stall_s=STALL_S)
+    watchdog = Watchdog(session, keys.probe(NAME), exit_for_restart, stall_s=STALL_S)
     try:
         dash.start()
         http.start()

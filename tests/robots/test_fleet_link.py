@@ -99,3 +99,27 @@ def test_presence_notifications_and_the_lease_renewed_while_held(tmp_path):
             wait(lambda: site.gateway("request.list")[0]["free"] == 1, what="the released slot")
         finally:
             link.close()
+
+
+def test_a_deaf_session_is_replaced_and_the_robot_carries_on(tmp_path):
+    """Deafness made real through the router: a client serves the worker's probe key and never
+    answers, so the link's probes time out as on a link whose Zenoh task died (fleet.watchdog)."""
+    from fleet.watchdog import MISSES, PERIOD_S, TIMEOUT_S
+
+    with LocalSite(tmp_path / "site") as site:
+        site.add_user("alice", PASSWORD)
+        link = FleetLink(site.user_config("alice", PASSWORD), "alice", "r1", tmp_path / "outbox").start()
+        try:
+            assert link.bus.wait_ready(30)
+            held: list = []
+            silent = site.admin().declare_queryable(keys.user("alice", "probe"), held.append)
+            wait(lambda: link.bus.replaced >= 1, MISSES * (PERIOD_S + TIMEOUT_S) + 20, "the session replaced")
+            silent.undeclare()
+            present = keys.live("robot", "alice/r1")
+            wait(lambda: any(r.ok for r in site.admin().liveliness().get(present, timeout=2)), what="presence again")
+            assert link.bus.call("requests") == []
+            replaced = link.bus.replaced
+            time.sleep(MISSES * PERIOD_S + 1)  # answered now: kept
+            assert link.bus.replaced == replaced
+        finally:
+            link.close()
