@@ -68,7 +68,7 @@ CHANNELS: dict[str, tuple[str, dict[str, Any]]] = {
     "/imu": ("openbot.Imu", _obj(gyro={"type": "array", "items": _NUM}, accel={"type": "array", "items": _NUM})),
     "/policy": ("openbot.PolicyStep", _obj(observation={"type": "array", "items": _NUM},
                                            action={"type": "array", "items": _NUM}, version={"type": "string"},
-                                           backbone={"type": "string"})),
+                                           backbone={"type": "string"}, toward={"type": "string"})),
     "/episode/end": ("openbot.EpisodeEnd", _obj(stop_reason={"type": "string"})),
 }
 

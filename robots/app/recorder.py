@@ -60,10 +60,11 @@ class Recorder:
             self.w.add("/imu", t_ns, {"timestamp": ts, "gyro": list(body.gyro or ()), "accel": list(body.accel or ())})
 
     def policy_step(self, t_ns: int, observation: Sequence[float], action: Sequence[float], version: str,
-                    backbone: str = "") -> None:
-        """One step of policy mode; `backbone`: the perception version whose features it read, if one did."""
+                    toward: str, backbone: str = "") -> None:
+        """One step of policy mode; `toward`: what its goal features pointed at (goal | waypoints, the
+        learner's ObsSpec.toward); `backbone`: the perception version whose features it read, if one did."""
         msg = {"timestamp": stamp(t_ns), "observation": [float(o) for o in observation],
-               "action": [float(a) for a in action], "version": version}
+               "action": [float(a) for a in action], "version": version, "toward": toward}
         self.w.add("/policy", t_ns, {**msg, "backbone": backbone} if backbone else msg)
 
     def finish(self, ep: Episode, picked_up: bool = False) -> bytes:

@@ -138,7 +138,8 @@ class RobotApp:
                 self._image = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB).astype(np.float32) / 255
             obs = driver.observe((rel.x, rel.y, rel.yaw), self.ep.goal, self._image)
             command = driver.act(obs)
-            policy_step = (obs, command, driver.version, driver.backbone_version if driver.reads_backbone else "")
+            policy_step = (obs, command, driver.version, "waypoints" if driver.guided else "goal",
+                           driver.backbone_version if driver.reads_backbone else "")
         else:
             command = (op.left, op.right)
         picked_up = self._z - self._start[3] > self.pickup_z_m

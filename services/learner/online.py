@@ -56,7 +56,7 @@ from services.learner.export import OnnxPolicy, export_onnx
 from services.learner.observations import ObsSpec
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC
-from services.learner.transitions import Transitions, of_recording
+from services.learner.transitions import Transitions, from_recording, of_recording, unusable
 from services.learner.waypoints import config_for
 from sim.envspec import split_seeds
 
@@ -244,7 +244,11 @@ class LearnerShell(ServiceShell):
 
     def _transitions_of(self, blob: bytes, version: str) -> Transitions | None:
         scale = self.scales.get(version, (1.0, 1.0))
-        return of_recording(blob, self.spec, self.sac.config.returns(), scale)
+        tr = of_recording(blob, self.spec, self.sac.config.returns(), scale)
+        if tr is None and (steps := from_recording(blob)) is not None:
+            # e.g. robots told --no-waypoints beside a learner that was not (fleet demo tells both)
+            log.warning("a %s episode gives nothing to learn: %s", version, unusable(steps, self.spec))
+        return tr
 
     def _learn(self, ev: Event) -> None:
         b = ev.body

@@ -34,6 +34,9 @@ class EpisodeLog:
     # The observation after the last step: the simulator has it, a recording does not (its last
     # step is then usable only when it ends the task).
     final_observation: np.ndarray | None = None
+    # What the goal features pointed at (ObsSpec.toward) as the robot recorded it; None: not recorded
+    # (recordings from before 2026-12-18).
+    toward: str | None = None
 
     def __len__(self) -> int:
         return len(self.wheels)
@@ -86,6 +89,7 @@ def from_recording(data: bytes) -> EpisodeLog | None:
     poses: list[tuple[float, float]] = []
     obs: list[list[float]] = []
     act: list[list[float]] = []
+    toward: set[str | None] = set()
     for topic, _, msg in messages(data, ["/goal", "/pose", "/policy"]):
         if topic == "/goal":
             goal = _position(msg)
@@ -94,6 +98,7 @@ def from_recording(data: bytes) -> EpisodeLog | None:
         else:
             obs.append(msg["observation"])
             act.append(msg["action"])
+            toward.add(msg.get("toward"))
     if not obs or goal is None or not poses:
         return None
     n = min(len(obs), len(poses))
@@ -104,20 +109,32 @@ def from_recording(data: bytes) -> EpisodeLog | None:
         np.asarray([*dist, dist[-1]]),
         meta.stop_reason,
         meta.mode,
+        toward=toward.pop() if len(toward) == 1 else "mixed",  # one driver per episode: never
     )
 
 
 def of_recording(data: bytes, spec: ObsSpec, returns: Returns | None = None,
                  wheel_scale: tuple[float, float] = (1.0, 1.0)) -> Transitions | None:
     """An uploaded recording's transitions for a policy of `spec`; None when it has none to give
-    (teleop, or another policy's observations). What the online and the offline learner both use.
+    (teleop, or another policy's observations: another size, or goal features that pointed elsewhere
+    than `spec.toward`, as the robot recorded). What the online and the offline learner both use.
     `wheel_scale`: that of the version that drove it (services.learner.calibration): the actor's
     command is the logged one before the scale."""
     log = from_recording(data)
-    if log is None or log.observations.shape[1:] != (spec.dim,):
+    if log is None or unusable(log, spec):
         return None
     log.wheels = log.wheels / np.asarray(wheel_scale, np.float32)
     return transitions(log, spec, returns)
+
+
+def unusable(log: EpisodeLog, spec: ObsSpec) -> str:
+    """Why a recording's policy steps are another policy's observations than one of `spec`'s ("" when
+    they are its own)."""
+    if log.observations.shape[1:] != (spec.dim,):
+        return f"its observations have {log.observations.shape[1]} numbers, the policy's {spec.dim}"
+    if log.toward not in (None, spec.toward):
+        return f"its goal features pointed at the {log.toward}, the policy's at the {spec.toward}"
+    return ""
 
 
 @dataclass(frozen=True)

@@ -9,13 +9,14 @@ from fleet.recording import EpisodeMeta, RecordingWriter, pose_msg, stamp
 from fleet.testing import synthetic_recording
 from services.learner import rewards as R
 from services.learner.observations import ObsSpec
-from services.learner.transitions import from_recording, from_sim, transitions
+from services.learner.transitions import from_recording, from_sim, of_recording, transitions, unusable
 from services.learner.unicycle_policy import wheels
 
 SPEC = ObsSpec("boundary", 4)
 
 
-def policy_recording(stop_reason: str, steps: int = 6, start_goal_m: float = 3.0, mode: str = "policy") -> bytes:
+def policy_recording(stop_reason: str, steps: int = 6, start_goal_m: float = 3.0, mode: str = "policy",
+                     toward: str | None = None) -> bytes:
     """A recording of a straight drive toward the goal, with /policy steps (as a robot in policy
     mode writes them: the observation and the commanded wheels)."""
     w = RecordingWriter()
@@ -28,7 +29,8 @@ def policy_recording(stop_reason: str, steps: int = 6, start_goal_m: float = 3.0
         obs = np.tile([start_goal_m - x, 0.0, 1.0, 1.0, 1.0, 1.0], SPEC.history).tolist()
         w.add("/controls", t, {"timestamp": stamp(t), "left": 0.7, "right": 0.7})
         if mode == "policy":
-            w.add("/policy", t, {"timestamp": stamp(t), "observation": obs, "action": [0.9, 0.8], "version": "v1"})
+            step = {"timestamp": stamp(t), "observation": obs, "action": [0.9, 0.8], "version": "v1"}
+            w.add("/policy", t, step if toward is None else {**step, "toward": toward})
     meta = EpisodeMeta(request_id="q", claim_id="c", user="u", robot="r", mode=mode,
                        policy_version="v1" if mode == "policy" else "", task="t", stop_reason=stop_reason,
                        start_goal_m=start_goal_m, picked_up=False, steps=steps, started_ns=t0,
@@ -60,6 +62,18 @@ def test_rewards_of_a_recording_for_each_stop_reason(reason: str, bonus: float, 
 def test_tracking_lost_in_teleop_is_not_penalised() -> None:
     assert R.terminal_reward("tracking_lost", "teleop") == 0.0
     assert R.terminal_reward("tracking_lost", "policy") == -0.5
+
+
+def test_a_recording_driven_toward_waypoints_is_another_policys_observations_for_one_toward_the_goal() -> None:
+    toward_wp = ObsSpec("boundary", 4, toward="waypoints")
+    data = policy_recording("goal_reached", toward="waypoints")
+    assert of_recording(data, toward_wp) is not None
+    assert of_recording(data, SPEC) is None
+    assert unusable(from_recording(data), SPEC) == (
+        "its goal features pointed at the waypoints, the policy's at the goal")
+    old = policy_recording("goal_reached")  # recorded before the robots said which way: taken as either
+    assert of_recording(old, SPEC) is not None and of_recording(old, toward_wp) is not None
+    assert "numbers" in unusable(from_recording(old), ObsSpec("boundary", 8))
 
 
 def test_teleop_recordings_have_no_policy_transitions() -> None:

@@ -116,6 +116,7 @@ def test_policy_mode_with_waypoints_records_the_goal_features_it_drove_by():
         goal = next(m["pose"]["position"] for t, _, m in msgs if t == "/goal")
         poses = [m["pose"]["position"] for t, _, m in msgs if t == "/pose"]
         steps = [m["observation"][-34:-32] for t, _, m in msgs if t == "/policy"]  # the newest frame's goal
+        assert {m["toward"] for t, _, m in msgs if t == "/policy"} == {"waypoints" if waypoints else "goal"}
         return [min(math.dist((p["x"], p["y"]), (goal["x"], goal["y"])), 5.0) - d
                 for p, (d, _) in zip(poses, steps, strict=False)]
 
