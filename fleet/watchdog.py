@@ -77,7 +77,9 @@ class Watchdog:
         if not list(self.session.info.routers_zid()):
             return "offline"
         try:
-            replies = list(self.session.get(self.key, timeout=self.timeout_s))
+            # ahead of bulk data on the same link (a robot uploading over a slow one): silence is deafness
+            replies = list(self.session.get(self.key, timeout=self.timeout_s, priority=zenoh.Priority.INTERACTIVE_HIGH,
+                                            express=True))
         except zenoh.ZError:  # the session is closing
             return "offline"
         # Nobody serves the key: the router's "no one has it" is no reply at all; Zenoh's own
