@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from fleet.session import tx_config
+
 ALL_MESSAGES = [
     "put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
     "liveliness_token", "liveliness_query", "declare_liveliness_subscriber",
@@ -57,10 +59,11 @@ def router_config(endpoint: str, dictionary_file: str, router_key: str, acl: dic
         "listen": {"endpoints": [endpoint]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"user": "router", "password": router_key,
-                                          "dictionary_file": dictionary_file}}},
+                                          "dictionary_file": dictionary_file}},
+                      "link": {"tx": tx_config()}},
         "access_control": acl,
         "adminspace": {"enabled": False},
     }
     if tls:
-        cfg["transport"]["link"] = {"tls": tls}
+        cfg["transport"]["link"]["tls"] = tls
     return cfg

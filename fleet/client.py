@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import zenoh
@@ -35,6 +38,9 @@ def call(session: zenoh.Session, key: str, body: dict[str, Any] | None = None, c
                 raise err
             lost = f" (Zenoh answered {reply.err.payload.to_bytes()[:60]!r}: its route went away mid-query)"
         if time.monotonic() >= deadline:
+            waited = time.monotonic() - started
+            if not lost and waited < 0.9 * timeout:
+                lost = f" (it ended unanswered after {waited:.1f} s: nobody serves it, or the link under it closed)"
             raise FleetError("unavailable", f"nobody answered {key} within {timeout:g} s{lost}; "
                              "is the service up (`fleet status`), and may this user reach that key?")
         time.sleep(max(0.0, 0.2 - (time.monotonic() - started)))
@@ -49,8 +55,35 @@ def _error_of(payload: bytes) -> FleetError | None:
         return None
 
 
+_bulk = 0  # this process's bulk transfers under way (uploads, blob and model fetches)
+_bulk_lock = threading.Lock()
+
+
+@contextmanager
+def _bulk_transfer() -> Iterator[None]:
+    global _bulk
+    with _bulk_lock:
+        _bulk += 1
+    try:
+        yield
+    finally:
+        with _bulk_lock:
+            _bulk -= 1
+
+
+def bulk_in_flight() -> bool:
+    """Whether this process is sending or receiving bulk data now: on a slow link the kernel's buffers
+    then hold seconds of it ahead of any small message (fleet.watchdog does not judge its probes then)."""
+    return _bulk > 0
+
+
 def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
     """Gets raw bytes (a blob, a recording) from a queryable."""
+    with _bulk_transfer():
+        return _fetch(session, key, timeout)
+
+
+def _fetch(session: zenoh.Session, key: str, timeout: float) -> bytes:
     for reply in session.get(key, timeout=timeout):
         if reply.ok is not None:
             return reply.ok.payload.to_bytes()
@@ -62,8 +95,9 @@ def fetch(session: zenoh.Session, key: str, timeout: float = 30.0) -> bytes:
 
 def upload(session: zenoh.Session, user: str, claim_id: str, recording: bytes, **kw: Any) -> Any:
     """Uploads a recording on a claim; answered once the recording is durable at the gateway."""
-    return call(session, keys.user_command(user, "upload"), {"claim_id": claim_id}, bulk=recording,
-                **{"timeout": 60.0, **kw})
+    with _bulk_transfer():
+        return call(session, keys.user_command(user, "upload"), {"claim_id": claim_id}, bulk=recording,
+                    **{"timeout": 60.0, **kw})
 
 
 def gateway(session: zenoh.Session, command: str, body: dict[str, Any] | None = None, **kw: Any) -> Any:

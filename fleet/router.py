@@ -62,7 +62,7 @@ def router_config(site: Site, name: str = "router", listen: str | None = None,
         cfg["connect"] = {"endpoints": connect, "timeout_ms": -1, "exit_on_failure": False,
                           "retry": {"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}}
     if lease_ms is not None:
-        cfg["transport"].setdefault("link", {})["tx"] = {"lease": lease_ms, "keep_alive": 4}
+        cfg["transport"]["link"]["tx"].update(lease=lease_ms, keep_alive=4)
     return cfg
 
 

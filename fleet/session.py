@@ -22,6 +22,18 @@ from fleet.errors import FleetError
 log = logging.getLogger(__name__)
 
 
+# Zenoh closes a link whose send queue stays blocked for 5 s (its default `wait_before_close`). On a
+# slow link the kernel's socket buffers take megabytes at once and then let a writer on only as they
+# drain by a third or so: behind 0.3 MB/s a 10 MB upload blocked that long and every try killed its
+# own link (bench/slow_link.py). Uploads time out at 60 s, and a dead link goes at its lease anyway.
+WAIT_BEFORE_CLOSE_US = 60_000_000
+
+
+def tx_config() -> dict[str, Any]:
+    """`transport.link.tx` of every session this project opens, router and clients alike."""
+    return {"queue": {"congestion_control": {"block": {"wait_before_close": WAIT_BEFORE_CLOSE_US}}}}
+
+
 @dataclass
 class TlsConfig:
     """PEM files: the CA that signs the router (and, with mutual TLS, the robot certificates)."""
@@ -87,8 +99,9 @@ class BusConfig:
             cfg["connect"]["exit_on_failure"] = not persistent
             # Reconnect fast after the router restarts (it does when the users change).
             cfg["connect"]["retry"] = {"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}
+        cfg["transport"] = {"link": {"tx": tx_config()}}
         if self.user is not None and self.mode != "router":
-            cfg["transport"] = {"auth": {"usrpwd": {"user": self.user, "password": self.password or ""}}}
+            cfg["transport"]["auth"] = {"usrpwd": {"user": self.user, "password": self.password or ""}}
         if self.tls is not None:
             tls: dict[str, Any] = {"root_ca_certificate": self.tls.root_ca}
             if self.tls.cert and self.tls.key:
@@ -96,7 +109,7 @@ class BusConfig:
                 tls[f"{prefix}_certificate"] = self.tls.cert
                 tls[f"{prefix}_private_key"] = self.tls.key
                 tls["enable_mtls"] = True
-            cfg.setdefault("transport", {}).setdefault("link", {})["tls"] = tls
+            cfg["transport"]["link"]["tls"] = tls
         return cfg
 
 

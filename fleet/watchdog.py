@@ -22,12 +22,14 @@ from typing import Literal
 
 import zenoh
 
+from fleet import client
+
 DEAF_EXIT = 75
 PERIOD_S = 2.0
 TIMEOUT_S = 3.0
 MISSES = 3
 
-Outcome = Literal["answered", "silent", "offline"]
+Outcome = Literal["answered", "silent", "offline", "busy"]
 
 
 @dataclass(frozen=True)
@@ -37,7 +39,12 @@ class Probes:
     misses: int = 0
 
     def after(self, outcome: Outcome) -> Probes:
-        """An answer or no router (the session reconnects by itself) starts the count again."""
+        """An answer or no router (the session reconnects by itself) starts the count again; a probe
+        while the process sends bulk data says nothing (below Zenoh, the kernel's send buffer holds
+        seconds of a slow link's data ahead of it: an 8 MB upload at 1 MB/s kept a probe 8 s) or
+        while it receives it (the router's buffers, the same)."""
+        if outcome == "busy":
+            return self
         return Probes(self.misses + 1 if outcome == "silent" else 0)
 
     def deaf(self, limit: int = MISSES) -> bool:
@@ -54,11 +61,12 @@ class Watchdog:
     On deafness or a stall it calls `on_fail(why)` (a process: `runner.exit_for_restart`), once."""
 
     def __init__(self, session: zenoh.Session, key: str, on_fail: Callable[[str], None],
-                 stall_s: float | None = None, period_s: float = PERIOD_S,
-                 timeout_s: float = TIMEOUT_S, misses: int = MISSES):
+                 stall_s: float | None = None, busy: Callable[[], bool] = client.bulk_in_flight,
+                 period_s: float = PERIOD_S, timeout_s: float = TIMEOUT_S, misses: int = MISSES):
         self.session = session
         self.key = key
         self.stall_s = stall_s
+        self.busy = busy  # True while the process moves bulk data (Probes.after)
         self.on_fail = on_fail
         self.period_s, self.timeout_s, self.misses = period_s, timeout_s, misses
         self.probes = Probes()
@@ -76,15 +84,18 @@ class Watchdog:
     def probe(self) -> Outcome:
         if not list(self.session.info.routers_zid()):
             return "offline"
+        was_busy = self.busy()
         try:
-            # ahead of bulk data on the same link (a robot uploading over a slow one): silence is deafness
+            # ahead of bulk data in Zenoh's own queues (not in the kernel's: `busy`)
             replies = list(self.session.get(self.key, timeout=self.timeout_s, priority=zenoh.Priority.INTERACTIVE_HIGH,
                                             express=True))
         except zenoh.ZError:  # the session is closing
             return "offline"
         # Nobody serves the key: the router's "no one has it" is no reply at all; Zenoh's own
         # timeout is an error reply.
-        return "silent" if any(r.err is not None for r in replies) else "answered"
+        if not any(r.err is not None for r in replies):
+            return "answered"
+        return "busy" if was_busy or self.busy() else "silent"
 
     def _watch(self) -> None:
         while not self._stop.wait(self.period_s):

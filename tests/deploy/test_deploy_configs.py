@@ -75,7 +75,7 @@ def test_development_site_init_has_no_tls_and_no_certificates(tmp_path):
     site = Site(tmp_path / "site")
     init_site(site, "127.0.0.1", 7447, tls=False, dns=[])
     cfg = router_config(site)
-    assert cfg["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"] and "link" not in cfg["transport"]
+    assert cfg["listen"]["endpoints"] == ["tcp/127.0.0.1:7447"] and "tls" not in cfg["transport"]["link"]
     assert not (site.data / "certs").exists()
     assert (site.data / "router" / "dictionary.txt").stat().st_mode & 0o777 == 0o600
 

@@ -18,6 +18,8 @@ def test_silent_probes_in_a_row_make_a_session_deaf_and_anything_else_starts_the
     assert not p.after("answered").after("silent").deaf()
     # Without a router the session is reconnecting by itself: that is not deafness.
     assert p.after("offline").misses == 0
+    # A probe behind the process's own bulk data says nothing either way.
+    assert p.after("busy") == p and p.after("busy").after("silent").deaf()
 
 
 def test_a_worker_is_stalled_only_past_its_limit_and_only_when_watched() -> None:
