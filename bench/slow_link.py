@@ -3,11 +3,12 @@
     python bench/slow_link.py [--quick] [--rate-mb-s 0.3] [--upload-mb 10] [--out bench/results/slow_link.json]
 
 Starts a real site (`fleet up`) and puts a loopback proxy between a robot's session and the router
-that passes `--rate-mb-s` MB/s upstream (the other way unthrottled). Measures:
+that passes `--rate-mb-s` MB/s each way. Measures:
 - `uploads`: a recording of `--upload-mb` MB uploaded through it (the gateway's real `upload`),
   once with the sessions as this project opens them (`ours`: Zenoh's `wait_before_close` 60 s,
   fleet.session.WAIT_BEFORE_CLOSE_US) and once with Zenoh's default (`zenoh_default`: 5 s), the
   baseline: ok or the error, and the seconds;
+- `download`: `--upload-mb` MB fetched through it (as a robot fetches a model), our sessions and router;
 - `idle_probe_ms_median`: a probe's round trip through the router, nothing else on the link;
 - during our upload, `raw_probe_s`: each probe's time (TIMEOUT_S: timed out), as a watchdog that did
   not know of the upload would judge them, beside `watchdog_outcomes`, what `Watchdog.probe` said
@@ -42,7 +43,7 @@ PASSWORD = "bench-password"
 
 
 def throttling_proxy(listen: int, target: int, rate_b_s: float) -> None:
-    """Loopback TCP proxy: client -> router at `rate_b_s` bytes/s, the other way unthrottled."""
+    """Loopback TCP proxy: `rate_b_s` bytes/s each way."""
     async def pipe(r: asyncio.StreamReader, w: asyncio.StreamWriter, rate: float | None) -> None:
         try:
             while data := await r.read(16384):
@@ -57,7 +58,7 @@ def throttling_proxy(listen: int, target: int, rate_b_s: float) -> None:
 
     async def handle(cr: asyncio.StreamReader, cw: asyncio.StreamWriter) -> None:
         rr, rw = await asyncio.open_connection("127.0.0.1", target)
-        await asyncio.gather(pipe(cr, rw, rate_b_s), pipe(rr, cw, None))
+        await asyncio.gather(pipe(cr, rw, rate_b_s), pipe(rr, cw, rate_b_s))
 
     async def serve() -> None:
         async with await asyncio.start_server(handle, "127.0.0.1", listen) as srv:
@@ -68,6 +69,9 @@ def throttling_proxy(listen: int, target: int, rate_b_s: float) -> None:
 
 def open_robot(cfg: BusConfig, zenoh_default: bool) -> zenoh.Session:
     zc = cfg.zenoh_config()
+    # A robot is another machine: on one, Zenoh would hand large payloads over in shared memory,
+    # past the proxy.
+    zc["transport"]["shared_memory"] = {"enabled": False}
     if zenoh_default:
         del zc["transport"]["link"]["tx"]
     return zenoh.open(zenoh.Config.from_json5(json.dumps(zc)))
@@ -132,8 +136,19 @@ def main() -> int:
             outcomes[dog.probe()] += 1
         sender.join()
         uploads["ours"] = sent["result"]
+        blob = bytes(int(mb * 1e6))
+        served = site.admin().declare_queryable(keys.user("alice", "bench-blob"), lambda q: q.reply(q.key_expr, blob))
+        t = time.monotonic()
+        try:
+            got = client.fetch(session, keys.user("alice", "bench-blob"), timeout=120)
+            download: dict[str, Any] = {"ok": got == blob}
+        except FleetError as e:
+            download = {"ok": False, "error": str(e)[:160]}
+        download["s"] = round(time.monotonic() - t, 1)
+        served.undeclare()
         session.close()
     result = {"rate_mb_s": args.rate_mb_s, "upload_mb": round(len(sent["rec"]) / 1e6, 2), "uploads": uploads,
+              "download_mb": round(mb, 2), "download": download,
               "idle_probe_ms_median": round(statistics.median(idle), 3), "raw_probe_s": raw,
               "raw_probe_timeouts_in_a_row": max_run(raw, TIMEOUT_S), "watchdog_outcomes": dict(outcomes)}
     return emit(result, args.out)
