@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import socket
 import threading
 import time
 from dataclasses import asdict, dataclass, field
@@ -158,8 +159,30 @@ def _open(cfg: BusConfig, persistent: bool) -> zenoh.Session:
     try:
         return zenoh.open(zenoh.Config.from_json5(json.dumps(cfg.zenoh_config(persistent))))
     except zenoh.ZError as e:
-        raise FleetError(
-            "bus_unreachable",
-            f"cannot open a {cfg.mode} session to {', '.join(cfg.endpoints)} as {cfg.user!r}: {e}. "
-            "Is the router up (`fleet up`), and are the user and password right?",
-        ) from e
+        raise FleetError("bus_unreachable", _why_not_open(cfg, e)) from e
+
+
+def _why_not_open(cfg: BusConfig, e: zenoh.ZError) -> str:
+    """Tells "nothing listens there" from "a router there did not let us in", which Zenoh's error
+    (a timeout, with its source path) does not."""
+    said = str(e).split(" at /", 1)[0].rstrip(". ")  # Zenoh's words without its Rust source location
+    head = f"cannot open a {cfg.mode} session to {', '.join(cfg.endpoints)} as {cfg.user!r}"
+    if cfg.mode == "router":
+        return f"{head}: {said}"
+    if not any(_listening(ep) for ep in cfg.endpoints):
+        return f"{head}: nothing listens there. Is the router up (`fleet up`), on that address and port?"
+    return (f"{head}: a router listens there but did not let {cfg.user!r} in (Zenoh: {said}). The password is "
+            "wrong, the user is not added yet (`fleet users add`), or the router is another site's on that port")
+
+
+def _listening(endpoint: str) -> bool:
+    """Whether a TCP connection to a tcp/ or tls/ endpoint's host and port opens (within 1 s)."""
+    proto, _, address = endpoint.partition("/")
+    host, _, port = address.split("#", 1)[0].rpartition(":")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return True  # another transport: say nothing about it
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+            return True
+    except OSError:
+        return False

@@ -71,7 +71,10 @@ def _robot_gaps(robot: str):  # -> sim.gaps.Gaps
 
 
 def _count(text: str) -> int:
-    n = int(text)
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number, at least 1") from None
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n}: give at least 1")
     return n

@@ -15,10 +15,14 @@ def test_wrong_password_is_refused_by_the_router(site: LocalSite):
     with pytest.raises(FleetError) as e:
         open_session(site.user_config("alice", "not-her-password"))
     assert e.value.code == "bus_unreachable"
+    # Said as what it is, not as a router that is not there (and without Zenoh's source paths).
+    assert "a router listens there but did not let 'alice' in" in e.value.message and ".rs:" not in e.value.message
     with pytest.raises(FleetError):
         open_session(BusConfig(endpoints=[site.endpoint()], user="mallory", password="guess"))
     with pytest.raises(FleetError):
         open_session(BusConfig(endpoints=[site.endpoint()]))  # no credentials at all
+    with pytest.raises(FleetError, match="nothing listens there"):
+        open_session(BusConfig(endpoints=["tcp/127.0.0.1:1"], user="alice", password="k"))
 
 
 def test_disabled_user_is_refused(site: LocalSite):
