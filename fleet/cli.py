@@ -11,6 +11,7 @@ import importlib
 import sys
 
 from fleet.errors import FleetError
+from fleet.schema import SCHEMA_MESSAGE
 
 COMMAND_MODULES = [
     "fleet.commands.up",
@@ -38,12 +39,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def as_options(e: FleetError, args: argparse.Namespace) -> FleetError:
+    """A command body's malformed fields named as the options that gave them (`episodes` as
+    `--episodes`), where the command line had such options."""
+    given = {name for name in vars(args) if not name.startswith("_")}
+    if e.code != "invalid" or not set(e.fields) & given:
+        return e
+    fields = {f"--{k.replace('_', '-')}" if k in given else k: v for k, v in e.fields.items()}
+    generic = e.message.endswith(SCHEMA_MESSAGE)  # fleet.schema's, which names the body, not the options
+    return FleetError(e.code, "malformed options; fix them and run again" if generic else e.message, fields)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except FleetError as e:
-        print(f"fleet: error: {e}", file=sys.stderr)
+        print(f"fleet: error: {as_options(e, args)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

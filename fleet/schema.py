@@ -60,8 +60,11 @@ def validate(schema: Schema, body: Any, what: str) -> dict[str, Any]:
         if name not in schema:
             errors[str(name)] = "unknown field"
     if errors:
-        raise invalid(f"{what} has malformed fields; fix them and send again", errors)
+        raise invalid(f"{what} {SCHEMA_MESSAGE}", errors)
     return out
+
+
+SCHEMA_MESSAGE = "has malformed fields; fix them and send again"
 
 
 # Reusable checks.

@@ -41,6 +41,8 @@ def test_cli_round_trip(site: LocalSite):
     assert bad.returncode == 2 and "unknown users" in bad.stderr and "Traceback" not in bad.stderr
     short = fleet("users", "add", "dave", "--password-stdin", "--data", d, stdin="short\n")
     assert short.returncode == 2 and "at least 8" in short.stderr
+    negative = fleet("requests", "create", "--task", "x", "--users", "carol", "--episodes", "-3", "--data", d)
+    assert negative.returncode == 2 and "(--episodes: must be in [1, 100000])" in negative.stderr, negative.stderr
 
 
 def test_sigterm_stops_every_process(tmp_path):
