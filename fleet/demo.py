@@ -186,7 +186,9 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
             for p, workers in enumerate(files, 1):
                 sup.launch(python_module(f"robots-{p}", "robots.sim", site, "--workers", str(workers),
                                          "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p), *guided))
-            say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; dashboard and logs in {site.data}")
+            where = sup.dashboard_url() or f"(see {site.log_path('dashboard')})"
+            say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; the dashboard at {where}, "
+                f"logs in {site.data / 'logs'}")
             rc = _watch(session, sup, cfg, stop, already=len(policy_episodes(session)))
             eps = policy_episodes(session)
             versions = learner_status(session)["versions"]

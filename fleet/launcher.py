@@ -80,6 +80,7 @@ class Supervisor:
             raise FleetError("port_in_use", f"{host}:{port} is already taken (another `fleet up`?); "
                              "stop it, or pick another port with --port")
         (self.site.data / "logs").mkdir(parents=True, exist_ok=True)
+        self.site.dashboard_path.unlink(missing_ok=True)  # a last run's: dashboard_url waits for this one's
         for spec in self.specs:
             self._spawn(spec)
             if spec.name == "router":
@@ -117,6 +118,16 @@ class Supervisor:
                 raise FleetError("router_failed", "the router did not come up; its log says:\n"
                                  + tail(self.site.log_path("router")))
             time.sleep(0.1)
+
+    def dashboard_url(self, timeout: float = 10.0) -> str | None:
+        """The address this run's dashboard serves on, once it says (None: not within `timeout`)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                return str(json.loads(self.site.dashboard_path.read_text())["url"])
+            except (OSError, ValueError, KeyError):
+                time.sleep(0.1)
+        return None
 
     def check(self) -> list[str]:
         """Reports each process that died and restarts it if asked (--restart, or its exit code

@@ -53,6 +53,11 @@ class Site:
     def users_path(self) -> Path:
         return self.data / "router" / "users.json"
 
+    @property
+    def dashboard_path(self) -> Path:
+        """Where the dashboard writes the address it serves on (the port asked for may be taken)."""
+        return self.data / "run" / "dashboard.json"
+
     def log_path(self, process: str) -> Path:
         return self.data / "logs" / f"{process}.log"
 

@@ -84,7 +84,7 @@ class LoggedProcess:
 
 def dashboard_url(data: Path) -> str:
     """Where a site's dashboard serves (it writes the address it got, the port asked for or a free one)."""
-    return str(json.loads((Path(data) / "run" / "dashboard.json").read_text())["url"])
+    return str(json.loads(Site(Path(data)).dashboard_path.read_text())["url"])
 
 
 def dashboard_view(url: str) -> dict[str, Any]:

@@ -41,6 +41,9 @@ def run(args: argparse.Namespace) -> int:
         sup.start()
         for name, r in sup.running.items():
             print(f"  {name:<10} pid {r.proc.pid}")
+        url = sup.dashboard_url()
+        print(f"fleet: the dashboard is at {url}" if url else
+              f"fleet: the dashboard has not said where it serves yet; see {site.log_path('dashboard')}")
         print("fleet: up; `fleet status` shows it, Ctrl-C stops it", flush=True)
         rc = sup.watch(stop)
     finally:

@@ -168,9 +168,8 @@ class Dashboard:
 
 def write_url(site: Site, url: str) -> None:
     """<data>/run/dashboard.json: where the page is, for operators and tests (the port may have moved)."""
-    run = site.data / "run"
-    run.mkdir(parents=True, exist_ok=True)
-    (run / "dashboard.json").write_text(json.dumps({"url": url}))
+    site.dashboard_path.parent.mkdir(parents=True, exist_ok=True)
+    site.dashboard_path.write_text(json.dumps({"url": url}))
 
 
 def main(argv: list[str] | None = None) -> int:

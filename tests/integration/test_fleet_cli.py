@@ -52,7 +52,11 @@ def test_sigterm_stops_every_process(tmp_path):
     site.proc.send_signal(signal.SIGTERM)
     assert site.proc.wait(30) == 0
     assert not any(alive(p) for p in pids.values())
-    assert "fleet: stopped" in site.proc.stdout.read()
+    out = site.proc.stdout.read()
+    assert "fleet: stopped" in out
+    # where the page is, which the port asked for may not be (another site's dashboard on it)
+    url = json.loads((site.data / "run" / "dashboard.json").read_text())["url"]
+    assert f"fleet: the dashboard is at {url}" in out
 
 
 def test_a_dead_service_is_reported_not_hidden(tmp_path):
