@@ -28,6 +28,7 @@ from fleet.launcher import Supervisor, core_processes, python_module
 from fleet.progress import bar as progress_bar
 from fleet.session import close_session, open_session
 from fleet.site import Site, write_private
+from services.learner.domain import change_of
 
 WINDOW = 20  # episodes in the rolling success rate
 TEST_WORLDS, TEST_FIRST = 100, 950_000_000  # the final test: apart from the learner's held-out worlds
@@ -35,16 +36,40 @@ TEST_WORLDS, TEST_FIRST = 100, 950_000_000  # the final test: apart from the lea
 
 @dataclass(frozen=True)
 class DemoConfig:
+    """Each field is a `fleet demo` option; HELP says what it is, LIMITS what it may be."""
+
     robots: int = 8
     processes: int = 2
-    episodes: int = 200  # policy episodes the fleet drives before the demo ends
-    minutes: float = 14.0  # and at the latest after this long
+    episodes: int = 200
+    minutes: float = 14.0
     publish_every: int = 20
-    speed: float = 1.0  # sim seconds per real second, each robot: the fleet's pace against the learner's
+    speed: float = 1.0
     seed: int = 0
-    # the robots drive toward waypoints from their own maps (services.learner.waypoints), or straight at
-    # the goal, and the learner measures its versions so; unset: as the policy was trained (ObsSpec.guided)
     waypoints: bool | None = None
+
+    def __post_init__(self) -> None:
+        for name, (lo, hi) in LIMITS.items():
+            value = getattr(self, name)
+            if not lo <= value <= hi:
+                raise ValueError(f"--{name.replace('_', '-')} {value:g}: give {lo:g} to {hi:g}")
+        if self.processes > self.robots:
+            raise ValueError(f"--processes {self.processes}: at most --robots ({self.robots})")
+
+
+HELP = {
+    "robots": "simulated robots, each a worker's",
+    "processes": "robot processes they are shared among",
+    "episodes": "policy episodes the fleet drives before the demo ends",
+    "minutes": "and at the latest after this long",
+    "publish_every": "the learner publishes a fine-tuned version every this many episodes",
+    "speed": "sim seconds per real second, each robot: the fleet's pace against the learner's "
+             "(0: as fast as the CPU allows)",
+    "seed": "of the worlds, the robots and the learner",
+    "waypoints": "drive toward waypoints from the robots' own maps (services.learner.waypoints), or straight at "
+                 "the goal (--no-waypoints), the learner measuring its versions so; unset: as the policy was trained",
+}
+LIMITS = {"robots": (1, 1000), "processes": (1, 64), "episodes": (1, 100_000), "minutes": (0.5, 1440),
+          "publish_every": (1, 100_000), "speed": (0, 100)}
 
 
 def worker_names(n: int) -> list[str]:
@@ -115,9 +140,7 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -
     return out
 
 
-def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> str:
-    from services.learner.domain import change_of
-
+def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]], earlier: int = 0) -> str:
     rows = ["| version | parent | change | wheel scale | episodes | success | collisions | SPL | goal distance (m) "
             "| promoted |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in versions:
@@ -131,7 +154,8 @@ def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]]) -> 
     for e in eps:
         by_version.setdefault(e["policy_version"], []).append(e["stop_reason"] == "goal_reached")
     # the count can pass --episodes: robots finishing an episode while the demo stops them still upload it
-    rows += ["", f"The fleet drove {len(eps)} policy episodes:", "",
+    before = f" ({earlier} of them in earlier runs in this data folder)" if earlier else ""
+    rows += ["", f"The fleet drove {len(eps)} policy episodes{before}:", "",
              "| version the fleet drove | episodes | fleet success |", "|---|---|---|"]
     rows += [f"| {v} | {len(w)} | {statistics.mean(w):.2f} |" for v, w in by_version.items()]
     return "\n".join(rows)
@@ -143,7 +167,6 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
     from fleet.blobs import BlobStore
-    from services.learner.domain import change_of
     from services.learner.export import OnnxPolicy
     from services.learner.online import OnlineConfig, heldout
 
@@ -174,6 +197,7 @@ def test_table(test: dict[str, dict[str, Any]]) -> str:
 def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str], None] = print) -> int:
     out = site.data / "demo"
     out.mkdir(parents=True, exist_ok=True)
+    started = time.monotonic()
     sup = Supervisor(site, core_processes(site), say=say)
     try:
         sup.start()
@@ -189,7 +213,12 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
             where = sup.dashboard_url() or f"(see {site.log_path('dashboard')})"
             say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; the dashboard at {where}, "
                 f"logs in {site.data / 'logs'}")
-            rc = _watch(session, sup, cfg, stop, already=len(policy_episodes(session)))
+            earlier = len(policy_episodes(session))
+            if earlier:
+                say(f"fleet demo: {site.data} holds {earlier} policy episodes of an earlier run; this one carries "
+                    "on from them (the learner's versions and the journals too), and its summary counts them; "
+                    "give a new --data for a fresh run")
+            rc = _watch(session, sup, cfg, stop, already=earlier)
             eps = policy_episodes(session)
             versions = learner_status(session)["versions"]
             shas = {v["version"]: v["sha"] for v in client.call(session, keys.command("registry", "list"), {})}
@@ -200,16 +229,19 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
     png = plot(eps, versions, out / "learning_curve.png")
     say(f"fleet demo: the first and the last live version on {TEST_WORLDS} test worlds ...")
     test = test_figures(site, versions, shas, cfg.waypoints)
-    table = summary_table(versions, eps) + "\n\n" + test_table(test)
+    table = summary_table(versions, eps, earlier) + "\n\n" + test_table(test)
     (out / "summary.md").write_text(table + "\n")
-    (out / "summary.json").write_text(json.dumps({"config": asdict(cfg), "versions": versions, "test": test,
-                                                  "fleet_episodes": len(eps)}, indent=2))
+    wall_s = round(time.monotonic() - started)
+    (out / "summary.json").write_text(json.dumps({
+        "config": asdict(cfg), "versions": [{**v, "change": change_of(v)} for v in versions], "test": test,
+        "fleet_episodes": len(eps), "earlier_episodes": earlier, "wall_s": wall_s}, indent=2))
     from fleet.export.foxglove import export_journal
 
     for service in ("gateway", "registry", "learner"):
         export_journal(site.data, service, out / "journals" / f"{service}.mcap")
     say(table)
-    say(f"fleet demo: learning curve {png}, summary {out / 'summary.md'}, journals {out / 'journals'}")
+    say(f"fleet demo: done in {wall_s / 60:.1f} min; learning curve {png}, summary {out / 'summary.md'}, "
+        f"journals {out / 'journals'}")
     return rc
 
 

@@ -21,6 +21,8 @@ def test_fleet_demo_runs_the_loop_and_leaves_its_figures(tmp_path):
     assert summary["fleet_episodes"] >= 6
     first = summary["versions"][0]
     assert first["episodes"] == 0 and first["promoted"]  # the shipped policy, published by the learner
+    assert first["change"] == "shipped" and summary["earlier_episodes"] == 0 and 0 < summary["wall_s"] < 400
+    assert "the dashboard at http://127.0.0.1:" in done.stdout and "fleet demo: done in" in done.stdout
     test = summary["test"]["zero-shot"]
     assert test["version"] == first["version"] and test["worlds"] == 100 and 0 <= test["success_rate"] <= 1
     assert (out / "learning_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -1,5 +1,7 @@
 import argparse
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -215,3 +217,13 @@ def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
     assert top.parse_args(["demo"]).waypoints is None
     assert top.parse_args(["demo", "--waypoints"]).waypoints is True
     assert top.parse_args(["demo", "--no-waypoints"]).waypoints is False
+
+
+
+def test_fleet_demo_refuses_options_out_of_range_before_making_anything(tmp_path: Path) -> None:
+    for argv, said in ((["--robots", "0"], "--robots 0: give 1 to 1000"), (["--speed", "-1"], "--speed -1: give 0"),
+                       (["--robots", "2", "--processes", "3"], "--processes 3: at most --robots (2)")):
+        done = subprocess.run([sys.executable, "-m", "fleet.cli", "demo", "--data", str(tmp_path / "d"), *argv],
+                              capture_output=True, text=True, timeout=60)
+        assert done.returncode == 2 and said in done.stderr and "Traceback" not in done.stderr, done.stderr
+    assert not (tmp_path / "d").exists()
