@@ -116,24 +116,42 @@ def learner_status(session: zenoh.Session) -> dict[str, Any]:
     return client.call(session, keys.command("learner", "status"), timeout=10, retry_s=10)
 
 
-def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path) -> Path:
+def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path,
+         test: dict[str, dict[str, Any]] | None = None) -> Path:
+    """The fleet's rolling success, each version on the held-out worlds (filled: promoted), and the
+    test worlds' figures of the zero-shot and the last promoted version."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    ax.plot(range(1, len(eps) + 1), rolling_success(eps), label=f"fleet episodes, rolling {WINDOW}")
+    rolling = rolling_success(eps)
+    ax.plot(range(1, len(eps) + 1), rolling, color="tab:blue", label=f"fleet episodes, rolling {WINDOW}")
     xs = [v["episodes"] for v in versions]
     ys = [v["figures"]["success_rate"] for v in versions]
-    ax.plot(xs, ys, "o--", label="each version on held-out worlds")
-    for v in versions:
-        ax.annotate(v["version"].replace("control-", ""), (v["episodes"], v["figures"]["success_rate"]),
-                    textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
-    ax.set(xlabel="fleet episodes learned from", ylabel="success rate", ylim=(0, 1.05),
-           title="Online learning on the shifted distribution")
+    ax.plot(xs, ys, "--", color="tab:orange", lw=1)
+    for promoted, label in ((True, "a version on held-out worlds, promoted"), (False, "a version not promoted")):
+        pick = [(x, y) for x, y, v in zip(xs, ys, versions, strict=True) if v["promoted"] == promoted]
+        if pick:
+            ax.plot(*zip(*pick, strict=True), "o", color="tab:orange", mfc="tab:orange" if promoted else "white",
+                    label=label)
+    span = max([1, *xs, len(eps)])
+    last_x, above = -span, True
+    for x, y, v in zip(xs, ys, versions, strict=True):
+        above = not above if x - last_x < 0.06 * span else True  # neighbours' labels above and below
+        ax.annotate(v["version"].replace("control-", ""), (x, y), textcoords="offset points",
+                    xytext=(0, 6 if above else -12), ha="center", fontsize=7)
+        last_x = x
+    for role, r in (test or {}).items():
+        ax.plot([r["episodes"]], [r["success_rate"]], "s", color="tab:green", ms=10, mfc="none", mew=1.5,
+                label=f"the first and last promoted on {r['worlds']} test worlds" if role == "zero-shot" else None)
+    low = min([*rolling, *ys, *(r["success_rate"] for r in (test or {}).values()), 0.9])
     ax.axhline(0.9, color="grey", lw=0.5, ls=":")
-    ax.legend(loc="lower right")
+    ax.annotate("0.9", (span, 0.9), textcoords="offset points", xytext=(2, -3), fontsize=7, color="grey")
+    ax.set(xlabel="fleet episodes learned from", ylabel="success rate", ylim=(max(0.0, low - 0.1), 1.03),
+           title="Online learning on the shifted distribution")
+    ax.legend(loc="lower right", fontsize=8)
     fig.tight_layout()
     fig.savefig(out, dpi=120)
     plt.close(fig)
@@ -226,9 +244,9 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
             close_session(session)
     finally:
         sup.stop_all()
-    png = plot(eps, versions, out / "learning_curve.png")
     say(f"fleet demo: the first and the last live version on {TEST_WORLDS} test worlds ...")
     test = test_figures(site, versions, shas, cfg.waypoints)
+    png = plot(eps, versions, out / "learning_curve.png", test)
     table = summary_table(versions, eps, earlier) + "\n\n" + test_table(test)
     (out / "summary.md").write_text(table + "\n")
     wall_s = round(time.monotonic() - started)
