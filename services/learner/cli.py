@@ -108,7 +108,8 @@ def _eval(args: argparse.Namespace) -> int:
         for name in names[1:]:
             results[name]["vs_first"] = E.paired([e["success"] for e in episodes[name]], base)
     if args.plot:
-        E.plot(results, args.plot)
+        E.plot(results, args.plot, f"{args.episodes} {args.worlds} worlds ({split} split, seeds {seeds[0]}.."
+                                   f"{seeds[-1]}), {robot} robot")
     failures = {}
     if args.failures:
         one = len(names) == 1

@@ -169,8 +169,8 @@ def evaluate(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = E
     return summary(episodes(policy, spec, seeds, ranges, **overrides))
 
 
-def plot(results: dict[str, dict[str, float]], out: Path) -> Path:
-    """Bar chart of the four metrics, one bar per policy."""
+def plot(results: dict[str, dict[str, float]], out: Path, title: str = "") -> Path:
+    """Bar chart of the four metrics, one bar per policy; `title`: what they were measured on."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -185,7 +185,9 @@ def plot(results: dict[str, dict[str, float]], out: Path) -> Path:
         if m != "goal_distance_m":
             ax.set_ylim(0, 1)
         ax.tick_params(axis="x", rotation=30)
-    fig.tight_layout()
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.92) if title else (0, 0, 1, 1))
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     plt.close(fig)
