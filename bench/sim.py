@@ -49,7 +49,7 @@ _perf = time.perf_counter
 
 def _median(values: list[float], spread: dict[str, list[float]] | None = None, key: str = "") -> float:
     if spread is not None:
-        spread[key] = [round(min(values), 3), round(max(values), 3)]
+        spread[key] = [round(float(min(values)), 3), round(float(max(values)), 3)]
     return statistics.median(values)
 
 
