@@ -87,10 +87,14 @@ def dashboard_url(data: Path) -> str:
     return str(json.loads(Site(Path(data)).dashboard_path.read_text())["url"])
 
 
-def dashboard_view(url: str) -> dict[str, Any]:
-    """The dashboard's view snapshot, as its page reads it."""
-    with urllib.request.urlopen(url + "api/view", timeout=5) as r:
-        return json.loads(r.read())
+def dashboard_view(url: str) -> dict[str, Any] | None:
+    """The dashboard's view snapshot, as its page reads it; None while it does not serve (starting,
+    or restarted by its watchdog: fleet.watchdog)."""
+    try:
+        with urllib.request.urlopen(url + "api/view", timeout=5) as r:
+            return json.loads(r.read())
+    except OSError:
+        return None
 
 
 def site_trouble(data: Path, lines: int = 30) -> str:

@@ -50,7 +50,7 @@ def site(tmp_path_factory) -> Iterator[tuple[LocalSite, str]]:
         # Where it serves: the port asked for, unless something took it in between (then a free one).
         url = wait_for(lambda: dashboard_url(s.data))
         wait_for(lambda: {"gateway", "registry", "dashboard"}
-                 <= {x["name"] for x in dashboard_view(url).get("services", [])})
+                 <= {x["name"] for x in (dashboard_view(url) or {}).get("services", [])})
         yield s, url
     finally:
         s.stop()
@@ -137,14 +137,14 @@ def test_a_dashboard_started_late_backfills_the_same_view_from_the_journals(site
         claim = client.as_user(bob, "bob", "claim", {"request_id": rid, "robot": "b1"})
         client.upload(bob, "bob", claim["claim_id"], synthetic_recording("bob", claim["claim_id"], rid, seed=10 + seed))
     last = client.call(site.admin(), keys.journal("gateway"))["last_seq"]
-    wait_for(lambda: dashboard_view(url)["seq"]["gateway"] == last)
+    wait_for(lambda: (dashboard_view(url) or {}).get("seq", {}).get("gateway") == last)
 
     port = free_port()
     late = subprocess.Popen([sys.executable, "-m", "services.dashboard", "--data", str(site.data), "--port", str(port)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         url2 = f"http://127.0.0.1:{port}/"
-        fresh = wait_for(lambda: (v := dashboard_view(url2)).get("seq", {}).get("gateway") == last and v)
+        fresh = wait_for(lambda: (v := dashboard_view(url2) or {}).get("seq", {}).get("gateway") == last and v)
         old = dashboard_view(url)
         skip = ("services", "robots")  # presence has its own since times
         assert {k: v for k, v in fresh.items() if k not in skip} == {k: v for k, v in old.items() if k not in skip}

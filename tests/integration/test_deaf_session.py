@@ -26,10 +26,8 @@ def test_a_deaf_dashboard_exits_to_be_restarted_and_comes_back_current(tmp_path)
         site.add_user("alice", "alice-password")
 
         def current() -> bool:
-            try:  # the new process may not serve yet
-                return dashboard_view(dashboard_url(site.data))["seq"]["gateway"] >= 1
-            except OSError:
-                return False
+            view = dashboard_view(dashboard_url(site.data))  # None until the new process serves
+            return view is not None and view["seq"]["gateway"] >= 1
 
         wait_until(current, 30, "the restarted dashboard to see the new user")
         second = site.pids()["dashboard"]
