@@ -82,10 +82,10 @@ class Watchdog:
         self._last_beat = time.monotonic()
 
     def probe(self) -> Outcome:
-        if not list(self.session.info.routers_zid()):
-            return "offline"
         was_busy = self.busy()
         try:
+            if not list(self.session.info.routers_zid()):
+                return "offline"
             # ahead of bulk data in Zenoh's own queues (not in the kernel's: `busy`)
             replies = list(self.session.get(self.key, timeout=self.timeout_s, priority=zenoh.Priority.INTERACTIVE_HIGH,
                                             express=True))
