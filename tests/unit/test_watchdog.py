@@ -45,3 +45,18 @@ def test_the_supervisor_restarts_a_process_that_asks_and_reports_one_that_fails(
     assert sup.running["deaf"].restarts == 1
     assert any("restarting deaf" in s for s in said)
     sup.stop_all()
+
+
+def test_a_closed_or_unconnected_session_is_offline_not_deaf() -> None:
+    import json
+
+    import zenoh
+
+    from fleet.watchdog import Watchdog
+
+    s = zenoh.open(zenoh.Config.from_json5(json.dumps({"mode": "peer", "scouting": {"multicast": {"enabled": False}}})))
+    try:
+        assert Watchdog(s, "fleet/probe/t", print).probe() == "offline"  # no router at all
+    finally:
+        s.close()
+    assert Watchdog(s, "fleet/probe/t", print).probe() == "offline"
