@@ -229,7 +229,8 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
                 sup.launch(python_module(f"robots-{p}", "robots.sim", site, "--workers", str(workers),
                                          "--speed", str(cfg.speed), "--seed", str(cfg.seed * 1000 + p), *guided))
             where = sup.dashboard_url() or f"(see {site.log_path('dashboard')})"
-            say(f"fleet demo: {cfg.robots} robots in {cfg.processes} processes; the dashboard at {where}, "
+            processes = f"{cfg.processes} process" + ("es" if cfg.processes > 1 else "")
+            say(f"fleet demo: {cfg.robots} robots in {processes}; the dashboard at {where}, "
                 f"logs in {site.data / 'logs'}")
             earlier = len(policy_episodes(session))
             if earlier:
