@@ -75,11 +75,14 @@ def open_router(site: Site, name: str = "router", listen: str | None = None,
     return session
 
 
-def init_site(site: Site, host: str, port: int, tls: bool, dns: list[str]) -> None:
-    """What `fleet up` does before it starts anything; for a site run by systemd units (deploy/systemd)."""
+def init_site(site: Site, host: str | None, port: int | None, tls: bool | None, dns: list[str]) -> None:
+    """What `fleet up` does before it starts anything; for a site run by systemd units (deploy/systemd).
+    None keeps the site's own (Site.init)."""
     site.init(port, host, tls=tls)
-    if tls:
+    proto, _, address = site.config()["endpoint"].partition("/")
+    if proto == "tls":
         # The router's certificate names the address clients dial: an IP address, or host names.
+        host = address.rpartition(":")[0]
         ip = is_ip(host)
         CertStore(site.data).ensure_site(hosts=[host] if ip else [], dns=dns if ip else [host, *dns])
 
@@ -166,9 +169,11 @@ def main(argv: list[str] | None = None) -> int:
     init = parser.add_argument_group("making the site's data folder (what `fleet up` does first), then exit")
     init.add_argument("--init", action="store_true", help="create or update site.json, the service secrets and, "
                       "with --tls, the CA and the router's and services' certificates; start nothing")
-    init.add_argument("--host", default="127.0.0.1", help="with --init: the address the router listens on")
-    init.add_argument("--port", type=int, default=DEFAULT_PORT, help="with --init: its port")
-    init.add_argument("--tls", action="store_true", help="with --init: TLS with mutual TLS")
+    init.add_argument("--host", help="with --init: the address the router listens on (default: the site's, "
+                      "or 127.0.0.1)")
+    init.add_argument("--port", type=int, help=f"with --init: its port (default: the site's, or {DEFAULT_PORT})")
+    init.add_argument("--tls", action=argparse.BooleanOptionalAction,
+                      help="with --init: TLS with mutual TLS (default: as the site was made, TCP for a new one)")
     init.add_argument("--dns", action="append", default=[], help="with --init --tls: a host name clients dial")
     args = parser.parse_args(argv)
     if not NAME_RE.match(args.name):

@@ -64,13 +64,17 @@ class Site:
     def service_dir(self, service: str) -> Path:
         return self.data / service
 
-    def init(self, port: int = DEFAULT_PORT, host: str = "127.0.0.1", tls: bool = False) -> None:
-        """Creates the folder on first use; later runs keep the site id and secrets, and may move the port.
+    def init(self, port: int | None = None, host: str | None = None, tls: bool | None = None) -> None:
+        """Creates the folder on first use; later runs keep the site id and secrets, and the router's
+        endpoint, save for what they are given (a TLS site stays TLS unless told `tls=False`).
 
         tls: the router listens on TLS (certificates under <data>/certs/, see fleet/certs.py) instead of TCP."""
         self.data.mkdir(parents=True, exist_ok=True)
         cfg = self.config() if self.config_path.exists() else {"site_id": secrets.token_hex(8)}
-        cfg["endpoint"] = f"{'tls' if tls else 'tcp'}/{host}:{port}"
+        was_proto, _, was_address = cfg.get("endpoint", f"tcp/127.0.0.1:{DEFAULT_PORT}").partition("/")
+        was_host, _, was_port = was_address.rpartition(":")
+        tls = was_proto == "tls" if tls is None else tls
+        cfg["endpoint"] = f"{'tls' if tls else 'tcp'}/{host or was_host}:{port or int(was_port)}"
         cfg.setdefault("prefix", "fleet")
         self.config_path.write_text(json.dumps(cfg, indent=2))
         secrets_path = self.data / "secrets" / "services.json"

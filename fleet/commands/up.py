@@ -6,19 +6,21 @@ import argparse
 import signal
 import threading
 
-from fleet.certs import CertStore, is_ip
 from fleet.commands.common import add_data_arg
 from fleet.launcher import Supervisor, core_processes
+from fleet.router import init_site
 from fleet.site import DEFAULT_PORT, Site
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("up", help="start the router and the services, and watch them until Ctrl-C")
     add_data_arg(p)
-    p.add_argument("--port", type=int, default=DEFAULT_PORT, help="the router's TCP port on 127.0.0.1")
-    p.add_argument("--host", default="127.0.0.1", help="the address the router listens on")
-    p.add_argument("--tls", action="store_true",
-                   help="TLS with mutual TLS on the router (makes the CA and certificates in <data>/certs/ if missing)")
+    p.add_argument("--port", type=int,
+                   help=f"the router's TCP port (default: the site's, or {DEFAULT_PORT} for a new one)")
+    p.add_argument("--host", help="the address the router listens on (default: the site's, or 127.0.0.1)")
+    p.add_argument("--tls", action=argparse.BooleanOptionalAction,
+                   help="TLS with mutual TLS on the router (makes the CA and certificates in <data>/certs/ "
+                        "if missing); default: as the site was made, TCP for a new one")
     p.add_argument("--dns", action="append", default=[], help="with --tls: a host name clients dial (repeatable)")
     p.add_argument("--restart", action="store_true", help="restart a service that dies (it is still reported)")
     p.set_defaults(func=run)
@@ -26,12 +28,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     site = Site(args.data.resolve())
-    site.init(args.port, args.host, tls=args.tls)
-    if args.tls:
-        # The router's certificate names the address clients dial: an IP address, or a host name.
-        ip = is_ip(args.host)
-        CertStore(site.data).ensure_site(hosts=[args.host] if ip else [],
-                                         dns=args.dns if ip else [args.host, *args.dns])
+    init_site(site, args.host, args.port, args.tls, args.dns)
     sup = Supervisor(site, core_processes(site), restart=args.restart)
     stop = threading.Event()
     for sig in (signal.SIGTERM, signal.SIGINT):

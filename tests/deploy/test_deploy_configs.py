@@ -113,3 +113,18 @@ def test_systemd_units_run_modules_and_options_that_exist(unit):
     env = (DEPLOY / "systemd" / "fleet.env").read_text()
     for var in set(re.findall(r"\$\{(\w+)\}", text)):  # set in fleet.env, or shown for the unit's own env file
         assert f"{var}=" in env or f"{var}=" in text, f"{unit.name}: nothing sets {var}"
+
+
+def test_a_later_start_keeps_the_sites_endpoint_unless_told(tmp_path):
+    """`fleet up` without --tls on a TLS site turned it into plain TCP on the default port."""
+    site = Site(tmp_path / "site")
+    init_site(site, "127.0.0.1", 17448, True, [])
+    init_site(site, None, None, None, [])  # fleet up --data DIR, nothing else
+    assert site.config()["endpoint"] == "tls/127.0.0.1:17448"
+    init_site(site, None, 17449, None, [])
+    assert site.config()["endpoint"] == "tls/127.0.0.1:17449"
+    init_site(site, None, None, False, [])  # --no-tls
+    assert site.config()["endpoint"] == "tcp/127.0.0.1:17449"
+    fresh = Site(tmp_path / "fresh")
+    fresh.init()
+    assert fresh.config()["endpoint"] == "tcp/127.0.0.1:7447"
