@@ -1,4 +1,4 @@
-"""`fleet users add|list|disable`: the workers who may join the fleet."""
+"""`fleet users add|list|disable|enable|password`: the workers who may join the fleet."""
 
 from __future__ import annotations
 
@@ -10,24 +10,38 @@ from fleet.commands.common import admin_session, emit, gateway, operator_command
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("users", help="add, list or disable workers")
+    p = sub.add_parser("users", help="add, list, disable or enable workers, or change a password")
     s = p.add_subparsers(dest="action", required=True)
-    add = operator_command(s, "add", _add, "add a worker (password from --password-stdin or a prompt)")
-    add.add_argument("name")
-    add.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
+    for name, func, say in (("add", _add, "add a worker (password from --password-stdin or a prompt)"),
+                            ("password", _password, "give a worker a new password (the old one stops working)")):
+        cmd = operator_command(s, name, func, say)
+        cmd.add_argument("name")
+        cmd.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
     operator_command(s, "list", _list, "list the workers")
-    operator_command(s, "disable", _disable, "disable a worker: the router refuses them from then on").add_argument(
+    operator_command(s, "disable", _switch, "disable a worker: the router refuses them from then on").add_argument(
         "name")
+    operator_command(s, "enable", _switch, "let a disabled worker in again").add_argument("name")
+
+
+def _read_password(args: argparse.Namespace) -> str:
+    if args.password_stdin:
+        return sys.stdin.readline().rstrip("\n")
+    return getpass.getpass(f"password for {args.name}: ")
 
 
 def _add(args: argparse.Namespace) -> int:
-    if args.password_stdin:
-        password = sys.stdin.readline().rstrip("\n")
-    else:
-        password = getpass.getpass(f"password for {args.name}: ")
+    password = _read_password(args)
     with admin_session(args) as s:
         res = gateway(s, "user.add", {"name": args.name, "password": password})
     emit(args, res, f"added {res['name']}")
+    return 0
+
+
+def _password(args: argparse.Namespace) -> int:
+    password = _read_password(args)
+    with admin_session(args) as s:
+        res = gateway(s, "user.password", {"name": args.name, "password": password})
+    emit(args, res, f"new password for {res['name']}")
     return 0
 
 
@@ -38,8 +52,8 @@ def _list(args: argparse.Namespace) -> int:
     return 0
 
 
-def _disable(args: argparse.Namespace) -> int:
+def _switch(args: argparse.Namespace) -> int:
     with admin_session(args) as s:
-        res = gateway(s, "user.disable", {"name": args.name})
-    emit(args, res, f"disabled {res['name']}")
+        res = gateway(s, f"user.{args.action}", {"name": args.name})
+    emit(args, res, f"{args.action}d {res['name']}")
     return 0

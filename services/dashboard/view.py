@@ -131,7 +131,7 @@ def _user_added(v: View, ev: Event) -> None:
 
 
 def _user_disabled(v: View, ev: Event) -> None:
-    v.workers.setdefault(ev.body["name"], Worker()).disabled = True
+    v.workers.setdefault(ev.body["name"], Worker()).disabled = ev.type == "user.disabled"
 
 
 def _request_created(v: View, ev: Event) -> None:
@@ -216,7 +216,8 @@ def _live(v: View, ev: Event) -> None:
 
 
 _GATEWAY = {
-    "user.added": _user_added, "user.disabled": _user_disabled,
+    "user.added": _user_added, "user.disabled": _user_disabled, "user.enabled": _user_disabled,
+    "user.password_changed": lambda v, ev: None,
     "request.created": _request_created, "request.cancelled": _request_ended, "request.expired": _request_ended,
     "request.claimed": _claimed, "claim.released": _claim_gone, "claim.expired": _claim_gone,
     "claim.renewed": lambda v, ev: None,  # a lease renewal changes nothing the page shows

@@ -137,8 +137,11 @@ def apply(s: GatewayState, ev: Event) -> GatewayState:
     if t == "user.added":
         s.users[b["name"]] = User(b["name"], b["salt"], b["password_hash"], b["bus_key"], ev.time_ns)
         s.stats.setdefault(b["name"], WorkerStats())
-    elif t == "user.disabled":
-        s.users[b["name"]].disabled = True
+    elif t in ("user.disabled", "user.enabled"):
+        s.users[b["name"]].disabled = t == "user.disabled"
+    elif t == "user.password_changed":
+        u = s.users[b["name"]]
+        u.salt, u.password_hash, u.bus_key = b["salt"], b["password_hash"], b["bus_key"]
     elif t == "request.created":
         s.requests[b["request_id"]] = Request(
             b["request_id"], b["policy"], b["task"], list(b["users"]), b["episodes"], b["lease_s"],
@@ -249,13 +252,31 @@ def _user_add(s: GatewayState, c: Command) -> Decision:
     return [Draft("user.added", {k: b[k] for k in ("name", "salt", "password_hash", "bus_key")})]
 
 
-def _user_disable(s: GatewayState, c: Command) -> Decision:
+def _known_user(s: GatewayState, c: Command) -> User:
     u = s.users.get(c.body["name"])
     if u is None:
         raise _refuse("not_found", f"no user {c.body['name']!r}; `fleet users list` shows them")
+    return u
+
+
+def _user_disable(s: GatewayState, c: Command) -> Decision:
+    u = _known_user(s, c)
     if u.disabled:
         return Answer({"name": u.name, "event": "user.disabled"})
     return [Draft("user.disabled", {"name": u.name})]
+
+
+def _user_enable(s: GatewayState, c: Command) -> Decision:
+    u = _known_user(s, c)
+    if not u.disabled:
+        return Answer({"name": u.name, "event": "user.enabled"})
+    return [Draft("user.enabled", {"name": u.name})]
+
+
+def _user_password(s: GatewayState, c: Command) -> Decision:
+    u = _known_user(s, c)
+    return [Draft("user.password_changed", {"name": u.name, **{k: c.body[k] for k in ("salt", "password_hash",
+                                                                                       "bus_key")}})]
 
 
 def _user_list(s: GatewayState, c: Command) -> Decision:
@@ -412,7 +433,8 @@ def _tick(s: GatewayState, c: Command) -> Decision:
 
 
 _HANDLERS = {
-    "user.add": _user_add, "user.disable": _user_disable, "user.list": _user_list,
+    "user.add": _user_add, "user.disable": _user_disable, "user.enable": _user_enable,
+    "user.password": _user_password, "user.list": _user_list,
     "request.create": _request_create, "request.cancel": _request_cancel, "request.list": _request_list,
     "stats": _stats, "status": _status, "episodes": _episode_list,
     "requests": _requests_for_user, "claim": _claim, "renew": _renew, "release": _release_cmd,
@@ -420,11 +442,14 @@ _HANDLERS = {
 }
 
 _EMPTY: dict[str, Field] = {}
+_NAME_AND_PASSWORD = {"name": Field(str, check=_name), "password": Field(
+    str, max_len=256, check=lambda v: None if len(v) >= 8 else "must have at least 8 characters")}
 SERVICE_COMMANDS: dict[str, CommandSpec] = {
     # user.add arrives with a password; the shell's prepare step turns it into salt, hash and bus key.
-    "user.add": CommandSpec({"name": Field(str, check=_name), "password": Field(str, max_len=256,
-                             check=lambda v: None if len(v) >= 8 else "must have at least 8 characters")}),
+    "user.add": CommandSpec(_NAME_AND_PASSWORD),
+    "user.password": CommandSpec(_NAME_AND_PASSWORD),  # prepared the same way
     "user.disable": CommandSpec({"name": Field(str, check=_name)}),
+    "user.enable": CommandSpec({"name": Field(str, check=_name)}),
     "user.list": CommandSpec(_EMPTY),
     "request.create": CommandSpec({
         "request_id": Field(str, required=False, default="", check=lambda v: _name(v) if v else None),

@@ -54,6 +54,7 @@ class GatewayShell(ServiceShell):
         self.site = site
         self.blobs = BlobStore(site.service_dir(NAME) / "blobs")
         domain = Gateway(max_upload_bytes, prepare={"user.add": self.prepare_user_add,
+                                                    "user.password": self.prepare_user_add,
                                                     "upload": self.prepare_upload})
         super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream),
                          tick_s=0.5, notices=notices, on_events=self.after_events)
@@ -66,6 +67,7 @@ class GatewayShell(ServiceShell):
 
     # -- I/O steps before decide --
     def prepare_user_add(self, cmd: Command) -> Command:
+        """user.add and user.password: the password becomes a fresh salt, its hash and the bus key."""
         salt = secrets.token_hex(16)
         name, password = cmd.body["name"], cmd.body["password"]
         return replace(cmd, body={"name": name, "salt": salt, "password_hash": password_hash(password, salt),

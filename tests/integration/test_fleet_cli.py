@@ -41,6 +41,11 @@ def test_cli_round_trip(site: LocalSite):
     assert bad.returncode == 2 and "unknown users" in bad.stderr and "Traceback" not in bad.stderr
     short = fleet("users", "add", "dave", "--password-stdin", "--data", d, stdin="short\n")
     assert short.returncode == 2 and "at least 8" in short.stderr
+    assert fleet("users", "disable", "carol", "--data", d).stdout.strip() == "disabled carol"
+    assert fleet("users", "enable", "carol", "--data", d).stdout.strip() == "enabled carol"
+    assert json.loads(fleet("users", "list", "--json", "--data", d).stdout)[0]["disabled"] is False
+    renewed = fleet("users", "password", "carol", "--password-stdin", "--data", d, stdin="carol-new-password\n")
+    assert renewed.returncode == 0 and "new password for carol" in renewed.stdout
     negative = fleet("requests", "create", "--task", "x", "--users", "carol", "--episodes", "-3", "--data", d)
     assert negative.returncode == 2 and "(--episodes: must be in [1, 100000])" in negative.stderr, negative.stderr
 

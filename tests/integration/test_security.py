@@ -25,18 +25,35 @@ def test_wrong_password_is_refused_by_the_router(site: LocalSite):
         open_session(BusConfig(endpoints=["tcp/127.0.0.1:1"], user="alice", password="k"))
 
 
-def test_disabled_user_is_refused(site: LocalSite):
+def let_in(site: LocalSite, user: str, password: str, expected: bool) -> None:
+    """Waits until the router lets `user` in with `password` (or refuses them): it reloads its
+    dictionary within a second or two of a change."""
+    deadline = time.monotonic() + 15
+    while True:
+        try:
+            open_session(site.user_config(user, password)).close()
+            got = True
+        except FleetError:
+            got = False
+        if got == expected:
+            return
+        assert time.monotonic() < deadline, f"{user} {'still refused' if expected else 'still got in'}"
+        time.sleep(0.3)
+
+
+def test_disabled_user_is_refused_then_enabled_and_a_new_password_replaces_the_old(site: LocalSite):
     site.add_user("alice", "alice-password")
     site.gateway("user.disable", {"name": "alice"})
-    deadline = time.monotonic() + 10
-    while True:  # the router reloads its dictionary within a second or two
-        try:
-            s = open_session(site.user_config("alice", "alice-password"))
-            s.close()
-        except FleetError:
-            break
-        assert time.monotonic() < deadline, "a disabled user still got in"
-        time.sleep(0.3)
+    let_in(site, "alice", "alice-password", False)
+    site.gateway("user.enable", {"name": "alice"})
+    let_in(site, "alice", "alice-password", True)
+    site.gateway("user.password", {"name": "alice", "password": "alice-new-password"})
+    let_in(site, "alice", "alice-password", False)
+    let_in(site, "alice", "alice-new-password", True)
+    # the journal's published and served events carry no secret of the new password either
+    served = client.call(site.admin(), f"{keys.journal('gateway')}?after=0", timeout=5)["events"]
+    changed = [e for e in served if e["type"] == "user.password_changed"]
+    assert len(changed) == 1 and not {"salt", "password_hash", "bus_key"} & set(changed[0]["body"])
 
 
 def _upload_one(site: LocalSite, s, user: str, seed: int) -> str:

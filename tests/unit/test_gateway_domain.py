@@ -103,6 +103,23 @@ def test_not_permitted_unknown_and_disabled(h):
     assert e.value.code == "forbidden"
     with pytest.raises(FleetError):
         req(h, users=("carol",))
+    # enabled again, the same claim goes through; enabling twice is one event
+    h.run("user.enable", {"name": "alice"})
+    assert h.run("user.enable", {"name": "alice"}) == {"name": "alice", "event": "user.enabled"}
+    assert [e.type for e in h.events].count("user.enabled") == 1
+    assert h.run("claim", {"request_id": rid, "robot": "r"}, user="alice")["request_id"] == rid
+    with pytest.raises(FleetError) as e:
+        h.run("user.enable", {"name": "nobody"})
+    assert e.value.code == "not_found"
+
+
+def test_a_new_password_replaces_the_old_keys(h):
+    h.run("user.password", {"name": "alice", "salt": "00", "password_hash": "h2", "bus_key": "k2"})
+    u = h.f.state.users["alice"]
+    assert (u.salt, u.password_hash, u.bus_key) == ("00", "h2", "k2")
+    with pytest.raises(FleetError) as e:
+        h.run("user.password", {"name": "nobody", "salt": "00", "password_hash": "h", "bus_key": "k"})
+    assert e.value.code == "not_found"
 
 
 def test_lease_expiry_and_request_expiry_by_tick(h):
