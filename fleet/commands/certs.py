@@ -9,13 +9,24 @@ from fleet.certs import CA_DAYS, LEAF_DAYS, CertStore
 from fleet.commands.common import add_data_arg, add_json_arg, emit, table
 
 
+def _days(text: str) -> int:
+    """A validity in whole days, at least 1 (0 made a certificate already expired)."""
+    try:
+        days = int(text)
+    except ValueError:
+        days = 0
+    if days < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number of days, at least 1")
+    return days
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("certs", help="the site's CA, and certificates for the router, services and robots")
     s = p.add_subparsers(dest="action", required=True)
 
     init = s.add_parser("init", help="make the site CA (an EC P-256 key and a self-signed certificate)")
     _common(init)
-    init.add_argument("--days", type=int, default=CA_DAYS)
+    init.add_argument("--days", type=_days, default=CA_DAYS, help="validity (default %(default)s)")
     init.add_argument("--cn", default="OpenBot-Fleet site CA", help="the CA's common name")
     init.add_argument("--force", action="store_true", help="replace an existing CA (invalidates what it signed)")
     init.set_defaults(func=_init)
@@ -44,7 +55,8 @@ def _common(p: argparse.ArgumentParser, leaf: bool = False) -> None:
     add_data_arg(p)
     add_json_arg(p)
     if leaf:
-        p.add_argument("--days", type=int, default=LEAF_DAYS, help="validity (capped at the CA's own)")
+        p.add_argument("--days", type=_days, default=LEAF_DAYS,
+                       help="validity (default %(default)s, capped at the CA's own)")
         p.add_argument("--force", action="store_true", help="issue a new certificate over an existing one")
 
 

@@ -231,6 +231,34 @@ def _hostport(spec: str, default_port: int) -> tuple[str, int]:
     return host or "127.0.0.1", int(port or default_port)
 
 
+def _udp(text: str) -> str:
+    """udp:HOST:PORT (HOST and PORT may be left out: 127.0.0.1, the option's port)."""
+    kind, _, rest = text.partition(":")
+    port = rest.rpartition(":")[2] if ":" in rest else ""
+    if kind != "udp" or not (port == "" or (port.isdigit() and 0 < int(port) < 65536)):
+        raise argparse.ArgumentTypeError(f"{text!r}: give udp:HOST:PORT, e.g. udp:0.0.0.0:5005")
+    return text
+
+
+def _pose(text: str) -> str:
+    if text in ("bus", "none"):
+        return text
+    try:
+        return _udp(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give udp:HOST:PORT, bus or none") from None
+
+
+def _hz(text: str) -> float:
+    try:
+        hz = float(text)
+    except ValueError:
+        hz = 0.0
+    if not 0.5 <= hz <= 100:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a rate from 0.5 to 100 (Hz)")
+    return hz
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="python -m robots.real", description=__doc__.split("\n\n")[0])
     p.add_argument("--port", required=True, help="the robot's serial port, e.g. /dev/ttyUSB0")
@@ -244,9 +272,10 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
                    "paths are relative to the file); the user and bus key are --user's and --password-file's")
     p.add_argument("--robot", default="r1", help="this robot's name")
     p.add_argument("--camera", help="device index or video file")
-    p.add_argument("--pose", default="udp:127.0.0.1:5005",
+    p.add_argument("--pose", default="udp:127.0.0.1:5005", type=_pose,
                    help="visual tracking: udp:HOST:PORT, bus, or none (wheel odometry only)")
-    p.add_argument("--controller", default="udp:127.0.0.1:5006", help="the remote control: udp:HOST:PORT")
+    p.add_argument("--controller", default="udp:127.0.0.1:5006", type=_udp,
+                   help="the remote control: udp:HOST:PORT")
     p.add_argument("--operator", type=Path, help="a scripted operator (JSON) instead of the controller")
     p.add_argument("--policy-dir", type=Path, help="policies as <version>.onnx (+ <version>.backbone.onnx)")
     p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
@@ -257,7 +286,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--goal", type=_pair, default=(3.0, 0.0), help="X,Y of the goal from the start, metres")
     p.add_argument("--auto", action="store_true", help="claim the first request, keep every uploadable episode")
     p.add_argument("--episodes", type=int, help="exit after this many episodes")
-    p.add_argument("--hz", type=float, default=10.0)
+    p.add_argument("--hz", type=_hz, default=10.0, help="control steps per second (default %(default)s)")
     p.add_argument("--std-bound", type=float, default=0.5, help="position std (m) past which tracking is lost")
     p.add_argument("--log-level", default="INFO")
     return p.parse_args(argv)
@@ -311,23 +340,28 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", e)
         return 2
     outbox = args.outbox or Path.home() / ".openbot-fleet" / "outbox" / f"{args.user}-{args.robot}"
+    # What bad input can break is opened before any thread starts: an error then is a message and exit 2.
+    pose: PoseSource | None = None
+    try:
+        if args.pose.startswith("udp:"):
+            pose = UdpPoseSource(*_hostport(args.pose, 5005))
+        operator: Operator = ScriptedOperator.load(args.operator) if args.operator else \
+            UdpController(*_hostport(args.controller, 5006))
+        camera: Camera | None = None
+        if args.camera is not None:
+            camera = OpenCvCamera(int(args.camera) if args.camera.isdigit() else args.camera)
+        policies = load_policies(args.policy_dir, args.waypoints)
+    except (OSError, ValueError, FleetError) as e:
+        log.error("%s", e)
+        return 2
     serial = SerialLink(args.port).start()
     link = FleetLink(cfg, args.user, args.robot, outbox).start()
-    pose: PoseSource | None = None
     if args.pose == "bus":
         log.info("waiting for the bus: the visual poses come over it")
         while not link.wait_ready(5):
             log.info("still waiting for the router at %s", ", ".join(cfg.endpoints))
         assert link.session is not None
         pose = BusPoseSource(link.session, args.user, args.robot)
-    elif args.pose.startswith("udp:"):
-        pose = UdpPoseSource(*_hostport(args.pose, 5005))
-    operator: Operator = ScriptedOperator.load(args.operator) if args.operator else \
-        UdpController(*_hostport(args.controller, 5006))
-    camera: Camera | None = None
-    if args.camera is not None:
-        camera = OpenCvCamera(int(args.camera) if args.camera.isdigit() else args.camera)
-    policies = load_policies(args.policy_dir, args.waypoints)
     app = RobotApp(args.user, args.robot, SerialBody(serial), operator, pose, camera, policies,
                    PoseEKF(std_bound_m=args.std_bound))
     shell = Shell(app, link, args.goal, args.auto, args.episodes)

@@ -148,3 +148,6 @@ def test_fleet_certs_command_line(tmp_path):
     assert bad.returncode != 0 and "certificate name" in (bad.stderr + bad.stdout)
     again = _fleet("certs", "init", "--data", data, check=False)
     assert again.returncode != 0 and "--force" in (again.stderr + again.stdout)
+    for days in ("0", "-5"):  # 0 issued one already expired, -5 was a traceback
+        short = _fleet("certs", "robot", "r8", "--days", days, "--data", data, check=False)
+        assert short.returncode == 2 and "at least 1" in short.stderr and "Traceback" not in short.stderr
