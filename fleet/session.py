@@ -9,6 +9,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import re
 import socket
 import threading
 import time
@@ -130,6 +131,7 @@ def open_session(cfg: BusConfig, persistent: bool = False, stop: threading.Event
     it answers or `stop` is set (a Zenoh client cannot open without one); once open, the session
     rides out outages and reconnects by itself. A wrong password retries too: the router does not
     say why it refused, so the log line names both causes."""
+    check_endpoints(cfg.endpoints + cfg.listen)  # a typo is not worth a retry
     delay = 0.1
     while True:
         try:
@@ -162,6 +164,16 @@ def _open(cfg: BusConfig, persistent: bool) -> zenoh.Session:
         raise FleetError("bus_unreachable", _why_not_open(cfg, e)) from e
 
 
+ENDPOINT_RE = re.compile(r"^(tcp|tls|udp|quic|ws|unixsock-stream)/\S+$")
+
+
+def check_endpoints(endpoints: list[str]) -> None:
+    bad = [e for e in endpoints if not ENDPOINT_RE.match(e)]
+    if bad:
+        raise FleetError("bad_config", f"endpoint {', '.join(bad)}: give PROTOCOL/HOST:PORT, e.g. "
+                         "tcp/127.0.0.1:7447, or tls/HOST:PORT with the site's CA (--bus-config)")
+
+
 def _why_not_open(cfg: BusConfig, e: zenoh.ZError) -> str:
     """Tells "nothing listens there" from "a router there did not let us in", which Zenoh's error
     (a timeout, with its source path) does not."""
@@ -171,8 +183,9 @@ def _why_not_open(cfg: BusConfig, e: zenoh.ZError) -> str:
         return f"{head}: {said}"
     if not any(_listening(ep) for ep in cfg.endpoints):
         return f"{head}: nothing listens there. Is the router up (`fleet up`), on that address and port?"
-    return (f"{head}: a router listens there but did not let {cfg.user!r} in (Zenoh: {said}). The password is "
-            "wrong, the user is not added yet (`fleet users add`), or the router is another site's on that port")
+    return (f"{head}: a router listens there but did not let {cfg.user!r} in (Zenoh: {said}). The password or "
+            "the site id (which salts the bus key) is wrong, the user is not added yet (`fleet users add`), the "
+            "router speaks TLS and this is tcp/ (or its CA is not the one given), or it is another site's router")
 
 
 def _listening(endpoint: str) -> bool:

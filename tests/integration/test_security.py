@@ -23,6 +23,8 @@ def test_wrong_password_is_refused_by_the_router(site: LocalSite):
         open_session(BusConfig(endpoints=[site.endpoint()]))  # no credentials at all
     with pytest.raises(FleetError, match="nothing listens there"):
         open_session(BusConfig(endpoints=["tcp/127.0.0.1:1"], user="alice", password="k"))
+    with pytest.raises(FleetError, match="give PROTOCOL/HOST:PORT"):  # at once, even for a service that retries
+        open_session(BusConfig(endpoints=["127.0.0.1:7447"], user="alice", password="k"), persistent=True)
 
 
 def let_in(site: LocalSite, user: str, password: str, expected: bool) -> None:
