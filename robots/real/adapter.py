@@ -130,7 +130,8 @@ class Shell:
             self.announced = phase
             self._announce(ep)
         if phase in (E.Phase.IDLE, E.Phase.UPLOADED) or (phase == E.Phase.DISCARDED and ep.claim_id == ""):
-            if self.auto and not self.done() and now_ns >= self.next_try_ns:
+            # no claim without a robot that answers: it would only fail its checks and hold the episode
+            if self.auto and not self.done() and now_ns >= self.next_try_ns and self.app.reading.connected:
                 self.next_try_ns = now_ns + 1_000_000_000
                 self._later(self.link.requests, self._take_first)
         elif phase == E.Phase.CHECKS and now_ns >= self.next_try_ns:
@@ -203,7 +204,13 @@ class Shell:
                 log.warning("check %s failed: %s", r.name, r.message)
 
     def close(self) -> None:
+        """Gives back a claim whose episode will not be recorded now (stopped before its review), so
+        that another robot may take it at once rather than when its lease runs out."""
         self.bus.shutdown(wait=False, cancel_futures=True)
+        ep = self.app.ep
+        if ep.claim_id and ep.phase in (E.Phase.CHECKS, E.Phase.ARMED, E.Phase.DRIVING, E.Phase.STOPPED):
+            log.info("giving back claim %s (episode %s)", ep.claim_id, ep.phase)
+            self.link.release(ep.claim_id)
 
 
 def _print_requests(requests: list[dict[str, Any]]) -> None:

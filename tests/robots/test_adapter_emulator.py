@@ -127,6 +127,39 @@ def test_sigkill_of_the_adapter_lets_the_heartbeat_stop_the_motors(tmp_path, sit
         proc.communicate()
 
 
+def test_no_claim_while_the_robot_does_not_answer(tmp_path, site, robot):
+    site.add_user("alice", PASSWORD)
+    teleop_request(site)
+    robot.pull()  # the cable out before the adapter starts
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.6, "right": 0.6}], "2.2,0")
+    try:
+        time.sleep(4.0)  # the auto shell asks for requests every second once the robot answers
+        assert site.gateway("request.list", {})[0]["free"] == 1
+        robot.plug()
+        out = finish(proc)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "goal_reached" in out, out
+
+
+def test_sigterm_mid_drive_gives_the_claim_back_at_once(tmp_path, site, robot):
+    site.add_user("alice", PASSWORD)
+    rid = teleop_request(site)
+    proc = adapter(tmp_path, site, robot, [{"t": 0, "left": 0.5, "right": 0.5}], "50,0")
+    try:
+        wait(lambda: robot.emu.state()["drive"] == "128,128", what="the adapter to drive")
+        assert site.gateway("request.list", {})[0]["free"] == 0  # claimed
+        proc.send_signal(signal.SIGTERM)
+        out = finish(proc, 30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert "giving back claim" in out
+    (req,) = site.gateway("request.list", {})
+    assert req["request_id"] == rid and req["free"] == 1, req  # not when its lease runs out
+
+
 def test_pull_the_cable_mid_drive_discards_then_the_next_episode_is_accepted(tmp_path, site, robot):
     alice = site.add_user("alice", PASSWORD)
     rid = teleop_request(site)
