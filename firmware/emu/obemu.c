@@ -325,6 +325,32 @@ static void after_reset(void)
     base_sim = sim_s();
 }
 
+/* A whole number in [lo, hi] ("abc" or "12x" is not 0): false when `s` is not one. */
+static bool number(const char *s, double lo, double hi, double *out)
+{
+    char *end = NULL;
+    errno = 0;
+    double v = strtod(s, &end);
+    if (errno || end == s || *end != '\0' || !isfinite(v) || v < lo || v > hi)
+        return false;
+    *out = v;
+    return true;
+}
+
+/* --sonar and `sonar`: a distance in cm, or none (-1); false when it is neither. */
+static bool sonar_value(const char *s, int *out)
+{
+    double v;
+    if (!strcmp(s, "none")) {
+        *out = -1;
+        return true;
+    }
+    if (!number(s, 0, 1000, &v))
+        return false;
+    *out = (int)v;
+    return true;
+}
+
 static void command(char *line)
 {
     char *cmd = strtok(line, " \t\r\n");
@@ -333,8 +359,10 @@ static void command(char *line)
     if (!cmd) {
         printf("err empty\n");
     } else if (!strcmp(cmd, "sonar") && a1) {
-        sonar_cm = strcmp(a1, "none") ? atoi(a1) : -1;
-        printf("ok sonar %d\n", sonar_cm);
+        if (sonar_value(a1, &sonar_cm))
+            printf("ok sonar %d\n", sonar_cm);
+        else
+            printf("err sonar %s: give 0-1000 (cm) or none\n", a1);
     } else if (!strcmp(cmd, "bump") && a1) {
         if (strcmp(a1, "none") && !bumper_raw_for_code(a1)) {
             printf("err unknown bump code %s\n", a1);
@@ -344,18 +372,25 @@ static void command(char *line)
             printf("ok bump %s\n", bump_code);
         }
     } else if (!strcmp(cmd, "battery") && a1) {
-        battery_v = atof(a1);
-        apply_adc();
-        printf("ok battery %.2f\n", battery_v);
+        if (number(a1, 0, 30, &battery_v)) {
+            apply_adc();
+            printf("ok battery %.2f\n", battery_v);
+        } else {
+            printf("err battery %s: give 0-30 (V)\n", a1);
+        }
     } else if (!strcmp(cmd, "rpm") && a1) {
+        double left, right;
         if (!strcmp(a1, "auto")) {
             rpm_override = false;
-        } else if (a2) {
+            printf("ok rpm auto\n");
+        } else if (a2 && number(a1, -5000, 5000, &left) && number(a2, -5000, 5000, &right)) {
             rpm_override = true;
-            rpm_set[0] = atof(a1);
-            rpm_set[1] = atof(a2);
+            rpm_set[0] = left;
+            rpm_set[1] = right;
+            printf("ok rpm fixed\n");
+        } else {
+            printf("err rpm %s %s: give auto, or LEFT RIGHT in -5000..5000\n", a1, a2 ? a2 : "");
         }
-        printf("ok rpm %s\n", rpm_override ? "fixed" : "auto");
     } else if (!strcmp(cmd, "run")) {
         if (halted) {
             halted = false;
@@ -444,17 +479,25 @@ static void usage(void)
     exit(2);
 }
 
+static void bad_option(const char *option, const char *value, const char *want)
+{
+    fprintf(stderr, "obemu: %s %s: give %s\n", option, value, want);
+    exit(2);
+}
+
 int main(int argc, char **argv)
 {
     const char *elf = NULL;
     for (int i = 1; i < argc; i++) {
         if (!strcmp(argv[i], "--sonar") && i + 1 < argc) {
-            i++;
-            sonar_cm = strcmp(argv[i], "none") ? atoi(argv[i]) : -1;
+            if (!sonar_value(argv[++i], &sonar_cm))
+                bad_option("--sonar", argv[i], "0-1000 (cm) or none");
         } else if (!strcmp(argv[i], "--battery") && i + 1 < argc) {
-            battery_v = atof(argv[++i]);
+            if (!number(argv[++i], 0, 30, &battery_v))
+                bad_option("--battery", argv[i], "0-30 (V)");
         } else if (!strcmp(argv[i], "--max-rpm") && i + 1 < argc) {
-            max_rpm = atof(argv[++i]);
+            if (!number(argv[++i], 1, 5000, &max_rpm))
+                bad_option("--max-rpm", argv[i], "1-5000");
         } else if (!strcmp(argv[i], "--halted")) {
             halted = true;
         } else if (!strcmp(argv[i], "--no-realtime")) {

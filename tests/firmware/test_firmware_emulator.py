@@ -263,3 +263,17 @@ def test_serial_flood_does_not_reset_or_wedge(robot: Emulator):
     assert "r" not in seen
     robot.send("c70,-70\n")
     robot.wait_state(lambda s: drive(s) == (70, -70))
+
+
+def test_the_harness_refuses_values_that_are_not_numbers(robot: Emulator):
+    """`sonar abc` was 0 cm (blocking forward driving), `battery x` 0 V, without a word."""
+    import subprocess
+
+    from fw_emu import OBEMU
+
+    for bad in ("sonar abc", "battery 12x", "rpm 10 x"):
+        with pytest.raises(RuntimeError, match="give"):
+            robot.ctl(bad)
+    assert robot.ctl("sonar 40") == "ok sonar 40"
+    done = subprocess.run([str(OBEMU), "--sonar", "abc", "firmware.elf"], capture_output=True, text=True, timeout=10)
+    assert done.returncode == 2 and "--sonar abc: give 0-1000 (cm) or none" in done.stderr
