@@ -58,6 +58,7 @@ class Shell:
         self.bus = cf.ThreadPoolExecutor(1, thread_name_prefix="bus")
         self.pending: tuple[cf.Future, Callable[[Any], None]] | None = None
         self.finished = 0
+        self.quitting = False  # `quit`, or the end of the console input
         self.next_try_ns = 0
         self.waiting_sha: str | None = None
         self.answers: list[dict[str, Any]] = []
@@ -74,7 +75,8 @@ class Shell:
                 if not select.select([0], [], [], 0.2)[0]:
                     continue
                 chunk = os.read(0, 4096)
-                if not chunk:
+                if not chunk:  # end of input: as `quit`
+                    self.console.put("quit")
                     return
                 *lines, buf = (buf + chunk).split(b"\n")
                 for line in lines:
@@ -91,6 +93,10 @@ class Shell:
             elif word == "claim" and arg:
                 self._later(lambda: self.link.requests(), lambda rs: self._claim(
                     next((r for r in rs if r["request_id"] == arg), None) or _no_request(arg)))
+            elif word in ("quit", "exit"):
+                self.quitting = True
+            elif word == "start" and not ep.claim_id:
+                print("refused: claim a request first (`requests` lists them, `claim ID` takes one)", flush=True)
             elif word == "start":
                 self.goal = _pair(arg) if arg else self.goal
                 self.app.start(self.goal, now_ns)
@@ -100,7 +106,7 @@ class Shell:
                 self.app.ep = E.Episode(E.Phase.DISCARDED, claim_id=ep.claim_id, discard_reason="discarded")
             else:
                 print(f"cannot {line!r} now (episode {ep.phase}); commands: requests, claim ID, start [X,Y], "
-                      "keep [REASON], discard", flush=True)
+                      "keep [REASON], discard, quit", flush=True)
         except (E.Refused, argparse.ArgumentTypeError) as e:
             print(f"refused: {e}", flush=True)
 
@@ -108,7 +114,7 @@ class Shell:
         self.pending = (self.bus.submit(fn), then)
 
     def done(self) -> bool:
-        return self.episodes is not None and self.finished >= self.episodes and self.pending is None
+        return self.quitting or (self.episodes is not None and self.finished >= self.episodes and self.pending is None)
 
     def advance(self, now_ns: int) -> None:
         if self.pending is None and not self.console.empty():

@@ -225,7 +225,7 @@ def test_the_worker_at_the_console_claims_starts_and_keeps(tmp_path, site, robot
         say("requests")
         wait(lambda: saw(f"{rid}  teleop  1 free"), what="the request list")
         say("start 2.2,0")
-        wait(lambda: saw("refused"), what="a refusal before the claim")
+        wait(lambda: saw("refused: claim a request first"), what="a refusal before the claim")
         say(f"claim {rid}")
         wait(lambda: saw("checks passed"), what="the checks")
         say("start 1.0,0")
@@ -240,6 +240,18 @@ def test_the_worker_at_the_console_claims_starts_and_keeps(tmp_path, site, robot
     assert proc.returncode == 0, "".join(lines)
     eps = client.as_user(alice, "alice", "episodes")
     assert [(e["stop_reason"], e["accepted"]) for e in eps] == [("goal_reached", True)], "".join(lines)
+
+
+def test_the_console_quits_on_quit_and_at_the_end_of_its_input(tmp_path, site, robot):
+    site.add_user("alice", PASSWORD)
+    (tmp_path / "pw").write_text(PASSWORD)
+    (tmp_path / "operator.json").write_text(json.dumps([{"t": 0, "left": 0, "right": 0}]))
+    argv = [sys.executable, "-m", "robots.real", "--port", str(robot.path), "--user", "alice",
+            "--password-file", str(tmp_path / "pw"), "--site-id", site.site.site_id, "--endpoint", site.endpoint(),
+            "--pose", "none", "--operator", str(tmp_path / "operator.json"), "--outbox", str(tmp_path / "outbox")]
+    for feed in ("quit\n", ""):
+        done = subprocess.run(argv, cwd=REPO, input=feed, capture_output=True, text=True, timeout=60)
+        assert done.returncode == 0, done.stdout + done.stderr
 
 
 class FakeVio:

@@ -21,12 +21,12 @@ BASE = ["--port", "/dev/null", "--user", "alice", "--password-file", "/dev/null"
 ])
 def test_a_bad_option_is_a_usage_error(option: list[str], said: str, capsys) -> None:
     with pytest.raises(SystemExit) as e:
-        parse_args(BASE + option)
+        parse_args([*BASE, *option])
     assert e.value.code == 2 and said in capsys.readouterr().err
 
 
 def test_good_options_parse() -> None:
-    args = parse_args(BASE + ["--pose", "none", "--controller", "udp:0.0.0.0:7000", "--hz", "20"])
+    args = parse_args([*BASE, "--pose", "none", "--controller", "udp:0.0.0.0:7000", "--hz", "20"])
     assert (args.pose, args.controller, args.hz) == ("none", "udp:0.0.0.0:7000", 20.0)
 
 
