@@ -12,9 +12,9 @@ from fleet.commands.common import admin_session, emit, gateway, operator_command
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("users", help="add, list, disable or enable workers, or change a password")
     s = p.add_subparsers(dest="action", required=True)
-    for name, func, say in (("add", _add, "add a worker (password from --password-stdin or a prompt)"),
-                            ("password", _password, "give a worker a new password (the old one stops working)")):
-        cmd = operator_command(s, name, func, say)
+    for name, say in (("add", "add a worker (password from --password-stdin or a prompt)"),
+                      ("password", "give a worker a new password (the old one stops working)")):
+        cmd = operator_command(s, name, _with_password, say)
         cmd.add_argument("name")
         cmd.add_argument("--password-stdin", action="store_true", help="read the password from standard input")
     operator_command(s, "list", _list, "list the workers")
@@ -29,19 +29,12 @@ def _read_password(args: argparse.Namespace) -> str:
     return getpass.getpass(f"password for {args.name}: ")
 
 
-def _add(args: argparse.Namespace) -> int:
+def _with_password(args: argparse.Namespace) -> int:
+    """`add` and `password`: the gateway command with the name and a password read here."""
     password = _read_password(args)
     with admin_session(args) as s:
-        res = gateway(s, "user.add", {"name": args.name, "password": password})
-    emit(args, res, f"added {res['name']}")
-    return 0
-
-
-def _password(args: argparse.Namespace) -> int:
-    password = _read_password(args)
-    with admin_session(args) as s:
-        res = gateway(s, "user.password", {"name": args.name, "password": password})
-    emit(args, res, f"new password for {res['name']}")
+        res = gateway(s, f"user.{args.action}", {"name": args.name, "password": password})
+    emit(args, res, f"added {res['name']}" if args.action == "add" else f"new password for {res['name']}")
     return 0
 
 
