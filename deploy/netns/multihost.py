@@ -905,11 +905,22 @@ def _interrupt(*_: object) -> None:
     raise KeyboardInterrupt
 
 
+def _seconds(text: str) -> float:
+    """A duration above 0 s, checked before the namespaces are set up."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = 0.0
+    if s <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a number of seconds above 0")
+    return s
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="multihost.py", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("run", help="the whole run: namespaces, routers, services, robot, a link cut, the count")
-    r.add_argument("--cut-s", type=float, default=20.0, help="how long the link stays down")
+    r.add_argument("--cut-s", type=_seconds, default=20.0, help="how long the link stays down")
     r.add_argument("--link", choices=["trunk", "robots"], default="trunk",
                    help="trunk: between the two site routers; robots: between router B and the robots' host")
     r.add_argument("--episodes", type=int, default=12)

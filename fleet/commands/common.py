@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -13,6 +14,7 @@ from typing import Any
 import zenoh
 
 from fleet import client
+from fleet.errors import FleetError
 from fleet.session import close_session, open_session
 from fleet.site import Site, default_data_dir
 
@@ -39,11 +41,31 @@ def operator_command(group: argparse._SubParsersAction, name: str, func: Callabl
 @contextmanager
 def admin_session(args: argparse.Namespace) -> Iterator[zenoh.Session]:
     """A session as the site's operator (the `admin` credentials in the data folder)."""
-    session = open_session(Site(args.data.resolve()).bus("admin"))
+    site = Site(args.data.resolve())
+    try:
+        session = open_session(site.bus("admin"))
+    except FleetError as e:
+        raise _stopped(site) or e from None
     try:
         yield session
     finally:
         close_session(session)
+
+
+def _stopped(site: Site) -> FleetError | None:
+    """The site's own word that it is not running: `fleet up`'s pids file names a router that is gone."""
+    try:
+        pid = int(json.loads((site.data / "run" / "pids.json").read_text())["router"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    try:
+        os.kill(pid, 0)
+        return None
+    except ProcessLookupError:
+        return FleetError("bus_unreachable", f"the site in {site.data} is not running (its router, pid {pid}, has "
+                          f"stopped); start it with `fleet up --data {site.data}`")
+    except PermissionError:
+        return None
 
 
 def gateway(session: zenoh.Session, command: str, body: dict[str, Any] | None = None) -> Any:

@@ -293,12 +293,16 @@ class SerialLink:
             self._write(line)
 
     def _connect(self) -> None:
-        backoff = 0.1
+        backoff, tries = 0.1, 0
         while not self._stop.is_set():
             try:
                 port = self._open_port(self.port_name)
             except (serial.SerialException, OSError) as e:
-                log.info("robot port %s not available (%s); retrying in %.1f s", self.port_name, e, backoff)
+                tries += 1
+                # said plainly once (a wrong --port, or the cable out), then quietly while it retries
+                level = logging.WARNING if tries in (1, 30) else logging.DEBUG
+                log.log(level, "robot port %s not available (%s); is the robot plugged in, and is that its port? "
+                        "retrying every %.1f s", self.port_name, e, min(2.0, backoff * 2))
                 self._stop.wait(backoff)
                 backoff = min(2.0, backoff * 2)
                 continue

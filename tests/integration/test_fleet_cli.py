@@ -59,6 +59,9 @@ def test_sigterm_stops_every_process(tmp_path):
     assert not any(alive(p) for p in pids.values())
     out = site.proc.stdout.read()
     assert "fleet: stopped" in out
+    # the site says it is stopped, rather than that nothing answers
+    status = fleet("status", "--data", str(site.data))
+    assert status.returncode == 2 and "is not running (its router, pid" in status.stderr, status.stderr
     # where the page is, which the port asked for may not be (another site's dashboard on it)
     url = json.loads((site.data / "run" / "dashboard.json").read_text())["url"]
     assert f"fleet: the dashboard is at {url}" in out
