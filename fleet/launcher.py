@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -15,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from fleet.errors import FleetError
+from fleet.session import port_open, split_endpoint
 from fleet.site import Site
 from fleet.watchdog import DEAF_EXIT
 
@@ -47,12 +47,6 @@ def core_processes(site: Site) -> list[ProcessSpec]:
     ]
 
 
-def port_open(host: str, port: int) -> bool:
-    with socket.socket() as s:
-        s.settimeout(0.2)
-        return s.connect_ex((host, port)) == 0
-
-
 def tail(path: Path, lines: int = 15) -> str:
     try:
         return "\n".join(path.read_text(errors="replace").splitlines()[-lines:])
@@ -71,7 +65,7 @@ class Supervisor:
         self.failed: list[str] = []
 
     def endpoint(self) -> tuple[str, int]:
-        host, port = self.site.config()["endpoint"].split("/", 1)[1].rsplit(":", 1)
+        _, host, port = split_endpoint(self.site.config()["endpoint"])
         return host, int(port)
 
     def start(self) -> None:
@@ -103,12 +97,12 @@ class Supervisor:
 
     def _write_pids(self) -> None:
         """<data>/run/pids.json: which process is which, for operators and tests."""
-        run = self.site.data / "run"
-        run.mkdir(exist_ok=True)
+        path = self.site.pids_path
+        path.parent.mkdir(exist_ok=True)
         # whole or not at all: a reader never sees it half written
-        tmp = run / f"pids.json.{os.getpid()}.tmp"
+        tmp = path.with_name(f"{path.name}.{os.getpid()}.tmp")
         tmp.write_text(json.dumps({n: r.proc.pid for n, r in self.running.items()}))
-        tmp.replace(run / "pids.json")
+        tmp.replace(path)
 
     def _wait_for_router(self, host: str, port: int, timeout: float = 20.0) -> None:
         deadline = time.monotonic() + timeout

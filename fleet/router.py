@@ -27,6 +27,7 @@ from fleet import acl, keys
 from fleet.certs import NAME_RE, ROUTER_CN, CertStore, is_ip
 from fleet.errors import FleetError
 from fleet.runner import exit_process, setup_logging
+from fleet.session import split_endpoint
 from fleet.site import DEFAULT_PORT, SERVICES, Site, default_data_dir, write_private
 
 log = logging.getLogger("router")
@@ -79,10 +80,9 @@ def init_site(site: Site, host: str | None, port: int | None, tls: bool | None, 
     """What `fleet up` does before it starts anything; for a site run by systemd units (deploy/systemd).
     None keeps the site's own (Site.init)."""
     site.init(port, host, tls=tls)
-    proto, _, address = site.config()["endpoint"].partition("/")
+    proto, host, _ = split_endpoint(site.config()["endpoint"])
     if proto == "tls":
         # The router's certificate names the address clients dial: an IP address, or host names.
-        host = address.rpartition(":")[0]
         ip = is_ip(host)
         CertStore(site.data).ensure_site(hosts=[host] if ip else [], dns=dns if ip else [host, *dns])
 

@@ -188,14 +188,25 @@ def _why_not_open(cfg: BusConfig, e: zenoh.ZError) -> str:
             "router speaks TLS and this is tcp/ (or its CA is not the one given), or it is another site's router")
 
 
-def _listening(endpoint: str) -> bool:
-    """Whether a TCP connection to a tcp/ or tls/ endpoint's host and port opens (within 1 s)."""
+def split_endpoint(endpoint: str) -> tuple[str, str, str]:
+    """PROTOCOL/HOST:PORT[#options] as (protocol, host, port), the host as written (an IPv6 one in brackets)."""
     proto, _, address = endpoint.partition("/")
     host, _, port = address.split("#", 1)[0].rpartition(":")
-    if proto not in ("tcp", "tls") or not port.isdigit():
-        return True  # another transport: say nothing about it
+    return proto, host, port
+
+
+def port_open(host: str, port: int, timeout: float = 0.2) -> bool:
+    """Whether a TCP connection to host:port opens within `timeout`."""
     try:
-        with socket.create_connection((host.strip("[]"), int(port)), timeout=1.0):
+        with socket.create_connection((host.strip("[]"), port), timeout=timeout):
             return True
     except OSError:
         return False
+
+
+def _listening(endpoint: str) -> bool:
+    """Whether a TCP connection to a tcp/ or tls/ endpoint's host and port opens (within 1 s)."""
+    proto, host, port = split_endpoint(endpoint)
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return True  # another transport: say nothing about it
+    return port_open(host, int(port), timeout=1.0)

@@ -19,7 +19,7 @@ from typing import Any
 
 from fleet.certs import CertStore
 from fleet.errors import FleetError
-from fleet.session import BusConfig
+from fleet.session import BusConfig, split_endpoint
 
 SERVICES = ("router", "admin", "gateway", "registry", "learner", "labeler", "robots", "dashboard")
 DEFAULT_PORT = 7447
@@ -54,6 +54,11 @@ class Site:
         return self.data / "router" / "users.json"
 
     @property
+    def pids_path(self) -> Path:
+        """`fleet up`'s record of which process is which (launcher.Supervisor)."""
+        return self.data / "run" / "pids.json"
+
+    @property
     def dashboard_path(self) -> Path:
         """Where the dashboard writes the address it serves on (the port asked for may be taken)."""
         return self.data / "run" / "dashboard.json"
@@ -71,8 +76,7 @@ class Site:
         tls: the router listens on TLS (certificates under <data>/certs/, see fleet/certs.py) instead of TCP."""
         self.data.mkdir(parents=True, exist_ok=True)
         cfg = self.config() if self.config_path.exists() else {"site_id": secrets.token_hex(8)}
-        was_proto, _, was_address = cfg.get("endpoint", f"tcp/127.0.0.1:{DEFAULT_PORT}").partition("/")
-        was_host, _, was_port = was_address.rpartition(":")
+        was_proto, was_host, was_port = split_endpoint(cfg.get("endpoint", f"tcp/127.0.0.1:{DEFAULT_PORT}"))
         tls = was_proto == "tls" if tls is None else tls
         cfg["endpoint"] = f"{'tls' if tls else 'tcp'}/{host or was_host}:{port or int(was_port)}"
         cfg.setdefault("prefix", "fleet")

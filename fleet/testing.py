@@ -162,7 +162,7 @@ class LocalSite:
                 self.proc.wait()
 
     def pids(self) -> dict[str, int]:
-        return json.loads((self.data / "run" / "pids.json").read_text())
+        return json.loads(self.site.pids_path.read_text())
 
     def kill(self, service: str) -> int:
         pid = self.pids()[service]

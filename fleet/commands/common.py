@@ -55,7 +55,7 @@ def admin_session(args: argparse.Namespace) -> Iterator[zenoh.Session]:
 def _stopped(site: Site) -> FleetError | None:
     """The site's own word that it is not running: `fleet up`'s pids file names a router that is gone."""
     try:
-        pid = int(json.loads((site.data / "run" / "pids.json").read_text())["router"])
+        pid = int(json.loads(site.pids_path.read_text())["router"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
     try:
