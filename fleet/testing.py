@@ -18,6 +18,7 @@ from typing import Any
 import zenoh
 
 from fleet import client, keys
+from fleet.launcher import core_processes
 from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg
 from fleet.session import BusConfig, bus_key, open_session
 from fleet.site import Site
@@ -136,10 +137,18 @@ class LocalSite:
         while time.monotonic() < deadline:
             if self.proc.poll() is not None:
                 raise RuntimeError(f"fleet up exited: {self.proc.stdout.read() if self.proc.stdout else ''}")
-            if (self.data / "site.json").exists() and self.online("gateway"):
+            if (self.data / "site.json").exists() and self.online("gateway") and self._all_started():
                 return
             time.sleep(0.2)
         raise TimeoutError("the site did not come up")
+
+    def _all_started(self) -> bool:
+        """`fleet up` has started each of its processes (the gateway can be online before the last is)."""
+        try:
+            started = set(self.pids())
+        except (OSError, ValueError):
+            return False
+        return {p.name for p in core_processes(self.site)} <= started
 
     def online(self, service: str) -> bool:
         try:
