@@ -42,9 +42,9 @@ from pathlib import Path
 
 import onnx
 
-from fleet import client, keys
+from bus import client, keys
+from bus.blobs import sha256
 from fleet.benchmark import emit
-from fleet.blobs import sha256
 from fleet.testing import LocalSite
 
 POLICY = Path(__file__).resolve().parents[1] / "services" / "learner" / "pretrained" / "policy.onnx"

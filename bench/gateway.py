@@ -27,12 +27,12 @@ from pathlib import Path
 
 import zenoh
 
-from fleet import client, codec, keys
+from bus import client, codec, keys
+from bus.domain import fold
+from bus.journal import Journal
+from bus.session import open_session
+from bus.site import Site
 from fleet.benchmark import emit
-from fleet.domain import fold
-from fleet.journal import Journal
-from fleet.session import open_session
-from fleet.site import Site
 from fleet.testing import LocalSite, synthetic_recording
 from services.fleet_gateway.domain import Gateway
 

@@ -2,7 +2,7 @@
 
     python bench/labeler.py [--quick] [--out bench/results/labeler.json]
 
-frames_labelled_per_s: `services.labeler.labels.label_recording` on a recording of frames rendered
+frames_labelled_per_s: `contracts.labels.label_recording` on a recording of frames rendered
 in eval-split worlds (JPEG camera frames and 16-bit depth, as a phone records them): decoding,
 the inverse depth's y-gradient mask, GrabCut and the boundary, everything the labeler process does
 per frame but the bus. Beside it, the same frames through the steps alone (decode, gradient mask,
@@ -35,10 +35,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+from contracts.floor import grabcut_refine, gradient_mask, inverse_depth  # noqa: E402
+from contracts.labels import frames_of, label_recording  # noqa: E402
 from fleet.benchmark import emit  # noqa: E402
-from services.labeler.autolabel import grabcut_refine, gradient_mask, inverse_depth  # noqa: E402
-from services.labeler.labels import frames_of, label_recording  # noqa: E402
-from services.labeler.testing import camera_recording, rendered_frames  # noqa: E402
+from fleet.camera_data import camera_recording, rendered_frames  # noqa: E402
 from services.perception.dataset import world_seeds  # noqa: E402
 from services.perception.export import OnnxBackbone, export_onnx  # noqa: E402
 from services.perception.unet import UNet, UNetConfig  # noqa: E402

@@ -24,11 +24,11 @@ from pathlib import Path
 
 import zenoh
 
-from fleet import codec
+from bus import codec
+from bus.envelope import Event
+from bus.journal import Journal, read_events
 from fleet.benchmark import emit
-from fleet.envelope import Event
-from fleet.journal import Journal
-from fleet.replay import read_events, rebuild, replay
+from fleet.replay import rebuild, replay
 from fleet.testing import LocalSite
 
 USERS = 50

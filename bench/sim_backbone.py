@@ -2,7 +2,7 @@
 
     python bench/sim_backbone.py [--episodes 20] [--quick] [--out bench/results/sim_backbone.json]
 
-Drives the same policy episodes (the shipped control policy, the fleet's distribution: robots.sim.world's
+Drives the same policy episodes (the shipped control policy, the fleet's distribution: contracts.policy.worlds's
 FIELD_GAPS, eval-split worlds, seeds by robot and episode) off the bus on this one thread, twice: with the
 simulator's floor boundary as the policy's features (the default), and with the shipped backbone's boundary
 on the camera frame the app grabbed (render -> JPEG -> decode -> backbone). Per mode: wall ms per step of

@@ -1,4 +1,4 @@
-"""A robot on a slow uplink: its uploads, and its watchdog's probes (fleet.watchdog) behind them.
+"""A robot on a slow uplink: its uploads, and its watchdog's probes (bus.watchdog) behind them.
 
     python bench/slow_link.py [--quick] [--rate-mb-s 0.3] [--upload-mb 10] [--out bench/results/slow_link.json]
 
@@ -6,7 +6,7 @@ Starts a real site (`fleet up`) and puts a loopback proxy between a robot's sess
 that passes `--rate-mb-s` MB/s each way. Measures:
 - `uploads`: a recording of `--upload-mb` MB uploaded through it (the gateway's real `upload`),
   once with the sessions as this project opens them (`ours`: Zenoh's `wait_before_close` 60 s,
-  fleet.session.WAIT_BEFORE_CLOSE_US) and once with Zenoh's default (`zenoh_default`: 5 s), the
+  bus.session.WAIT_BEFORE_CLOSE_US) and once with Zenoh's default (`zenoh_default`: 5 s), the
   baseline: ok or the error, and the seconds;
 - `download`: `--upload-mb` MB fetched through it (as a robot fetches a model), our sessions and router;
 - `idle_probe_ms_median`: a probe's round trip through the router, nothing else on the link;
@@ -32,12 +32,12 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, keys
+from bus import client, keys
+from bus.errors import FleetError
+from bus.session import BusConfig
+from bus.watchdog import TIMEOUT_S, Watchdog
 from fleet.benchmark import emit
-from fleet.errors import FleetError
-from fleet.session import BusConfig
 from fleet.testing import LocalSite, free_port, synthetic_recording
-from fleet.watchdog import TIMEOUT_S, Watchdog
 
 PASSWORD = "bench-password"
 

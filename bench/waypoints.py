@@ -2,7 +2,7 @@
 
     python bench/waypoints.py [--quick] [--worlds N] [--rounds R] [--out bench/results/waypoints.json]
 
-The shipped policy drives toward waypoints (services.learner.waypoints), so every evaluation of it,
+The shipped policy drives toward waypoints (contracts.policy.waypoints), so every evaluation of it,
 the online learner's held-out one included, pays for the map and the plan at each frame. Per round,
 the shipped policy drives the same N worlds of the fleet's held-out distribution (its robots) toward
 its waypoints, the time inside the guide (`Waypoints.goal_features` and `.wheels`) counted, and
@@ -25,13 +25,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # before bench/, whose sim.py would shadow sim
 
+from contracts.policy.waypoints import WaypointConfig, Waypoints
+from contracts.policy.worlds import WorldPlan
 from fleet.benchmark import Clock, emit
-from robots.sim.world import WorldPlan
+from services.learner import SHIPPED
 from services.learner import evaluate as E
-from services.learner.cli import SHIPPED
 from services.learner.export import OnnxPolicy
 from services.learner.online import OnlineConfig
-from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.envspec import split_seeds
 
 

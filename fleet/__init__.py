@@ -1,5 +1,2 @@
-"""OpenBot-Fleet on Zenoh: the shared bus contract and the `fleet` command.
-
-Everything every process needs lives here: key expressions, the event envelope and its
-schemas, the journal, the blob store and session set-up.
-"""
+"""The `fleet` command and the operator's tools, the top layer: the CLI and its commands, the site's
+launcher and router, `fleet demo`, exports, the event log as a tool, and test helpers."""

@@ -10,8 +10,8 @@ import argparse
 import importlib
 import sys
 
-from fleet.errors import FleetError
-from fleet.schema import SCHEMA_MESSAGE
+from bus.errors import FleetError
+from bus.schema import SCHEMA_MESSAGE
 
 COMMAND_MODULES = [
     "fleet.commands.up",
@@ -26,7 +26,7 @@ COMMAND_MODULES = [
     "fleet.commands.certs",
     "fleet.commands.demo",
     "sim.cli",
-    "services.learner.cli",
+    "fleet.commands.learner",
     "fleet.commands.report",
 ]
 
@@ -46,7 +46,7 @@ def as_options(e: FleetError, args: argparse.Namespace) -> FleetError:
     if e.code != "invalid" or not set(e.fields) & given:
         return e
     fields = {f"--{k.replace('_', '-')}" if k in given else k: v for k, v in e.fields.items()}
-    generic = e.message.endswith(SCHEMA_MESSAGE)  # fleet.schema's, which names the body, not the options
+    generic = e.message.endswith(SCHEMA_MESSAGE)  # bus.schema's, which names the body, not the options
     return FleetError(e.code, "malformed options; fix them and run again" if generic else e.message, fields)
 
 

@@ -22,13 +22,13 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, keys, policies
-from fleet.errors import FleetError
+from bus import client, keys, policies
+from bus.errors import FleetError
+from bus.progress import bar as progress_bar
+from bus.session import close_session, open_session
+from bus.site import Site, write_private
+from contracts.learner import change_of
 from fleet.launcher import Supervisor, core_processes, python_module
-from fleet.progress import bar as progress_bar
-from fleet.session import close_session, open_session
-from fleet.site import Site, write_private
-from services.learner.domain import change_of
 
 WINDOW = 20  # episodes in the rolling success rate
 TEST_WORLDS, TEST_FIRST = 100, 950_000_000  # the final test: apart from the learner's held-out worlds
@@ -65,7 +65,7 @@ HELP = {
     "speed": "sim seconds per real second, each robot: the fleet's pace against the learner's "
              "(0: as fast as the CPU allows)",
     "seed": "of the worlds, the robots and the learner",
-    "waypoints": "drive toward waypoints from the robots' own maps (services.learner.waypoints), or straight at "
+    "waypoints": "drive toward waypoints from the robots' own maps (contracts.policy.waypoints), or straight at "
                  "the goal (--no-waypoints), the learner measuring its versions so; unset: as the policy was trained",
 }
 LIMITS = {"robots": (1, 1000), "processes": (1, 64), "episodes": (1, 100_000), "minutes": (0.5, 1440),
@@ -184,7 +184,7 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
-    from fleet.blobs import BlobStore
+    from bus.blobs import BlobStore
     from services.learner.export import OnnxPolicy
     from services.learner.online import OnlineConfig, heldout
 

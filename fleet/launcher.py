@@ -13,10 +13,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from fleet.errors import FleetError
-from fleet.session import port_open, split_endpoint
-from fleet.site import Site
-from fleet.watchdog import DEAF_EXIT
+from bus.errors import FleetError
+from bus.session import port_open, split_endpoint
+from bus.site import Site
+from bus.watchdog import DEAF_EXIT
 
 
 @dataclass
@@ -125,7 +125,7 @@ class Supervisor:
 
     def check(self) -> list[str]:
         """Reports each process that died and restarts it if asked (--restart, or its exit code
-        DEAF_EXIT: fleet.watchdog). Returns the names that died and stay down."""
+        DEAF_EXIT: bus.watchdog). Returns the names that died and stay down."""
         dead = []
         for name, r in list(self.running.items()):
             rc = r.proc.poll()

@@ -12,11 +12,10 @@
 from __future__ import annotations
 
 import importlib
-import itertools
 import json
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,11 +23,11 @@ from typing import Any
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from fleet import codec, keys
-from fleet.domain import Domain, Folded, fold
-from fleet.envelope import ENVELOPE, Event
-from fleet.journal import Journal
-from fleet.service import redact_fields
+from bus import codec, keys
+from bus.domain import Domain, Folded, fold
+from bus.envelope import ENVELOPE, Event
+from bus.journal import read_events
+from bus.service import redact_fields
 
 # service -> "module:Domain class"; the class takes no arguments for offline use.
 DOMAINS = {
@@ -45,12 +44,6 @@ def domain_of(service: str) -> Domain[Any]:
     except KeyError:
         raise ValueError(f"no service {service!r} to rebuild; one of {sorted(DOMAINS)}") from None
     return getattr(importlib.import_module(module), cls)()
-
-
-def read_events(journal_dir: Path, until_seq: int | None = None) -> Iterator[Event]:
-    """The events of a journal folder, read only: a live writer's files are left as they are."""
-    events = Journal(Path(journal_dir), Path(journal_dir).name).read()
-    return events if until_seq is None else itertools.takewhile(lambda ev: ev.seq <= until_seq, events)
 
 
 def rebuild(service: str, journal_dir: Path, until_seq: int | None = None) -> Folded[Any]:

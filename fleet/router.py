@@ -4,7 +4,7 @@ It reloads when the gateway rewrites the users file: the router session is close
 again with the new dictionary and ACL, and the clients reconnect on their own (about 2 s). It
 reopens the same way when Zenoh's runtime panics (`PanicWatch`).
 
-On a site endpoint `tls/...` it listens with TLS and mutual TLS (fleet/certs.py). More routers of
+On a site endpoint `tls/...` it listens with TLS and mutual TLS (bus/certs.py). More routers of
 the same site (one per host or network, sharing the data folder's users and secrets) run with
 `--name`, `--listen` and `--connect`: a router connecting to another presents the `router`
 credentials, which the ACL treats as a service, since each router confines its own users itself.
@@ -23,12 +23,13 @@ from pathlib import Path
 
 import zenoh
 
-from fleet import acl, keys
-from fleet.certs import NAME_RE, ROUTER_CN, CertStore, is_ip
-from fleet.errors import FleetError
-from fleet.runner import exit_process, setup_logging
-from fleet.session import split_endpoint
-from fleet.site import DEFAULT_PORT, SERVICES, Site, default_data_dir, write_private
+from bus import acl, keys
+from bus.certs import NAME_RE, ROUTER_CN, CertStore, is_ip
+from bus.errors import FleetError
+from bus.keys import SERVICES
+from bus.runner import exit_process, setup_logging
+from bus.session import split_endpoint
+from bus.site import DEFAULT_PORT, Site, default_data_dir, write_private
 
 log = logging.getLogger("router")
 

@@ -17,11 +17,11 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, keys
+from bus import client, keys
+from bus.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg
+from bus.session import BusConfig, bus_key, open_session
+from bus.site import Site
 from fleet.launcher import core_processes
-from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg
-from fleet.session import BusConfig, bus_key, open_session
-from fleet.site import Site
 
 
 def wait_until(pred: Callable[[], Any], timeout: float = 30.0, what: str = "condition",
@@ -90,7 +90,7 @@ def dashboard_url(data: Path) -> str:
 
 def dashboard_view(url: str) -> dict[str, Any] | None:
     """The dashboard's view snapshot, as its page reads it; None while it does not serve (starting,
-    or restarted by its watchdog: fleet.watchdog)."""
+    or restarted by its watchdog: bus.watchdog)."""
     try:
         with urllib.request.urlopen(url + "api/view", timeout=5) as r:
             return json.loads(r.read())

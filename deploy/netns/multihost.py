@@ -69,12 +69,12 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))  # run as a script from a checkout: `fleet` is the repository's
 
-from fleet import codec, keys, policies  # noqa: E402
-from fleet.certs import CertStore  # noqa: E402
-from fleet.errors import FleetError  # noqa: E402
-from fleet.journal import Journal  # noqa: E402
-from fleet.session import BusConfig, TlsConfig, bus_key, open_session  # noqa: E402
-from fleet.site import Site  # noqa: E402
+from bus import codec, keys, policies  # noqa: E402
+from bus.certs import CertStore  # noqa: E402
+from bus.errors import FleetError  # noqa: E402
+from bus.journal import Journal  # noqa: E402
+from bus.session import BusConfig, TlsConfig, bus_key, open_session  # noqa: E402
+from bus.site import Site  # noqa: E402
 from fleet.testing import synthetic_recording, tiny_policy_onnx  # noqa: E402
 
 USER, PASSWORD, ROBOT = "alice", "alice-password", "r1"
@@ -889,7 +889,7 @@ def episodes(args: argparse.Namespace) -> int:
     """The gateway's episodes (or the learner's status), as the operator sees them (inside site A's namespace)."""
     session = open_session(Site(args.data).bus("admin"))
     try:
-        from fleet import client
+        from bus import client
 
         if getattr(args, "what", "episodes") == "learner":
             print(json.dumps(client.call(session, keys.command("learner", "status"), timeout=5)))

@@ -1,11 +1,11 @@
-"""`fleet certs init|router|robot|service|list`: the site CA and the certificates it signs (see fleet/certs.py)."""
+"""`fleet certs init|router|robot|service|list`: the site CA and the certificates it signs (see bus/certs.py)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 
-from fleet.certs import CA_DAYS, LEAF_DAYS, CertStore
+from bus.certs import CA_DAYS, LEAF_DAYS, CertStore
 from fleet.commands.common import add_data_arg, add_json_arg, emit, table
 
 

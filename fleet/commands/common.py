@@ -13,10 +13,10 @@ from typing import Any
 
 import zenoh
 
-from fleet import client
-from fleet.errors import FleetError
-from fleet.session import close_session, open_session
-from fleet.site import Site, default_data_dir
+from bus import client
+from bus.errors import FleetError
+from bus.session import close_session, open_session
+from bus.site import Site, default_data_dir
 
 
 def add_data_arg(p: argparse.ArgumentParser) -> None:

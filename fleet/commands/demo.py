@@ -7,9 +7,9 @@ import signal
 import threading
 from dataclasses import asdict, fields
 
+from bus.site import DEFAULT_PORT, Site
 from fleet.commands.common import add_data_arg
 from fleet.demo import HELP, DemoConfig, run
-from fleet.site import DEFAULT_PORT, Site
 
 
 def register(sub: argparse._SubParsersAction) -> None:

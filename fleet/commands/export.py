@@ -8,11 +8,11 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from bus.progress import bar as progress_bar
 from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit
 from fleet.export.foxglove import export_journal, recording_name, write_recording
 from fleet.export.lerobot import LeRobotWriter, SkipEpisode
 from fleet.export.source import BusSource, EpisodeSource, OfflineSource, recordings
-from fleet.progress import bar as progress_bar
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,7 +9,7 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, keys
+from bus import client, keys
 from fleet.commands.common import admin_session, emit, operator_command, table
 
 KINDS = ["control", "perception"]

@@ -12,9 +12,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bus.journal import read_events
+from bus.progress import bar as progress_bar
 from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit
-from fleet.progress import bar as progress_bar
-from fleet.replay import DOMAINS, Recorder, domain_of, read_events, rebuild, replay
+from fleet.replay import DOMAINS, Recorder, domain_of, rebuild, replay
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -1,4 +1,4 @@
-"""`fleet report`: the paper's perception tables in simulation (services/perception/report.py), as
+"""`fleet report`: the paper's perception tables in simulation (fleet/studies/report.py), as
 Markdown and PNG, from measured runs."""
 
 from __future__ import annotations
@@ -11,7 +11,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("report", help="the backbone ablation and navigation comparison tables (Markdown, PNG)")
     p.add_argument("--runs", type=Path, nargs="*", default=[],
                    help="backbone run folders (python -m services.perception.train --out DIR), e.g. 1, 6, 72 envs")
-    p.add_argument("--cil", type=Path, default=None, help="a CIL-PilotNet run folder (services.perception.cil)")
+    p.add_argument("--cil", type=Path, default=None, help="a CIL-PilotNet run folder (fleet.studies.cil)")
     p.add_argument("--finetuned", type=Path, default=None,
                    help="a fleet fine-tuned control policy: an ONNX file, or a fleet demo's <data>/demo folder "
                         "(its last promoted version)")
@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from services.perception.report import write
+    from fleet.studies.report import write
 
     write(args.runs, args.out, args.episodes, args.cil, args.finetuned)
     print((args.out / "report.md").read_text())

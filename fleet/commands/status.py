@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from fleet import keys
+from bus import keys
+from bus.errors import FleetError
 from fleet.commands.common import admin_session, emit, gateway, operator_command
-from fleet.errors import FleetError
 
 
 def register(sub: argparse._SubParsersAction) -> None:

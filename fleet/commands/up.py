@@ -6,10 +6,10 @@ import argparse
 import signal
 import threading
 
+from bus.site import DEFAULT_PORT, Site
 from fleet.commands.common import add_data_arg
 from fleet.launcher import Supervisor, core_processes
 from fleet.router import init_site
-from fleet.site import DEFAULT_PORT, Site
 
 
 def register(sub: argparse._SubParsersAction) -> None:

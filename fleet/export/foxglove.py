@@ -1,6 +1,6 @@
 """Recordings and journals as MCAP files that Foxglove opens, with a `/log` channel for its Log panel.
 
-A recording is already Foxglove MCAP (fleet/recording.py); its export is the same messages under a
+A recording is already Foxglove MCAP (bus/recording.py); its export is the same messages under a
 readable name, plus `foxglove.Log` lines for the episode's facts (who, what, how it ended, where
 tracking was lost or the bumper hit), and an `export` metadata record naming the source blob.
 A journal becomes one file: each event JSON-encoded on `/<stream>` with fleet.replay's `fleet.Event`
@@ -20,11 +20,12 @@ from typing import Any
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.recording import CHANNELS, EpisodeMeta, stamp
-from fleet.replay import DOMAINS, EVENT_SCHEMA, domain_of, jsonable, read_events
-from fleet.service import redact_fields
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.journal import read_events
+from bus.recording import CHANNELS, EpisodeMeta, stamp
+from bus.service import redact_fields
+from fleet.replay import DOMAINS, EVENT_SCHEMA, domain_of, jsonable
 from services.fleet_gateway.domain import SECRET_FIELDS as GATEWAY_SECRETS
 
 LOG_TOPIC = "/log"
@@ -152,7 +153,7 @@ def _verify(path: Path, source: dict[str, int], logs: int) -> dict[str, int]:
                          "the disk may be full")
     unknown = sorted(set(got) - set(CHANNELS) - {LOG_TOPIC})
     if unknown:
-        raise FleetError("not_a_recording", f"the recording has channels {unknown} that fleet/recording.py "
+        raise FleetError("not_a_recording", f"the recording has channels {unknown} that bus/recording.py "
                          "does not define")
     return got
 

@@ -34,8 +34,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 from mcap.reader import make_reader
 
-from fleet.errors import FleetError
-from fleet.recording import EpisodeMeta
+from bus.errors import FleetError
+from bus.recording import EpisodeMeta
 
 CODEBASE_VERSION = "v3.0"
 FPS = 10

@@ -15,9 +15,9 @@ from typing import Any, Protocol
 
 import zenoh
 
-from fleet import client, keys
-from fleet.blobs import BlobStore, sha256
-from fleet.errors import FleetError
+from bus import client, keys
+from bus.blobs import BlobStore, sha256
+from bus.errors import FleetError
 from fleet.replay import rebuild
 
 

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass, replace
 from enum import StrEnum
 
-from fleet.recording import MIN_START_GOAL_M, MODES, STOP_REASONS
+from bus.recording import MIN_START_GOAL_M, MODES, STOP_REASONS
 
 
 class Phase(StrEnum):

@@ -26,11 +26,11 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, keys
-from fleet.blobs import sha256
-from fleet.errors import FleetError
-from fleet.session import BusConfig, close_session, open_session
-from fleet.watchdog import Watchdog
+from bus import client, keys
+from bus.blobs import sha256
+from bus.errors import FleetError
+from bus.session import BusConfig, close_session, open_session
+from bus.watchdog import Watchdog
 
 log = logging.getLogger(__name__)
 
@@ -204,7 +204,7 @@ class UserBus:
 
     def _connect(self) -> None:
         """Opens the session (waiting for the router), declares the robots' presence and the worker's
-        notifications, and watches the session: one gone deaf (fleet.watchdog: a Zenoh link task that
+        notifications, and watches the session: one gone deaf (bus.watchdog: a Zenoh link task that
         panicked) is replaced by a new one, here, the robots driving on."""
         try:
             session = open_session(self.cfg, persistent=True, stop=self._stop)

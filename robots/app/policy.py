@@ -14,8 +14,8 @@ from typing import Any
 import numpy as np
 import onnxruntime as ort
 
-from services.learner.observations import History, ObsSpec
-from services.learner.waypoints import Waypoints, config_for
+from contracts.policy.observations import History, ObsSpec
+from contracts.policy.waypoints import Waypoints, config_for
 from sim.camera import CameraIntrinsics
 from sim.unicycle import heading_to
 
@@ -50,7 +50,7 @@ class PolicyDriver:
     """Policy mode, with the learner's model contract (services/learner/export.py): input `obs`
     [N, history * (2 + features)], output `wheels` [N, 2] in [-1, 1]; the model's metadata names
     `obs_kind`, `obs_features`, `history` and `obs_toward`. The observation is built by the learner's own code
-    (services.learner.observations), so robot and simulator cannot disagree: per step a frame
+    (contracts.policy.observations), so robot and simulator cannot disagree: per step a frame
     [goal distance (clipped), goal angle, features...], the last `history` frames stacked, the first
     frame repeated at the start. On a robot the features are the perception backbone's output for
     the camera image (`<version>.backbone.onnx`, or the registry's live perception version, named by
@@ -59,7 +59,7 @@ class PolicyDriver:
     the simulator's floor boundary, as the learner's own training does.
     A policy trained toward waypoints (obs_toward), or any boundary policy with `waypoints` True, sees
     its goal features toward waypoints from the robot's own map of that boundary, and a robot stuck off
-    its way turns toward it (services.learner.waypoints): what `fleet eval` measures (`waypoints` False:
+    its way turns toward it (contracts.policy.waypoints): what `fleet eval` measures (`waypoints` False:
     straight at the goal, whatever it was trained on)."""
 
     policy: PolicyRunner

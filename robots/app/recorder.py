@@ -1,11 +1,11 @@
-"""Builds one episode's recording (fleet/recording.py's MCAP format, which the gateway validates)."""
+"""Builds one episode's recording (bus/recording.py's MCAP format, which the gateway validates)."""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
-from fleet.recording import EpisodeMeta, RecordingWriter, depth_msg, jpeg_msg, pose_msg, stamp
+from bus.recording import EpisodeMeta, RecordingWriter, depth_msg, jpeg_msg, pose_msg, stamp
 from robots.app.episode import Episode
 from robots.app.interfaces import BodyReading
 

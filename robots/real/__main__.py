@@ -1,4 +1,4 @@
-from fleet.runner import exit_process
+from bus.runner import exit_process
 from robots.real.adapter import main
 
 exit_process(main())

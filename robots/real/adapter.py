@@ -26,9 +26,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from fleet.errors import FleetError
-from fleet.runner import exit_process
-from fleet.session import BusConfig, bus_key
+from bus.errors import FleetError
+from bus.runner import exit_process
+from bus.session import BusConfig, bus_key
+from contracts.policy.observations import ObsSpec
 from robots.app import episode as E
 from robots.app.ekf import PoseEKF
 from robots.app.fleet_link import FleetLink
@@ -41,7 +42,6 @@ from robots.real.camera import OpenCvCamera
 from robots.real.controller import UdpController
 from robots.real.pose_source import BusPoseSource, UdpPoseSource
 from robots.real.serial_link import SerialLink
-from services.learner.observations import ObsSpec
 
 log = logging.getLogger("robots.real")
 
@@ -293,7 +293,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--policy-dir", type=Path, help="policies as <version>.onnx (+ <version>.backbone.onnx)")
     p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
                    help="policies that read the floor boundary drive toward waypoints from the robot's own map "
-                        "(services.learner.waypoints; the camera must match the simulator's the backbone learned), "
+                        "(contracts.policy.waypoints; the camera must match the simulator's the backbone learned), "
                         "or straight at the goal; default: as each policy was trained (its metadata's obs_toward)")
     p.add_argument("--outbox", type=Path, help="durable upload queue; default ~/.openbot-fleet/outbox/USER-ROBOT")
     p.add_argument("--goal", type=_pair, default=(3.0, 0.0), help="X,Y of the goal from the start, metres")

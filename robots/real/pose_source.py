@@ -19,7 +19,7 @@ from typing import Any
 import msgpack
 import zenoh
 
-from fleet import keys
+from bus import keys
 from robots.app.interfaces import PoseSample
 
 

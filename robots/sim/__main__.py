@@ -5,7 +5,7 @@
 
 FILE is JSON {user: password}; robot k of user u is `u-r<k>`, its outbox DATA/robots/u/u-r<k>/outbox.
 The site (site id, router endpoint) is read from DATA/site.json unless --site-id/--endpoint say otherwise.
---bus-config FILE (a fleet.session.BusConfig JSON, as `fleet certs robot` describes) gives the endpoints and TLS
+--bus-config FILE (a bus.session.BusConfig JSON, as `fleet certs robot` describes) gives the endpoints and TLS
 (the site CA, this process's certificate and key) for every worker's session; each worker still logs in as
 themselves (their bus key), whatever user and password the file holds. Relative paths in it are relative to it.
 --perception backbone: in policy mode the control policy reads the floor boundary that the registry's live
@@ -32,17 +32,17 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from fleet.errors import FleetError
-from fleet.runner import exit_process
-from fleet.session import BusConfig, bus_key
-from fleet.site import Site
+from bus.errors import FleetError
+from bus.runner import exit_process
+from bus.session import BusConfig, bus_key
+from bus.site import Site
+from contracts.policy.worlds import FIELD_GAPS, WorldPlan
 from robots.app.fleet_link import UserBus
 from robots.sim.drive import RigPool, SimDrive
 from robots.sim.link import SimBusConfig
 from robots.sim.models import Models, SharedRunners
 from robots.sim.robot import SimRobot
 from robots.sim.stepper import Slots, Stepper
-from robots.sim.world import FIELD_GAPS, WorldPlan
 from sim.gaps import Gaps
 
 log = logging.getLogger("robots.sim")
@@ -74,7 +74,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     p.add_argument("--no-gaps", action="store_true", help="an ideal robot: no actuation, tracking or sensor noise")
     p.add_argument("--waypoints", action=argparse.BooleanOptionalAction,
                    help="policy episodes drive toward waypoints from each robot's own map "
-                        "(services.learner.waypoints), or straight at the goal; default: as each policy was "
+                        "(contracts.policy.waypoints), or straight at the goal; default: as each policy was "
                         "trained (its metadata's obs_toward)")
     p.add_argument("--std-bound", type=float, default=0.5, help="position std (m) past which tracking is lost")
     p.add_argument("--site-id", help="default: DATA/site.json")

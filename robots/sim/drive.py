@@ -18,13 +18,13 @@ from collections.abc import Callable
 
 import numpy as np
 
+from contracts.policy.worlds import WorldPlan, episode_seed
 from robots.app import episode as E
 from robots.app.ekf import PoseEKF
 from robots.app.policy import PolicyDriver, PolicyRunner
 from robots.app.runner import RobotApp
 from robots.sim.adapters import BATTERY_FULL_V, SimBody, SimCamera, SimPose
 from robots.sim.worker import SimWorker
-from robots.sim.world import WorldPlan, episode_seed
 from sim.env import ProceduralSimEnv
 
 STEP_NS = 100_000_000  # the sim's 10 Hz control step

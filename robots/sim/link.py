@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from fleet.session import BusConfig
+from bus.session import BusConfig
 
 
 @dataclass

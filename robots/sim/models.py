@@ -19,8 +19,8 @@ from typing import Any
 
 import zenoh
 
-from fleet import policies
-from fleet.errors import FleetError
+from bus import policies
+from bus.errors import FleetError
 from robots.app.policy import PolicyRunner
 
 log = logging.getLogger(__name__)

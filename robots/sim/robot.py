@@ -21,7 +21,7 @@ import time
 from collections import Counter
 from typing import Any
 
-from fleet.errors import FleetError
+from bus.errors import FleetError
 from robots.app.fleet_link import RobotLink
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive

@@ -1,4 +1,4 @@
-from fleet.runner import exit_process
+from bus.runner import exit_process
 from services.dashboard.shell import main
 
 exit_process(main())

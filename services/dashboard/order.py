@@ -8,7 +8,7 @@ journals to read and offers what they answer.
 
 from __future__ import annotations
 
-from fleet.envelope import Event
+from bus.envelope import Event
 from services.dashboard.view import View, apply
 
 MAX_PENDING = 20_000  # early events held per stream; beyond that the journal fill brings them again

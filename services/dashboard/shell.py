@@ -22,13 +22,13 @@ from typing import Any
 
 import zenoh
 
-from fleet import client, codec, keys
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.runner import exit_for_restart, setup_logging
-from fleet.session import close_session, open_session
-from fleet.site import Site, default_data_dir
-from fleet.watchdog import Watchdog
+from bus import client, codec, keys
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.runner import exit_for_restart, setup_logging
+from bus.session import close_session, open_session
+from bus.site import Site, default_data_dir
+from bus.watchdog import Watchdog
 from services.dashboard import web
 from services.dashboard.order import Reorder
 from services.dashboard.view import STREAMS, View, presence, snapshot

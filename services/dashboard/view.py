@@ -17,9 +17,9 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from fleet.envelope import Event
-from services.learner.calibration import MIN_EPISODES, OFF_FLEET, motors
-from services.learner.domain import change_of
+from bus.envelope import Event
+from contracts.learner import change_of
+from contracts.motors import MIN_EPISODES, OFF_FLEET, motors
 
 STREAMS = ("gateway", "registry", "learner")
 WINDOW = 20  # uploads in each rolling rate of the episode curve

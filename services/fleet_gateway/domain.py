@@ -11,11 +11,11 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from fleet.domain import Answer, Command, CommandSpec, Decision, Draft, causation
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.keys import NAME_RE
-from fleet.schema import Field, in_range, one_of
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, causation
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.keys import NAME_RE
+from bus.schema import Field, in_range, one_of
 
 STREAM = "gateway"
 ALL_USERS = "*"
@@ -483,7 +483,7 @@ USER_COMMANDS: dict[str, CommandSpec] = {
 }
 
 class Gateway:
-    """The Domain the shell runs (fleet.domain.Domain)."""
+    """The Domain the shell runs (bus.domain.Domain)."""
 
     stream = STREAM
     secret_fields = SECRET_FIELDS

@@ -11,17 +11,17 @@ from typing import Any
 
 import zenoh
 
-from fleet import keys
-from fleet.blobs import BlobStore, sha256
-from fleet.domain import Command, Notice
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.journal import Journal
-from fleet.recording import inspect
-from fleet.runner import service_main
-from fleet.service import ServiceShell, reply_error
-from fleet.session import bus_key
-from fleet.site import Site, write_private
+from bus import keys
+from bus.blobs import BlobStore, sha256
+from bus.domain import Command, Notice
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.journal import Journal
+from bus.recording import inspect
+from bus.runner import service_main
+from bus.service import ServiceShell, reply_error
+from bus.session import bus_key
+from bus.site import Site, write_private
 from services.fleet_gateway.domain import MAX_UPLOAD_BYTES, Gateway, GatewayState
 
 NAME = "gateway"

@@ -4,7 +4,7 @@ Events of stream `labeler`:
 
   episode.labeled   {sha, user, robot, request_id, gateway_seq, labels, frames, depth, floor_fraction,
                      boundary_mean}   an accepted episode's frames were labelled; `labels` is the
-                                      label blob (services/labeler/labels.py), served on fleet/blob/<sha>
+                                      label blob (contracts/labels.py), served on fleet/blob/<sha>
   episode.skipped   {sha, user, robot, request_id, gateway_seq, reason}   not labelled, and why
                                       (no camera frames, no depth and no monocular model, ...)
   dataset.created   {name, episodes: [sha...], frames, note}   a frozen, named set of labelled episodes
@@ -21,10 +21,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.schema import Field, in_range, list_of
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.schema import Field, in_range, list_of
 
 STREAM = "labeler"
 FOLLOWS = "gateway"
@@ -185,7 +185,7 @@ COMMANDS: dict[str, CommandSpec] = {
 
 
 class Labeler:
-    """The Domain the shell runs (fleet.domain.Domain); takes no arguments (fleet replay)."""
+    """The Domain the shell runs (bus.domain.Domain); takes no arguments (fleet replay)."""
 
     stream = STREAM
     service_commands = COMMANDS

@@ -3,7 +3,7 @@
 A follower thread reads the gateway's journal after the last gateway seq the labeler has handled
 (at start, whenever an `episode.accepted` is heard live, and every RESYNC_S anyway: a lost live
 sample has no later one to reveal it), and for each accepted episode not yet labelled: fetches the
-recording (`fleet/blob/<sha>`, the gateway answers), labels its frames (services/labeler/labels.py),
+recording (`fleet/blob/<sha>`, the gateway answers), labels its frames (contracts/labels.py),
 stores the label blob durably, and only then submits `label.record` (or `label.skip` with the
 reason), which the shell's worker journals as `episode.labeled` / `episode.skipped`. A SIGKILL at
 any point loses nothing: an episode whose event was not journalled is labelled again after the
@@ -28,17 +28,17 @@ import cv2
 import numpy as np
 import zenoh
 
-from fleet import client, keys
-from fleet.blobs import BlobStore, sha256
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.journal import Journal
-from fleet.runner import service_main
-from fleet.service import ServiceShell
-from fleet.site import Site
-from services.labeler.autolabel import LabelConfig, MonocularDepth
+from bus import client, keys
+from bus.blobs import BlobStore, sha256
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.journal import Journal
+from bus.runner import service_main
+from bus.service import ServiceShell
+from bus.site import Site
+from contracts.floor import LabelConfig, MonocularDepth
+from contracts.labels import DEFAULT_CONFIG, NoDepth, label_recording
 from services.labeler.domain import FOLLOWS, Labeler, LabelerState
-from services.labeler.labels import DEFAULT_CONFIG, NoDepth, label_recording
 
 NAME = "labeler"
 RESYNC_S = 10.0

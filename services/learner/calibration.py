@@ -1,6 +1,6 @@
 """The fleet's motors, learned from its recordings, and the wheel scale that evens them out.
 
-Robots of one build share its flaws (robots.sim.world.FIELD_GAPS: a weak left motor; real motors of a
+Robots of one build share its flaws (contracts.policy.worlds.FIELD_GAPS: a weak left motor; real motors of a
 batch differ by several percent), and a policy trained on ideal wheels curves where it means to go
 straight. Every accepted recording holds the wheel commands the robot drove (/controls) and the wheel
 speeds they gave (/odometry), so the learner measures the motors as a side effect of following the
@@ -17,24 +17,16 @@ included, can be recalibrated without retraining.
 from __future__ import annotations
 
 import io
-from collections.abc import Mapping, Sequence
-from typing import Any
 
 import numpy as np
 
-from fleet.recording import messages
+from bus.recording import messages
 
 MIN_PAIRS = 20  # command/speed pairs of one episode, away from the dead band, for it to say anything
 MIN_COMMAND = 0.1  # |command| below this is too close to a motor's dead band to measure its gain
 MIN_FIT = 0.9  # R^2 of the fit of both wheels: lower is an episode that stalled, slipped or bumped
 TAPS = (1, 2, 3, 4)  # steps (100 ms) from a command to the readings that show it: up to 0.4 s of delay
-MIN_EPISODES = 10  # episodes that measured the motors before the fleet's ratio is used
 SCALE = "wheel_scale"  # the ONNX initializer and metadata key: "left,right"
-# A robot whose ratio is this far (relative) from the fleet's has a motor unlike its build's (worn,
-# blocked, a loose wire): the fleet's one wheel scale does not fit it. Said once it measured
-# MIN_ROBOT_EPISODES episodes (fewer say too little).
-OFF_FLEET = 0.1
-MIN_ROBOT_EPISODES = 5
 
 
 def ratio_of(controls: np.ndarray, rpm: np.ndarray) -> float | None:
@@ -79,30 +71,6 @@ def recording_ratio(data: bytes) -> float | None:
     nan = (float("nan"), float("nan"))
     controls = np.asarray([control_at.get(t, nan) for t in times], np.float64)
     return ratio_of(controls, np.asarray([rpm_at[t] for t in times], np.float64))
-
-
-def fleet_ratio(ratios: Sequence[float], at_least: int = 1) -> float | None:
-    """The fleet's left / right ratio: the median of its episodes', once there are `at_least` of them."""
-    return float(np.median(ratios)) if ratios and len(ratios) >= at_least else None
-
-
-def against_fleet(ratio: float | None, measured: int, fleet: float | None) -> tuple[float | None, bool]:
-    """A robot's ratio (the median of its `measured` episodes') relative to the fleet's: how far off it
-    is (ratio / fleet - 1; None without both), and whether its motors want checking."""
-    off = None if ratio is None or fleet is None else ratio / fleet - 1
-    return off, off is not None and measured >= MIN_ROBOT_EPISODES and abs(off) > OFF_FLEET
-
-
-def motors(by_robot: Mapping[str, Sequence[float]], at_least: int) -> tuple[float | None, dict[str, dict[str, Any]]]:
-    """The fleet's ratio (`fleet_ratio` of every robot's, once `at_least`), and per robot, by name:
-    `measured` (its ratios), `ratio` (their median), `off` and `check` (`against_fleet`)."""
-    fleet = fleet_ratio([r for rs in by_robot.values() for r in rs], at_least)
-    robots = {}
-    for robot, ratios in sorted(by_robot.items()):
-        own = fleet_ratio(ratios)
-        off, check = against_fleet(own, len(ratios), fleet)
-        robots[robot] = {"measured": len(ratios), "ratio": own, "off": off, "check": check}
-    return fleet, robots
 
 
 def wheel_scale(ratio: float) -> tuple[float, float]:

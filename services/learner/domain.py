@@ -23,20 +23,14 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.schema import Field, in_range
-from services.learner.calibration import fleet_ratio
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.schema import Field, in_range
+from contracts.motors import fleet_ratio
 
 STREAM = "learner"
 CHANGES = ("trained", "recalibrated")  # what a version changed from its parent: the actor, or the wheel scale
-
-
-def change_of(version: dict[str, Any]) -> str:
-    """How a `version.trained` body's version was made: its `change`, or "shipped" for the learner's
-    first (no parent: the pretrained policy it started from, not its own work)."""
-    return str(version.get("change", "trained")) if version.get("parent") else "shipped"
 
 
 @dataclass
@@ -154,7 +148,7 @@ COMMANDS: dict[str, CommandSpec] = {
 
 
 class Learner:
-    """The Domain the shell runs (fleet.domain.Domain)."""
+    """The Domain the shell runs (bus.domain.Domain)."""
 
     stream = STREAM
     service_commands = COMMANDS

@@ -18,10 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from contracts.policy.observations import History, ObsSpec
+from contracts.policy.waypoints import WaypointConfig, Waypoints
 from services.learner import rewards as R
-from services.learner.observations import History, ObsSpec
 from services.learner.transitions import SIM_REASONS
-from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.env import DETOUR, ProceduralSimEnv, SimConfig
 from sim.envspec import EnvSpec, Ranges, occupancy, shortest_path_length
 
@@ -62,7 +62,7 @@ def guide_of(env: ProceduralSimEnv, config: WaypointConfig) -> Waypoints:
 def run_episode(env: ProceduralSimEnv, policy: Policy, spec: ObsSpec, world_seed: int,
                 traces: list[Trace] | None = None, waypoints: WaypointConfig | None = None) -> dict[str, float]:
     """One episode; with `waypoints` the policy sees its goal features toward the robot's own
-    waypoints (services.learner.waypoints), the metrics stay the goal's."""
+    waypoints (contracts.policy.waypoints), the metrics stay the goal's."""
     # seeded too, so that the noise of the sim's gaps is the same for every policy: comparisons are paired
     obs_dict, _ = env.reset(seed=world_seed, options={"world_seed": world_seed})
     guide = None

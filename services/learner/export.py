@@ -1,7 +1,7 @@
 """Export: one ONNX model per policy, the unicycle model inside the graph, deterministic, so a
 robot needs nothing but the file.
 
-  input   obs     [N, obs_dim] float32, the stacked observation of services.learner.observations:
+  input   obs     [N, obs_dim] float32, the stacked observation of contracts.policy.observations:
                   HISTORY frames oldest first, a frame = [goal distance m (clipped to 5),
                   goal angle rad (+ = left), features...]; obs_dim = HISTORY * (2 + features)
   output  wheels  [N, 2] float32 in [-1, 1], (left, right) =
@@ -14,7 +14,7 @@ robot needs nothing but the file.
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
 (boundary | rays), obs_features, history, angle_index, obs_toward (goal | waypoints: whether its
 goal features point at the goal or at the robot's own waypoints, as it was trained and as every
-driver then runs it; services.learner.observations), plus the policy's name and version.
+driver then runs it; contracts.policy.observations), plus the policy's name and version.
 `OnnxPolicy` runs a file with onnxruntime, as the robots and `fleet eval` do.
 
     python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained
@@ -32,8 +32,8 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from fleet import onnx_export
-from services.learner.observations import ObsSpec
+from bus import onnx_export
+from contracts.policy.observations import ObsSpec
 from services.learner.sac import Actor, SACConfig
 
 
@@ -127,8 +127,8 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
     `checkpoint` is a run's best.pt (or any of its checkpoints), or a shipped sac.pt with its
     meta.json beside it, shipped again (its training record kept). `reverse_to_turn` sets the
     output stage (SACConfig.reverse_to_turn) in place of the checkpoint's."""
+    from contracts.policy.waypoints import config_for
     from services.learner import evaluate as E
-    from services.learner.waypoints import config_for
     from sim.envspec import split_seeds
 
     ckpt = torch.load(checkpoint, weights_only=False)

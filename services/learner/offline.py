@@ -21,14 +21,16 @@ from typing import Any
 
 import torch
 
-from fleet.blobs import BlobStore
-from fleet.errors import FleetError
-from fleet.progress import bar as progress_bar
-from fleet.replay import read_events
+from bus.blobs import BlobStore
+from bus.errors import FleetError
+from bus.journal import read_events
+from bus.progress import bar as progress_bar
+from contracts import motors as M
+from contracts.policy.observations import ObsSpec
+from services.learner import PRETRAINED
 from services.learner import calibration as C
 from services.learner.export import export_onnx
-from services.learner.observations import ObsSpec
-from services.learner.online import PRETRAINED, load_sac
+from services.learner.online import load_sac
 from services.learner.replay import ReplayBuffer
 from services.learner.transitions import Returns, Transitions, of_recording
 
@@ -62,13 +64,13 @@ def logged_episodes(data: Path, spec: ObsSpec, returns: Returns | None = None
         yield ep["sha"], of_recording(blob, spec, returns, scale), C.recording_ratio(blob)
 
 
-def motors(data: Path, at_least: int = C.MIN_EPISODES) -> dict[str, Any]:
+def motors(data: Path, at_least: int = M.MIN_EPISODES) -> dict[str, Any]:
     """The site's motors from its accepted recordings: the left / right gain ratio of the fleet and of
     each robot (median of its episodes'), and the fleet's wheel scale once `at_least` episodes measured it."""
     by_robot: dict[str, list[float | None]] = {}
     for ep, blob in accepted_recordings(data):
         by_robot.setdefault(ep["robot"], []).append(C.recording_ratio(blob))
-    ratio, measured = C.motors({robot: [r for r in rs if r is not None] for robot, rs in by_robot.items()}, at_least)
+    ratio, measured = M.motors({robot: [r for r in rs if r is not None] for robot, rs in by_robot.items()}, at_least)
     robots = {robot: {"episodes": len(by_robot[robot]), **m} for robot, m in measured.items()}
     return {"episodes": sum(len(rs) for rs in by_robot.values()),
             "measured": sum(m["measured"] for m in measured.values()), "ratio": ratio,
@@ -87,7 +89,7 @@ def train(data: Path, out: Path, updates: int, seed: int = 0, progress: bool = T
     sac, spec = load_sac(PRETRAINED / "sac.pt")
     logged = list(logged_episodes(data, spec, sac.config.returns()))
     episodes = [(sha, t) for sha, t, _ in logged if t is not None]
-    ratio = C.fleet_ratio([r for _, _, r in logged if r is not None], at_least=C.MIN_EPISODES)
+    ratio = M.fleet_ratio([r for _, _, r in logged if r is not None], at_least=M.MIN_EPISODES)
     n = sum(len(t) for _, t in episodes)
     if n == 0:
         raise FleetError("not_found", f"no accepted policy episodes in {data}'s gateway journal to learn from")

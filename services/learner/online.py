@@ -41,27 +41,28 @@ import numpy as np
 import torch
 import zenoh
 
-from fleet import client, keys, policies
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.journal import Journal
-from fleet.runner import exit_process, service_main
-from fleet.service import ServiceShell, new_command_id
-from fleet.site import Site
-from robots.sim.world import WorldPlan
+from bus import client, keys, policies
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.journal import Journal
+from bus.runner import exit_process, service_main
+from bus.service import ServiceShell, new_command_id
+from bus.site import Site
+from contracts import motors as M
+from contracts.policy.observations import ObsSpec
+from contracts.policy.waypoints import config_for
+from contracts.policy.worlds import WorldPlan
+from services.learner import PRETRAINED
 from services.learner import calibration as C
 from services.learner import evaluate as E
 from services.learner.domain import STREAM, Learner
 from services.learner.export import OnnxPolicy, export_onnx
-from services.learner.observations import ObsSpec
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC
 from services.learner.transitions import Transitions, from_recording, of_recording, unusable
-from services.learner.waypoints import config_for
 from sim.envspec import split_seeds
 
 NAME = "learner"
-PRETRAINED = Path(__file__).parent / "pretrained"
 log = logging.getLogger(NAME)
 T = TypeVar("T")
 
@@ -79,7 +80,7 @@ class OnlineConfig:
     request_episodes: int = 10_000  # per request; a new version opens a new one
     promote: str = "better"  # better: when it is significantly better than the live version (`improves`); always
     promote_p: float = 0.1  # the sign test's level
-    calibration_episodes: int = C.MIN_EPISODES  # episodes that measured the motors before the wheel scale is used
+    calibration_episodes: int = M.MIN_EPISODES  # episodes that measured the motors before the wheel scale is used
     scale_tolerance: float = 0.03  # a wheel scale this close to the live one's is no reason to recalibrate
     seed: int = 0
     threads: int = 1
@@ -111,7 +112,7 @@ def heldout_seeds(cfg: OnlineConfig) -> list[int]:
 
 @dataclass(frozen=True)
 class Heldout:
-    """A version on the held-out worlds of the fleet's distribution (robots.sim.world: unseen
+    """A version on the held-out worlds of the fleet's distribution (contracts.policy.worlds: unseen
     layouts, noisy actuation and tracking): its figures, and which worlds it succeeded on."""
 
     figures: dict[str, float]
@@ -343,7 +344,7 @@ class LearnerShell(ServiceShell):
 
     def _fleet_scale(self) -> tuple[float, float] | None:
         with self.lock:
-            ratio = C.fleet_ratio(self.ratios, self.cfg.calibration_episodes)
+            ratio = M.fleet_ratio(self.ratios, self.cfg.calibration_episodes)
         return None if ratio is None else C.wheel_scale(ratio)
 
     def _recalibrate(self) -> None:

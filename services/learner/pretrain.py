@@ -15,7 +15,7 @@ resumes its step count, the replay buffer refills first (it is not saved: 100s o
 with the new run's episodes first); `--gaps randomized` drives (and validates) with the actuation,
 tracking and sensor gaps of TRAINING_GAPS drawn per episode, so that the policy does not rely on
 an ideal robot. `--waypoints` trains (and validates) the policy toward waypoints: its goal
-features point at the waypoints its robot's own map gives (services.learner.waypoints), the
+features point at the waypoints its robot's own map gives (contracts.policy.waypoints), the
 rewards stay the goal's, and its checkpoints and exports say so (ObsSpec.toward), so that every
 driver runs it so; `--waypoints 0.5` so half of the episodes (drawn per episode), the rest straight
 at the goal, and validates both ways (such a policy drives straight unless told).
@@ -38,15 +38,15 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from fleet.progress import bar as progress_bar
+from bus.progress import bar as progress_bar
+from contracts.policy import unicycle as unicycle_policy
+from contracts.policy.observations import History, ObsSpec
+from contracts.policy.waypoints import WaypointConfig, Waypoints
 from services.learner import evaluate as E
-from services.learner import unicycle_policy
-from services.learner.cli import add_pretrain_arguments
-from services.learner.observations import History, ObsSpec
+from services.learner.arguments import add_pretrain_arguments
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC, SACConfig
 from services.learner.transitions import from_sim, transitions
-from services.learner.waypoints import WaypointConfig, Waypoints
 from sim.env import ProceduralSimEnv
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
@@ -58,7 +58,7 @@ VALIDATION_FIRST = 999_000_000
 
 #: Domain randomisation of `--gaps randomized`: each episode draws wheel gains in 0.75-1.25 of nominal
 #: per wheel and an actuation delay of 0-0.2 s, with a dead band and the phone's tracking and sensor
-#: noise. A robot off the production line is somewhere in there (robots.sim.world.FIELD_GAPS, the
+#: noise. A robot off the production line is somewhere in there (contracts.policy.worlds.FIELD_GAPS, the
 #: simulated fleet's, is one such point); a policy trained on the ideal robot alone loses a third
 #: of its successes there.
 TRAINING_GAPS = Gaps(wheel_gain_spread=0.25, dead_band=0.03, delay_s=0.1, delay_spread_s=0.1,
@@ -86,7 +86,7 @@ class PretrainConfig:
     threads: int = 1
     gaps: str = "none"  # a key of GAPS
     init: str | None = None  # a checkpoint (best.pt, latest.pt) to start from
-    # the share of episodes whose goal features point at the map's waypoints (services.learner.waypoints):
+    # the share of episodes whose goal features point at the map's waypoints (contracts.policy.waypoints):
     # 0 none, 1 all; a policy trained on all of them no longer avoids what lies between it and the goal
     waypoints: float = 0.0
     # learning rates linearly down to 0 at the last step: SAC's policy swings by 10-20 points of
@@ -296,7 +296,7 @@ def _replace(path: Path, write: Callable[[Path], object]) -> None:
 
 def config_of(args: argparse.Namespace) -> PretrainConfig:
     """The config of `fleet learner pretrain` / `python -m services.learner.pretrain` arguments
-    (services.learner.cli.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
+    (services.learner.arguments.add_pretrain_arguments; unset ones keep the dataclass defaults)."""
     if args.init is not None and not Path(args.init).is_file():
         raise SystemExit(f"pretrain: --init {args.init}: no such checkpoint; give another run's best.pt or latest.pt")
     if args.waypoints is not None and not 0.0 <= args.waypoints <= 1.0:

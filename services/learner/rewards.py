@@ -35,7 +35,7 @@ def terminal_reward(stop_reason: str, mode: str = "policy") -> float:
 
 def rewards(goal_distance: np.ndarray, stop_reason: str, mode: str = "policy") -> np.ndarray:
     """Reward of each of the T steps, from the goal distance before each step and after the last
-    ([T + 1], m) and the stop reason (fleet.recording.STOP_REASONS)."""
+    ([T + 1], m) and the stop reason (bus.recording.STOP_REASONS)."""
     d = np.asarray(goal_distance, np.float64)
     r = PROGRESS * (d[:-1] - d[1:]) - TIME_PENALTY
     if len(r):

@@ -15,12 +15,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fleet.recording import inspect, messages
+from bus.recording import inspect, messages
+from contracts.policy import unicycle as unicycle_policy
+from contracts.policy.observations import ObsSpec
 from services.learner import rewards as R
-from services.learner import unicycle_policy
-from services.learner.observations import ObsSpec
 
-#: ProceduralSimEnv's info["reason"] in the recording's vocabulary (fleet.recording.STOP_REASONS)
+#: ProceduralSimEnv's info["reason"] in the recording's vocabulary (bus.recording.STOP_REASONS)
 SIM_REASONS = {"goal": "goal_reached", "collision": "collision", "tracking_lost": "tracking_lost", "timeout": "timeout"}
 
 
@@ -29,7 +29,7 @@ class EpisodeLog:
     observations: np.ndarray  # [T, obs_dim] float32, the policy's input at each step
     wheels: np.ndarray  # [T, 2] the commanded (left, right)
     goal_distance: np.ndarray  # [T + 1] m, before each step and after the last
-    stop_reason: str  # fleet.recording.STOP_REASONS
+    stop_reason: str  # bus.recording.STOP_REASONS
     mode: str = "policy"  # policy | teleop
     # The observation after the last step: the simulator has it, a recording does not (its last
     # step is then usable only when it ends the task).
@@ -80,7 +80,7 @@ def _position(msg: dict) -> tuple[float, float]:
 
 
 def from_recording(data: bytes) -> EpisodeLog | None:
-    """A recording's log (fleet/recording.py): its /policy steps (observation, action) with the
+    """A recording's log (bus/recording.py): its /policy steps (observation, action) with the
     /pose of each step relative to the /goal, and the stop reason. None when it has no policy
     steps (teleop): there is no policy observation to learn from. The last step's after-distance
     is the last pose's (a recording has no pose after its last step)."""

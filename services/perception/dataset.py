@@ -85,7 +85,7 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
     """Renders `frames_per_world` frames in each world; `labels` "gt" trains on the simulator's
     segmentation, "auto" on the labeler's pipeline run on the rendered RGB and depth (the fleet's
     case: no ground truth), the depth first multiplied by 1 + N(0, depth_noise) per pixel."""
-    from services.labeler.autolabel import label_frame
+    from contracts.floor import label_frame
 
     if labels not in ("gt", "auto"):
         raise ValueError(f"labels {labels!r}: use 'gt' or 'auto'")

@@ -20,7 +20,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from fleet import onnx_export
+from bus import onnx_export
 from services.perception.dataset import HEIGHT, WIDTH
 from services.perception.unet import INPUT_HW, UNet
 

@@ -18,9 +18,9 @@ import cv2
 import numpy as np
 import zenoh
 
-from fleet import client, keys
-from fleet.errors import FleetError
-from services.labeler.labels import LabelSet, frames_of
+from bus import client, keys
+from bus.errors import FleetError
+from contracts.labels import LabelSet, frames_of
 from services.perception.dataset import HEIGHT, WIDTH, FrameSet
 from services.perception.export import SPEC
 

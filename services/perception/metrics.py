@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.labeler.autolabel import boundary
+from contracts.floor import boundary
 
 
 def confusion(pred: np.ndarray, true: np.ndarray) -> np.ndarray:

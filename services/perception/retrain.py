@@ -30,10 +30,10 @@ from typing import Any
 import torch
 import zenoh
 
-from fleet.errors import FleetError
-from fleet.runner import setup_logging
-from fleet.session import close_session, open_session
-from fleet.site import Site, default_data_dir
+from bus.errors import FleetError
+from bus.runner import setup_logging
+from bus.session import close_session, open_session
+from bus.site import Site, default_data_dir
 from services.perception.dataset import FrameSet, cached
 from services.perception.export import export_onnx
 from services.perception.fleet_data import labeler, labelled_frames, live_backbone, publish, split_by_episode

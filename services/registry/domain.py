@@ -6,10 +6,10 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from fleet.domain import Answer, Command, CommandSpec, Decision, Draft
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.schema import Field, in_range, one_of
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.schema import Field, in_range, one_of
 
 STREAM = "registry"
 KINDS = ("control", "perception")
@@ -155,7 +155,7 @@ COMMANDS: dict[str, CommandSpec] = {
 
 
 class Registry:
-    """The Domain the shell runs (fleet.domain.Domain)."""
+    """The Domain the shell runs (bus.domain.Domain)."""
 
     stream = STREAM
     user_commands: dict[str, CommandSpec] = {}

@@ -13,15 +13,15 @@ from dataclasses import replace
 import onnxruntime as ort
 import zenoh
 
-from fleet import keys
-from fleet.blobs import BlobStore, sha256
-from fleet.domain import Command, Notice
-from fleet.envelope import Event
-from fleet.errors import FleetError, invalid
-from fleet.journal import Journal
-from fleet.runner import service_main
-from fleet.service import ServiceShell, reply_error, reply_ok
-from fleet.site import Site
+from bus import keys
+from bus.blobs import BlobStore, sha256
+from bus.domain import Command, Notice
+from bus.envelope import Event
+from bus.errors import FleetError, invalid
+from bus.journal import Journal
+from bus.runner import service_main
+from bus.service import ServiceShell, reply_error, reply_ok
+from bus.site import Site
 from services.registry.domain import Registry, RegistryState, describe
 
 NAME = "registry"

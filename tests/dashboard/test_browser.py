@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from fleet import client, keys
+from bus import client, keys
 from fleet.testing import LocalSite, dashboard_url, dashboard_view, free_port, synthetic_recording, tiny_policy_onnx
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"

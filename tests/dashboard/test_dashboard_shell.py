@@ -6,8 +6,8 @@ on every pass of the worker loop. Against journals that answer: every tail is re
 import threading
 import time
 
-from fleet import codec, keys
-from fleet.envelope import Event
+from bus import codec, keys
+from bus.envelope import Event
 from fleet.testing import wait_until
 from services.dashboard import web
 from services.dashboard.shell import RETRY_S, Dashboard, Heard

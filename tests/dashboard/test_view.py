@@ -5,10 +5,10 @@ import statistics
 
 import pytest
 
-from fleet.envelope import Event
+from bus.envelope import Event
+from contracts.motors import MIN_EPISODES, MIN_ROBOT_EPISODES
 from services.dashboard.order import Reorder
 from services.dashboard.view import WINDOW, View, apply, presence, snapshot
-from services.learner.calibration import MIN_EPISODES, MIN_ROBOT_EPISODES
 
 S = 1_000_000_000
 

@@ -11,8 +11,8 @@ import pytest
 from cryptography import x509
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-from fleet.certs import CertStore
-from fleet.errors import FleetError
+from bus.certs import CertStore
+from bus.errors import FleetError
 
 
 def _cert(path) -> x509.Certificate:

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
+from bus.site import Site, write_private
 from fleet.router import init_site, router_config
-from fleet.site import Site, write_private
 from fleet.testing import free_port
 
 REPO = Path(__file__).resolve().parents[2]

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from fleet import client
-from fleet.certs import CertStore
-from fleet.errors import FleetError
-from fleet.session import BusConfig, TlsConfig, bus_key, open_session
+from bus import client
+from bus.certs import CertStore
+from bus.errors import FleetError
+from bus.session import BusConfig, TlsConfig, bus_key, open_session
 from fleet.testing import LocalSite, synthetic_recording
 
 

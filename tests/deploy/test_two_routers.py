@@ -7,12 +7,12 @@ import time
 
 import pytest
 
-from fleet import client, keys
-from fleet.certs import CertStore
-from fleet.errors import FleetError
+from bus import client, keys
+from bus.certs import CertStore
+from bus.errors import FleetError
+from bus.session import BusConfig, bus_key, open_session
+from bus.site import Site
 from fleet.router import init_site
-from fleet.session import BusConfig, bus_key, open_session
-from fleet.site import Site
 from fleet.testing import free_port
 
 

@@ -5,8 +5,8 @@ from dataclasses import dataclass, field
 
 import pytest
 
-from fleet import client
-from fleet.blobs import sha256
+from bus import client
+from bus.blobs import sha256
 from fleet.testing import LocalSite, synthetic_recording
 from tests.export.recordings import rich_recording
 

@@ -12,7 +12,7 @@ import math
 import cv2
 import numpy as np
 
-from fleet.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg, stamp
+from bus.recording import EpisodeMeta, RecordingWriter, jpeg_msg, pose_msg, stamp
 
 T0 = 1_800_000_000_000_000_000
 DT = 100_000_000  # 10 Hz

@@ -5,10 +5,10 @@ import json
 
 from mcap.reader import make_reader
 
+from bus.journal import read_events
+from bus.recording import CHANNELS
 from fleet.cli import main
 from fleet.export.foxglove import INFO, WARNING
-from fleet.recording import CHANNELS
-from fleet.replay import read_events
 from tests.export.checks import read_checked, schemas_of
 
 

@@ -2,9 +2,9 @@
 
 import pytest
 
-from fleet import codec, keys
-from fleet.client import call, upload
-from fleet.errors import FleetError
+from bus import codec, keys
+from bus.client import call, upload
+from bus.errors import FleetError
 from fleet.testing import LocalSite
 
 

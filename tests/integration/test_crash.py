@@ -6,8 +6,8 @@ import threading
 import time
 from collections.abc import Callable, Sized
 
-from fleet import client, keys, policies
-from fleet.errors import FleetError
+from bus import client, keys, policies
+from bus.errors import FleetError
 from fleet.testing import LocalSite, synthetic_recording, tiny_policy_onnx
 
 UPLOADS = 40

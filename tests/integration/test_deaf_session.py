@@ -1,14 +1,14 @@
 """A dashboard whose bus session stops being heard ends itself and `fleet up` starts it again
-(fleet.watchdog). Deafness is made real through the router: a test client serves the dashboard's
+(bus.watchdog). Deafness is made real through the router: a test client serves the dashboard's
 probe key and never answers, so the probes time out as they do on a link whose task has died."""
 
 import time
 
 import zenoh
 
-from fleet import keys
+from bus import keys
+from bus.watchdog import DEAF_EXIT, MISSES, PERIOD_S, TIMEOUT_S
 from fleet.testing import LocalSite, dashboard_url, dashboard_view, wait_until
-from fleet.watchdog import DEAF_EXIT, MISSES, PERIOD_S, TIMEOUT_S
 
 
 def test_a_deaf_dashboard_exits_to_be_restarted_and_comes_back_current(tmp_path) -> None:

@@ -5,8 +5,8 @@ import time
 
 import pytest
 
-from fleet import client, codec, keys
-from fleet.errors import FleetError
+from bus import client, codec, keys
+from bus.errors import FleetError
 from fleet.testing import LocalSite, synthetic_recording
 
 

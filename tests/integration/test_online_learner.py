@@ -13,10 +13,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-from fleet import client, keys
-from fleet.journal import Journal
+from bus import client, keys
+from bus.journal import Journal
+from contracts.motors import MIN_EPISODES
 from fleet.testing import LocalSite, dashboard_url, dashboard_view, site_trouble, wait_until
-from services.learner.calibration import MIN_EPISODES
 from services.learner.export import OnnxPolicy
 from services.learner.offline import PRETRAINED, logged_transitions
 
@@ -140,7 +140,7 @@ def test_a_learner_killed_mid_stream_learns_every_accepted_episode_exactly_once(
                 seen[:] = [d] if d else seen
                 return d if d and measured(d) == st["wheel_ratio_episodes"] and made(d).get(recal["version"]) else None
 
-            try:  # a deaf dashboard is restarted by its watchdog within ~20 s (fleet.watchdog)
+            try:  # a deaf dashboard is restarted by its watchdog within ~20 s (bus.watchdog)
                 view = wait(caught_up, timeout=90, what="the dashboard's motors and versions")
             except AssertionError as e:  # what each side had, for a failure that is rare
                 last = seen[0] if seen else {}

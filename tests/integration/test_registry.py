@@ -6,8 +6,8 @@ import numpy as np
 import onnxruntime as ort
 import pytest
 
-from fleet import client, keys, policies
-from fleet.errors import FleetError
+from bus import client, keys, policies
+from bus.errors import FleetError
 from fleet.testing import LocalSite, tiny_policy_onnx
 
 

@@ -7,9 +7,10 @@ import time
 
 from mcap.reader import make_reader
 
-from fleet import client, codec, keys
-from fleet.domain import Command
-from fleet.replay import Recorder, read_events, rebuild, replay
+from bus import client, codec, keys
+from bus.domain import Command
+from bus.journal import read_events
+from fleet.replay import Recorder, rebuild, replay
 from fleet.testing import LocalSite, synthetic_recording
 from services.fleet_gateway.domain import Gateway
 

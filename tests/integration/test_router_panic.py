@@ -8,9 +8,9 @@ import time
 
 import zenoh
 
+from bus.session import open_session
+from bus.site import Site
 from fleet import router
-from fleet.session import open_session
-from fleet.site import Site
 from fleet.testing import free_port, wait_until
 
 PANIC = "thread 'rx-1' panicked at zenoh/src/net/routing/dispatcher/resource.rs:486:27:"

@@ -4,9 +4,9 @@ import time
 
 import pytest
 
-from fleet import client, codec, keys
-from fleet.errors import FleetError
-from fleet.session import BusConfig, open_session
+from bus import client, codec, keys
+from bus.errors import FleetError
+from bus.session import BusConfig, open_session
 from fleet.testing import LocalSite, synthetic_recording
 
 

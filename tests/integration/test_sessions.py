@@ -7,9 +7,9 @@ import time
 import pytest
 import zenoh
 
-from fleet import acl
-from fleet.errors import FleetError
-from fleet.session import BusConfig, TlsConfig, open_session
+from bus import acl
+from bus.errors import FleetError
+from bus.session import BusConfig, TlsConfig, open_session
 from fleet.testing import free_port
 
 

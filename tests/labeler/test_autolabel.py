@@ -4,7 +4,7 @@ segmentation); eval-split worlds, poses drawn by a seeded RNG."""
 import numpy as np
 import pytest
 
-from services.labeler.autolabel import (
+from contracts.floor import (
     LabelConfig,
     boundary,
     grabcut_refine,

@@ -2,9 +2,9 @@
 
 import pytest
 
-from fleet.domain import Answer, Command, fold
-from fleet.envelope import Event
-from fleet.errors import FleetError
+from bus.domain import Answer, Command, fold
+from bus.envelope import Event
+from bus.errors import FleetError
 from services.labeler.domain import Labeler
 
 D = Labeler()

@@ -15,11 +15,11 @@ import json
 
 import numpy as np
 
-from fleet import client, keys, recording
+from bus import client, keys, recording
+from contracts.labels import LabelSet
+from contracts.policy.worlds import WorldPlan
 from fleet.testing import LocalSite, LoggedProcess, wait_until
 from robots.sim.drive import SimDrive
-from robots.sim.world import WorldPlan
-from services.labeler.labels import LabelSet
 from services.perception.metrics import confusion, miou
 
 PASSWORD = "alice-password"

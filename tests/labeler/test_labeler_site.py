@@ -11,13 +11,13 @@ import sys
 import time
 from pathlib import Path
 
-from fleet import client, keys
-from fleet.domain import fold
-from fleet.replay import read_events
+from bus import client, keys
+from bus.domain import fold
+from bus.journal import read_events
+from contracts.labels import LabelSet
+from fleet.camera_data import camera_recording, rendered_frames
 from fleet.testing import LocalSite, synthetic_recording, wait_until
 from services.labeler.domain import Labeler
-from services.labeler.labels import LabelSet
-from services.labeler.testing import camera_recording, rendered_frames
 from services.perception.dataset import world_seeds
 from services.perception.metrics import confusion, miou
 

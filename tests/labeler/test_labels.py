@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from services.labeler.labels import LabelSet, NoDepth, decode_depth, depth_msg, frames_of, label_recording
-from services.labeler.testing import camera_recording, rendered_frames
+from contracts.labels import LabelSet, NoDepth, decode_depth, depth_msg, frames_of, label_recording
+from fleet.camera_data import camera_recording, rendered_frames
 from services.perception.dataset import world_seeds
 from services.perception.metrics import confusion, miou
 

@@ -8,9 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contracts import motors as M
+from contracts.policy.worlds import WorldPlan
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
-from robots.sim.world import WorldPlan
 from services.learner import calibration as C
 from services.learner.export import OnnxPolicy
 from sim.gaps import Gaps
@@ -63,8 +64,8 @@ def test_a_simulated_robots_recordings_measure_its_weak_left_motor() -> None:
 
 
 def test_the_fleet_ratio_waits_for_enough_episodes_and_the_scale_never_boosts() -> None:
-    assert C.fleet_ratio([]) is None and C.fleet_ratio([0.8] * 9, at_least=10) is None
-    assert C.fleet_ratio([0.8] * 9 + [5.0, 0.1, 0.79], at_least=10) == pytest.approx(0.8)  # robust to outliers
+    assert M.fleet_ratio([]) is None and M.fleet_ratio([0.8] * 9, at_least=10) is None
+    assert M.fleet_ratio([0.8] * 9 + [5.0, 0.1, 0.79], at_least=10) == pytest.approx(0.8)  # robust to outliers
     assert C.wheel_scale(0.8) == (1.0, 0.8)
     assert C.wheel_scale(1.25) == pytest.approx((0.8, 1.0))
     with pytest.raises(ValueError, match="positive"):
@@ -87,10 +88,10 @@ def test_a_calibrated_model_scales_its_wheels_and_recalibrating_replaces_the_sca
 
 
 def test_a_robot_off_the_fleets_ratio_is_told_to_check_its_motors_once_it_measured_enough():
-    n = C.MIN_ROBOT_EPISODES
-    assert C.against_fleet(0.8, n, 0.8) == (0.0, False)
-    off, check = C.against_fleet(0.6, n, 0.8)
+    n = M.MIN_ROBOT_EPISODES
+    assert M.against_fleet(0.8, n, 0.8) == (0.0, False)
+    off, check = M.against_fleet(0.6, n, 0.8)
     assert off == pytest.approx(-0.25) and check
-    assert C.against_fleet(0.6, n - 1, 0.8)[1] is False  # too few episodes to blame the robot
-    assert C.against_fleet(0.8 * (1 + C.OFF_FLEET) - 1e-6, n, 0.8)[1] is False  # within the build's spread
-    assert C.against_fleet(None, n, 0.8) == (None, False) and C.against_fleet(0.6, n, None) == (None, False)
+    assert M.against_fleet(0.6, n - 1, 0.8)[1] is False  # too few episodes to blame the robot
+    assert M.against_fleet(0.8 * (1 + M.OFF_FLEET) - 1e-6, n, 0.8)[1] is False  # within the build's spread
+    assert M.against_fleet(None, n, 0.8) == (None, False) and M.against_fleet(0.6, n, None) == (None, False)

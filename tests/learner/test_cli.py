@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from services.learner import cli
+from fleet.commands import learner as cli
+from services.learner import PRETRAINED, SHIPPED
 
 
 def run(argv: list[str]) -> int:
@@ -69,8 +70,8 @@ def test_eval_draws_the_failed_episodes_from_above(tmp_path: Path, capsys: pytes
 
 
 def test_a_trace_per_episode_says_how_it_ended() -> None:
+    from contracts.policy.unicycle import UnicyclePolicy
     from services.learner import evaluate as E
-    from services.learner.unicycle_policy import UnicyclePolicy
     from sim.envspec import split_seeds
 
     traces: list[E.Trace] = []
@@ -130,8 +131,8 @@ def test_pretrain_command_records_init_and_gaps() -> None:
 
 
 def test_eval_compare_is_paired_on_the_selection_worlds(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from contracts.policy.unicycle import UnicyclePolicy
     from services.learner import evaluate as E
-    from services.learner.unicycle_policy import UnicyclePolicy
     from sim.envspec import split_seeds
 
     argv = ["eval", "--policy", "unicycle", "--policy", "ours", "--compare", "--worlds", "selection",
@@ -156,8 +157,8 @@ def test_eval_runs_a_pretraining_checkpoint_as_its_onnx_export(capsys: pytest.Ca
     from services.learner.export import CheckpointPolicy, OnnxPolicy
     from sim.envspec import split_seeds
 
-    ckpt = cli.PRETRAINED / "sac.pt"
-    torch_policy, onnx_policy = CheckpointPolicy(ckpt), OnnxPolicy(cli.SHIPPED["ours"])
+    ckpt = PRETRAINED / "sac.pt"
+    torch_policy, onnx_policy = CheckpointPolicy(ckpt), OnnxPolicy(SHIPPED["ours"])
     seeds = split_seeds("eval", 2)
     torch_eps = E.episodes(torch_policy, torch_policy.spec, seeds)
     onnx_eps = E.episodes(onnx_policy, onnx_policy.spec, seeds)
@@ -174,7 +175,7 @@ def test_eval_counts_the_collisions_on_the_rear_bumper(capsys: pytest.CaptureFix
 
 
 def test_motors_refuses_bad_input_with_what_to_give(tmp_path: Path) -> None:
-    from fleet.errors import FleetError
+    from bus.errors import FleetError
 
     with pytest.raises(SystemExit, match="go together"):
         run(["learner", "motors", "--data", str(tmp_path), "--calibrate", str(tmp_path / "p.onnx")])
@@ -186,7 +187,7 @@ def test_eval_on_the_fleets_worlds_drives_the_fleets_robots(tmp_path: Path, caps
     from services.learner.calibration import calibrated
 
     cal = tmp_path / "calibrated.onnx"
-    cal.write_bytes(calibrated(cli.SHIPPED["ours"].read_bytes(), (1.0, 0.8)))
+    cal.write_bytes(calibrated(SHIPPED["ours"].read_bytes(), (1.0, 0.8)))
     figures = {}
     for robot in ("field", "ideal"):
         run(["eval", "--worlds", "fleet-heldout", "--robot", robot, "--episodes", "3", "--policy", "ours",
@@ -209,7 +210,7 @@ def test_the_online_learner_and_the_demo_take_waypoints_as_a_switch() -> None:
     assert online.config_of(p.parse_args(["--waypoints"])).waypoints is True
     assert online.config_of(p.parse_args(["--waypoints", "--no-waypoints"])).waypoints is False
     # the versions it trains say how the fleet drove, where it is told
-    shipped = online.load_sac(online.PRETRAINED / "sac.pt")[1]
+    shipped = online.load_sac(PRETRAINED / "sac.pt")[1]
     assert online.as_driven(shipped, online.OnlineConfig()) == shipped and shipped.toward == "waypoints"
     assert online.as_driven(shipped, online.OnlineConfig(waypoints=False)).toward == "goal"
     top = argparse.ArgumentParser(prog="fleet")

@@ -2,8 +2,8 @@
 
 import math
 
+from contracts.policy.unicycle import UnicyclePolicy
 from services.learner import evaluate as E
-from services.learner.unicycle_policy import UnicyclePolicy
 from sim.env import DETOUR
 from sim.envspec import generate, shortest_path_length, split_seeds
 

@@ -5,11 +5,11 @@ import numpy as np
 import onnx
 import torch
 
-from services.learner.cli import PRETRAINED, SHIPPED
+from contracts.policy.observations import ObsSpec
+from contracts.policy.unicycle import command, wheels
+from services.learner import PRETRAINED, SHIPPED
 from services.learner.export import DeployedPolicy, OnnxPolicy, export_onnx
-from services.learner.observations import ObsSpec
 from services.learner.sac import Actor
-from services.learner.unicycle_policy import command, wheels
 
 
 def test_onnx_equals_torch(tmp_path: Path) -> None:

@@ -4,8 +4,8 @@ bootstraps from the observation after them, for simulated episodes and recording
 import numpy as np
 import pytest
 
+from contracts.policy.observations import ObsSpec
 from services.learner import rewards as R
-from services.learner.observations import ObsSpec
 from services.learner.transitions import EpisodeLog, Returns, transitions
 
 SPEC = ObsSpec("boundary", 2)

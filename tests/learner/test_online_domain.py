@@ -2,9 +2,9 @@
 
 import pytest
 
-from fleet.domain import Answer, Command, Draft
-from fleet.envelope import Event
-from fleet.errors import FleetError
+from bus.domain import Answer, Command, Draft
+from bus.envelope import Event
+from bus.errors import FleetError
 from services.learner.domain import Learner, LearnerState, apply, decide, status
 
 SHA = "a" * 64
@@ -65,7 +65,7 @@ def test_request_opened_is_idempotent_and_unknown_events_are_refused():
 
 def test_the_commands_validate_their_fields():
     spec = Learner().service_commands["learn"].schema
-    from fleet.schema import validate
+    from bus.schema import validate
 
     with pytest.raises(FleetError) as e:
         validate(spec, {**learned(), "sha": "short", "steps": -1}, "learn")
@@ -73,7 +73,7 @@ def test_the_commands_validate_their_fields():
 
 
 def test_the_fleets_wheel_ratio_comes_from_the_learned_episodes_and_recalibrations_are_not_training():
-    from fleet.schema import validate
+    from bus.schema import validate
 
     s = LearnerState()
     for i in range(11):

@@ -4,7 +4,7 @@ import threading
 
 import pytest
 
-from fleet.errors import FleetError
+from bus.errors import FleetError
 from services.learner.online import Stopped, persist
 
 

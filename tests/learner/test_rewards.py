@@ -5,12 +5,12 @@ import math
 import numpy as np
 import pytest
 
-from fleet.recording import EpisodeMeta, RecordingWriter, pose_msg, stamp
+from bus.recording import EpisodeMeta, RecordingWriter, pose_msg, stamp
+from contracts.policy.observations import ObsSpec
+from contracts.policy.unicycle import wheels
 from fleet.testing import synthetic_recording
 from services.learner import rewards as R
-from services.learner.observations import ObsSpec
 from services.learner.transitions import from_recording, from_sim, of_recording, transitions, unusable
-from services.learner.unicycle_policy import wheels
 
 SPEC = ObsSpec("boundary", 4)
 

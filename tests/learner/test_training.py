@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 import torch
 
+from contracts.policy.unicycle import UnicyclePolicy
 from services.learner import evaluate as E
 from services.learner import export, pretrain
 from services.learner.export import actor_of
 from services.learner.pretrain import PretrainConfig, policy_of, train, validate
 from services.learner.sac import SACConfig
-from services.learner.unicycle_policy import UnicyclePolicy
 from sim.envspec import Ranges, split_seeds
 
 # one empty room: the unicycle always arrives, at 1/sqrt(2) of full speed toward a goal ahead;

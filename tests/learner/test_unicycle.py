@@ -2,8 +2,8 @@ import math
 
 import numpy as np
 
-from services.learner.observations import History, ObsSpec
-from services.learner.unicycle_policy import UnicyclePolicy, wheels
+from contracts.policy.observations import History, ObsSpec
+from contracts.policy.unicycle import UnicyclePolicy, wheels
 from sim import unicycle
 
 

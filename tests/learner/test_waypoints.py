@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
+from contracts.policy.unicycle import UnicyclePolicy
+from contracts.policy.waypoints import CAMERA_AHEAD_M, CAMERA_HEIGHT_M, WaypointConfig, Waypoints
 from services.learner import evaluate as E
-from services.learner.unicycle_policy import UnicyclePolicy
-from services.learner.waypoints import CAMERA_AHEAD_M, CAMERA_HEIGHT_M, WaypointConfig, Waypoints
 from sim.camera import CameraIntrinsics
 from sim.envspec import split_seeds
 

@@ -4,7 +4,7 @@ recordings (the sim robots' code); a short training run fits them better than th
 import numpy as np
 import torch
 
-from services.perception.cil import CILConfig, CILPilotNet, demos_from_recording, loss_on, teleop_recordings, train
+from fleet.studies.cil import CILConfig, CILPilotNet, demos_from_recording, loss_on, teleop_recordings, train
 
 
 def test_pilotnet_shapes_and_the_goal_at_the_second_layer():
@@ -30,7 +30,7 @@ def test_demonstrations_from_teleop_recordings_and_training():
     assert 2.0 <= d0.goal[0, 0] <= 5.0 and np.all(np.abs(d0.goal[:, 1]) <= np.pi)
     assert not np.any((d0.wheels == 0).all(axis=1))  # no-command steps are dropped
     assert d0.goal[-1, 0] < d0.goal[0, 0]  # the worker drove toward the goal
-    from services.perception.cil import Demos
+    from fleet.studies.cil import Demos
 
     d = Demos(*(np.concatenate([getattr(x, k) for x in demos]) for k in ("rgb", "goal", "wheels", "episode")))
     d = d.take(np.arange(len(d)) % 3 == 0)  # a third of the frames: enough to fit, and fast

@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 
 from fleet.cli import build_parser
-from services.perception.report import finetuned_policy, write
+from fleet.studies.report import finetuned_policy, write
 
 ROOT = Path(__file__).resolve().parents[2]
 PRETRAINED = ROOT / "services" / "perception" / "pretrained"

@@ -11,9 +11,9 @@ import sys
 import numpy as np
 import torch
 
-from fleet import client, keys
+from bus import client, keys
+from fleet.camera_data import camera_recording, rendered_frames
 from fleet.testing import LocalSite, wait_until
-from services.labeler.testing import camera_recording, rendered_frames
 from services.perception.dataset import world_seeds
 from services.perception.fleet_data import labelled_frames, live_backbone, split_by_episode
 from services.perception.metrics import confusion, miou

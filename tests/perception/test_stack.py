@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from contracts.policy.waypoints import config_for
+from fleet.studies import stack
 from services.learner import evaluate as LE
 from services.learner.export import OnnxPolicy
-from services.learner.waypoints import config_for
-from services.perception import stack
 from services.perception.export import OnnxBackbone
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -29,7 +29,7 @@ def test_gt_boundary_driver_is_the_learners_evaluation():
 
 @pytest.mark.skipif(not BACKBONE.exists(), reason="no shipped backbone")
 def test_backbone_boundary_from_the_camera_matches_the_simulators():
-    from services.learner.observations import ObsSpec
+    from contracts.policy.observations import ObsSpec
     from sim.env import ProceduralSimEnv
 
     b = OnnxBackbone(BACKBONE)
@@ -53,8 +53,8 @@ def test_backbone_boundary_from_the_camera_matches_the_simulators():
 def test_the_robots_policy_driver_runs_the_backbone_contract():
     # robots/app/policy.py feeds the backbone's first input an image [1, 90, 160, 3] in [0, 1] and
     # the policy its first output: that must be the boundary the policy was trained on.
+    from contracts.policy.observations import ObsSpec
     from robots.app.policy import PolicyDriver, PolicyRunner
-    from services.learner.observations import ObsSpec
     from sim.env import ProceduralSimEnv
 
     driver = PolicyDriver(PolicyRunner(POLICY), "control-v1", backbone=PolicyRunner(BACKBONE))

@@ -17,7 +17,7 @@ import pytest
 from cable import CabledRobot
 from models import tiny_policy
 
-from fleet import client, keys, recording
+from bus import client, keys, recording
 from fleet.testing import LocalSite, wait_until
 from robots.geometry import OPENBOT
 

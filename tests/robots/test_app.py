@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from models import flat_backbone, tiny_backbone_and_policy, tiny_policy
 
-from fleet import recording
+from bus import recording
 from robots.app import episode as E
 from robots.app.checks import CheckInputs, companion_battery_percent, failed, run_checks
 from robots.app.ekf import PoseEKF

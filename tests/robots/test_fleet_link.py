@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import time
 
-from fleet import client, keys
+from bus import client, keys
 from fleet.testing import LocalSite, free_port, synthetic_recording, wait_until
 from robots.app.fleet_link import FleetLink, Outbox
 
@@ -103,8 +103,8 @@ def test_presence_notifications_and_the_lease_renewed_while_held(tmp_path):
 
 def test_a_deaf_session_is_replaced_and_the_robot_carries_on(tmp_path):
     """Deafness made real through the router: a client serves the worker's probe key and never
-    answers, so the link's probes time out as on a link whose Zenoh task died (fleet.watchdog)."""
-    from fleet.watchdog import MISSES, PERIOD_S, TIMEOUT_S
+    answers, so the link's probes time out as on a link whose Zenoh task died (bus.watchdog)."""
+    from bus.watchdog import MISSES, PERIOD_S, TIMEOUT_S
 
     with LocalSite(tmp_path / "site") as site:
         site.add_user("alice", PASSWORD)

@@ -9,11 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from fleet import recording
+from bus import recording
+from contracts.labels import decode_jpeg
+from contracts.policy.worlds import WorldPlan
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
-from robots.sim.world import WorldPlan
-from services.labeler.labels import decode_jpeg
 from sim.gaps import Gaps
 
 ROOT = Path(__file__).resolve().parents[2]

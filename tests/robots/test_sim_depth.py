@@ -16,9 +16,9 @@ import time
 
 import numpy as np
 
-from fleet import recording
+from bus import recording
+from contracts.labels import frames_of, label_recording
 from robots.sim.drive import SimDrive
-from services.labeler.labels import frames_of, label_recording
 from services.perception.metrics import confusion, miou
 
 

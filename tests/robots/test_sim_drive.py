@@ -8,11 +8,11 @@ import itertools
 import math
 from pathlib import Path
 
-from fleet import recording
+from bus import recording
+from contracts.policy.worlds import WorldPlan, episode_seed
 from robots.app import episode as E
 from robots.app.policy import PolicyRunner
 from robots.sim.drive import SimDrive
-from robots.sim.world import WorldPlan, episode_seed
 from sim.envspec import Ranges
 from sim.gaps import Gaps
 

@@ -10,7 +10,7 @@ import signal
 import time
 from pathlib import Path
 
-from fleet import client, keys, recording
+from bus import client, keys, recording
 from fleet.testing import LocalSite, LoggedProcess, free_port, wait_until
 
 PASSWORD = "alice-password"

@@ -1,4 +1,4 @@
-from fleet import acl
+from bus import acl
 
 
 def test_each_user_reaches_only_their_keys_and_reads_public_ones():
@@ -24,7 +24,7 @@ def test_every_session_waits_60_s_before_closing_a_blocked_link():
 
     import zenoh
 
-    from fleet.session import WAIT_BEFORE_CLOSE_US, BusConfig, TlsConfig
+    from bus.session import WAIT_BEFORE_CLOSE_US, BusConfig, TlsConfig
 
     def wait(cfg: dict) -> int:
         zenoh.Config.from_json5(json.dumps(cfg))  # Zenoh takes the key

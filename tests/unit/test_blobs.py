@@ -1,7 +1,7 @@
 import pytest
 
-from fleet.blobs import BlobStore, sha256
-from fleet.errors import FleetError
+from bus.blobs import BlobStore, sha256
+from bus.errors import FleetError
 
 
 def test_put_get_dedup(tmp_path):

@@ -5,10 +5,10 @@ from dataclasses import asdict
 
 import pytest
 
-from fleet.domain import Answer, Command, Folded, causation, fold
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.recording import inspect
+from bus.domain import Answer, Command, Folded, causation, fold
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.recording import inspect
 from fleet.testing import synthetic_recording
 from services.fleet_gateway.domain import LAPSED_KEEP_S, Gateway, GatewayState
 

@@ -5,8 +5,8 @@ import os
 import pytest
 from mcap.reader import make_reader
 
-from fleet.envelope import Event
-from fleet.journal import Journal, JournalCorrupt
+from bus.envelope import Event
+from bus.journal import Journal, JournalCorrupt
 
 
 def ev(seq: int, stream: str = "s") -> Event:

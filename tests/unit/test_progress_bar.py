@@ -2,7 +2,7 @@
 
 import io
 
-from fleet.progress import REDIRECTED_INTERVAL_S, bar
+from bus.progress import REDIRECTED_INTERVAL_S, bar
 
 
 def test_a_redirected_bar_draws_only_its_first_and_last_state() -> None:

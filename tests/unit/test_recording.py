@@ -1,7 +1,7 @@
 import pytest
 
-from fleet.errors import FleetError
-from fleet.recording import inspect, messages
+from bus.errors import FleetError
+from bus.recording import inspect, messages
 from fleet.testing import synthetic_recording
 
 

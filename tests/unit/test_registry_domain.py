@@ -1,8 +1,8 @@
 import pytest
 
-from fleet.domain import Answer, Command, Folded, fold
-from fleet.envelope import Event
-from fleet.errors import FleetError
+from bus.domain import Answer, Command, Folded, fold
+from bus.envelope import Event
+from bus.errors import FleetError
 from services.registry.domain import Registry
 
 R = Registry()

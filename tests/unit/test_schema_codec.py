@@ -1,9 +1,9 @@
 import pytest
 
-from fleet import codec
-from fleet.envelope import Event
-from fleet.errors import FleetError
-from fleet.schema import Field, in_range, validate
+from bus import codec
+from bus.envelope import Event
+from bus.errors import FleetError
+from bus.schema import Field, in_range, validate
 
 SCHEMA = {"name": Field(str, max_len=5), "n": Field(int, check=in_range(0, 10)), "x": Field(float, required=False,
                                                                                           default=1.0)}

@@ -1,12 +1,12 @@
-"""The watchdog's rule (fleet.watchdog) and the supervisor's side of it (fleet.launcher): a process
+"""The watchdog's rule (bus.watchdog) and the supervisor's side of it (fleet.launcher): a process
 that exits DEAF_EXIT is started again even without --restart; any other exit code is not."""
 
 import sys
 
+from bus.site import Site
+from bus.watchdog import DEAF_EXIT, MISSES, Probes, stalled
 from fleet.launcher import ProcessSpec, Supervisor
-from fleet.site import Site
 from fleet.testing import wait_until
-from fleet.watchdog import DEAF_EXIT, MISSES, Probes, stalled
 
 
 def test_silent_probes_in_a_row_make_a_session_deaf_and_anything_else_starts_the_count_again() -> None:
@@ -52,7 +52,7 @@ def test_a_closed_or_unconnected_session_is_offline_not_deaf() -> None:
 
     import zenoh
 
-    from fleet.watchdog import Watchdog
+    from bus.watchdog import Watchdog
 
     s = zenoh.open(zenoh.Config.from_json5(json.dumps({"mode": "peer", "scouting": {"multicast": {"enabled": False}}})))
     try:

@@ -1,0 +1,107 @@
+"""The functional core's contract: a service is a pure fold plus pure command handlers.
+
+    apply(state, event) -> state        the only way state changes (replay and live alike)
+    decide(state, command) -> [Draft] | Answer | raises FleetError
+    answer(state, event) -> reply       what the command that caused `event` (its last) answered
+
+`decide` never changes state and never does I/O; the clock reaches it as `Command.now_ns`.
+`apply` may update the state it is given in place and returns it (a fold that owns its
+accumulator), so replaying a long journal does not copy the state per event.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Generic, Protocol, TypeVar
+
+from bus.envelope import Event
+from bus.schema import Schema
+
+S = TypeVar("S")
+
+
+@dataclass(frozen=True)
+class Command:
+    name: str
+    command_id: str
+    body: dict[str, Any]
+    user: str | None  # the authenticated worker for `<prefix>/user/<u>/cmd/...`; None for services
+    now_ns: int
+
+
+@dataclass(frozen=True)
+class Draft:
+    """An event that decide wants; the shell gives it stream, seq, id, time and causation."""
+
+    type: str
+    body: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Answer:
+    """A reply that changes nothing (queries, and repeats of something already done)."""
+
+    result: Any
+
+
+Decision = list[Draft] | Answer
+
+
+@dataclass(frozen=True)
+class CommandSpec:
+    schema: Schema
+    max_bytes: int = 1 << 16
+    # Bulk bytes (an upload) travel as the query payload itself, the {command_id, body} envelope as
+    # its attachment, and reach decide as body[bulk_field]: no msgpack copy of many megabytes.
+    bulk_field: str | None = None
+    # I/O a command needs before decide (e.g. storing an upload's blob); returns the command to decide.
+    prepare: Callable[[Command], Command] | None = None
+
+
+@dataclass
+class Notice:
+    """A message that follows a durable event (e.g. a notification to a worker)."""
+
+    key: str
+    body: dict[str, Any]
+
+
+class Domain(Protocol, Generic[S]):
+    stream: str
+    service_commands: dict[str, CommandSpec]
+    user_commands: dict[str, CommandSpec]
+    secret_fields: tuple[str, ...]  # event body fields kept in the journal but never published or shown
+
+    def initial(self) -> S: ...
+
+    def apply(self, state: S, event: Event) -> S: ...
+
+    def decide(self, state: S, command: Command) -> Decision: ...
+
+    def answer(self, state: S, event: Event) -> Any: ...
+
+
+@dataclass
+class Folded(Generic[S]):
+    """A state with the seq it has applied, and the answers of the commands that changed it."""
+
+    state: S
+    seq: int = 0
+    answers: dict[str, Any] = field(default_factory=dict)  # causation -> answer
+
+
+def causation(command: Command) -> str:
+    """Names the command in its events: `<user>/<command_id>` for a worker's, so that one user's
+    command id can never fetch another's answer (command ids have no `/`)."""
+    return f"{command.user}/{command.command_id}" if command.user else command.command_id
+
+
+def fold(domain: Domain[S], events: Any, start: Folded[S] | None = None) -> Folded[S]:
+    """Replays events into a state, remembering each command's answer for idempotent repeats."""
+    f = start or Folded(domain.initial())
+    for ev in events:
+        f.state = domain.apply(f.state, ev)
+        f.seq = ev.seq
+        f.answers[ev.causation] = domain.answer(f.state, ev)
+    return f

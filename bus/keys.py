@@ -1,0 +1,83 @@
+"""Key expressions of the bus (ARCHITECTURE.md, "The bus"). Build keys only through these helpers.
+
+The prefix is `fleet` unless a deployment sets FLEET_PREFIX; every process of one deployment
+must agree on it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+
+# The site's own bus users, one per service process (and the operator's `admin`); workers are the rest.
+SERVICES = ("router", "admin", "gateway", "registry", "learner", "labeler", "robots", "dashboard")
+NAME_RE = re.compile(r"^[a-z0-9][a-z0-9_.-]{0,63}$")
+
+
+def prefix() -> str:
+    return os.environ.get("FLEET_PREFIX", "fleet")
+
+
+def check_name(name: str, what: str = "name") -> str:
+    """A key segment that names a user, stream, service or robot: no wildcards, no slashes."""
+    if not isinstance(name, str) or not NAME_RE.match(name):
+        raise ValueError(
+            f"{what} {name!r} is not valid: use 1-64 of a-z 0-9 _ . - starting with a letter or digit"
+        )
+    return name
+
+
+def event(stream: str, type_: str) -> str:
+    return f"{prefix()}/ev/{stream}/{type_}"
+
+
+def events_of(stream: str = "*") -> str:
+    return f"{prefix()}/ev/{stream}/*"
+
+
+def journal(stream: str) -> str:
+    return f"{prefix()}/journal/{stream}"
+
+
+def command(service: str, name: str) -> str:
+    return f"{prefix()}/cmd/{service}/{name}"
+
+
+def user(name: str, *rest: str) -> str:
+    return "/".join([prefix(), "user", name, *rest])
+
+
+def user_command(name: str, command_name: str) -> str:
+    return user(name, "cmd", command_name)
+
+
+def user_notify(name: str, kind: str) -> str:
+    return user(name, "notify", kind)
+
+
+def probe(name: str) -> str:
+    """Served by nobody: the router's prompt "no one has it" shows a session still heard (bus.watchdog)."""
+    return f"{prefix()}/probe/{name}"
+
+
+def blob(sha256: str) -> str:
+    return f"{prefix()}/blob/{sha256}"
+
+
+def live(kind: str, ident: str = "**") -> str:
+    return f"{prefix()}/live/{kind}/{ident}"
+
+
+def public(*rest: str) -> str:
+    """The public policy keys: every authenticated user may read them."""
+    return "/".join([prefix(), "policy", *rest])
+
+
+def user_of(key: str) -> str | None:
+    """The `<user>` segment of a key under `fleet/user/<user>/...` (authenticated by the router's ACL)."""
+    parts = key.split("/")
+    p = prefix().split("/")
+    n = len(p)
+    if parts[:n] == p and len(parts) > n + 1 and parts[n] == "user":
+        return parts[n + 1]
+    return None
