@@ -23,11 +23,13 @@ from typing import Any
 import zenoh
 
 from bus import client, keys, policies
+from bus.blobs import BlobStore
 from bus.errors import FleetError
 from bus.progress import bar as progress_bar
 from bus.session import close_session, open_session
 from bus.site import Site, write_private
 from contracts.learner import change_of
+from fleet.export.foxglove import export_journal
 from fleet.launcher import Supervisor, core_processes, python_module
 
 WINDOW = 20  # episodes in the rolling success rate
@@ -184,9 +186,8 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
     promotion picks the best version on its own held-out worlds, which flatters them)."""
-    from bus.blobs import BlobStore
-    from services.learner.export import OnnxPolicy
-    from services.learner.online import OnlineConfig, heldout
+    from services.learner.export import OnnxPolicy  # lazy: torch; `fleet` starts without it
+    from services.learner.online import OnlineConfig, heldout  # lazy: torch; `fleet` starts without it
 
     promoted = [v for v in versions if v["promoted"]]
     if not promoted:
@@ -254,8 +255,6 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
     (out / "summary.json").write_text(json.dumps({
         "config": asdict(cfg), "versions": [{**v, "change": change_of(v)} for v in versions], "test": test,
         "fleet_episodes": len(eps), "earlier_episodes": earlier, "wall_s": wall_s}, indent=2))
-    from fleet.export.foxglove import export_journal
-
     for service in ("gateway", "registry", "learner"):
         export_journal(site.data, service, out / "journals" / f"{service}.mcap")
     say(table)

@@ -16,9 +16,9 @@ def _render(args: argparse.Namespace) -> int:
     import cv2
     import numpy as np
 
-    from sim.envspec import generate, plan_path
-    from sim.render import CameraRenderer, top_view
-    from sim.world import build
+    from sim.envspec import generate, plan_path  # lazy: mujoco and cv2; `fleet` starts without them
+    from sim.render import CameraRenderer, top_view  # lazy: mujoco and cv2; `fleet` starts without them
+    from sim.world import build  # lazy: mujoco and cv2; `fleet` starts without them
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -48,7 +48,7 @@ def _render(args: argparse.Namespace) -> int:
 
 
 def _spec(args: argparse.Namespace) -> int:
-    from sim.envspec import generate
+    from sim.envspec import generate  # lazy: mujoco and cv2; `fleet` starts without them
 
     print(json.dumps(generate(args.seed).to_dict(), indent=1))
     return 0

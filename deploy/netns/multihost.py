@@ -69,7 +69,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(REPO))  # run as a script from a checkout: `fleet` is the repository's
 
-from bus import codec, keys, policies  # noqa: E402
+from bus import client, codec, keys, policies  # noqa: E402
 from bus.certs import CertStore  # noqa: E402
 from bus.errors import FleetError  # noqa: E402
 from bus.journal import Journal  # noqa: E402
@@ -889,8 +889,6 @@ def episodes(args: argparse.Namespace) -> int:
     """The gateway's episodes (or the learner's status), as the operator sees them (inside site A's namespace)."""
     session = open_session(Site(args.data).bus("admin"))
     try:
-        from bus import client
-
         if getattr(args, "what", "episodes") == "learner":
             print(json.dumps(client.call(session, keys.command("learner", "status"), timeout=5)))
         else:

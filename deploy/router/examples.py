@@ -24,6 +24,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
+from bus.certs import CertStore  # noqa: E402
 from bus.site import Site, write_private  # noqa: E402
 from fleet.router import init_site, redacted, router_config  # noqa: E402
 
@@ -51,8 +52,6 @@ def render(what: str, how: str, init: dict, router: dict) -> str:
         site = Site(Path(tmp) / "site")
         init_site(site, init["host"], 7447, init["tls"], init["dns"])
         if router.get("name"):
-            from bus.certs import CertStore
-
             CertStore(site.data).issue("router", router["name"], hosts=[router["listen"].split("/")[1].split(":")[0]])
         write_private(site.users_path, json.dumps(USERS))
         cfg = redacted(router_config(site, write=False, **router))

@@ -28,8 +28,11 @@ SELECTION_FIRST = 999_001_000
 
 
 def _policy(name: str):  # -> a policy with .spec
-    from contracts.policy.unicycle import UnicyclePolicy
-    from services.learner.export import CheckpointPolicy, OnnxPolicy
+    from contracts.policy.unicycle import UnicyclePolicy  # lazy: torch and mujoco; `fleet` starts without them
+    from services.learner.export import (  # lazy: torch and mujoco; `fleet` starts without them
+        CheckpointPolicy,
+        OnnxPolicy,
+    )
 
     if name == "unicycle":
         return UnicyclePolicy()
@@ -48,23 +51,23 @@ def _policy(name: str):  # -> a policy with .spec
 
 
 def _worlds(name: str, seed: int):  # -> (split, first seed, ranges, the robot they are meant for)
-    from services.learner import evaluate as E
+    from services.learner import evaluate as E  # lazy: torch and mujoco; `fleet` starts without them
 
     if name == "eval":
         return "eval", seed, E.EVAL_RANGES, "ideal"
     if name == "selection":
         return "train", SELECTION_FIRST + seed, E.EVAL_RANGES, "ideal"
-    from contracts.policy.worlds import WorldPlan
-    from fleet.demo import TEST_FIRST
-    from services.learner.online import OnlineConfig
+    from contracts.policy.worlds import WorldPlan  # lazy: torch and mujoco; `fleet` starts without them
+    from fleet.demo import TEST_FIRST  # lazy: torch and mujoco; `fleet` starts without them
+    from services.learner.online import OnlineConfig  # lazy: torch and mujoco; `fleet` starts without them
 
     first = OnlineConfig().eval_first if name == "fleet-heldout" else TEST_FIRST
     return "eval", first + seed, WorldPlan().ranges, "field"
 
 
 def _robot_gaps(robot: str):  # -> sim.gaps.Gaps
-    from contracts.policy.worlds import FIELD_GAPS
-    from sim.gaps import Gaps
+    from contracts.policy.worlds import FIELD_GAPS  # lazy: torch and mujoco; `fleet` starts without them
+    from sim.gaps import Gaps  # lazy: torch and mujoco; `fleet` starts without them
 
     return FIELD_GAPS if robot == "field" else Gaps()
 
@@ -80,9 +83,9 @@ def _count(text: str) -> int:
 
 
 def _eval(args: argparse.Namespace) -> int:
-    from contracts.policy.waypoints import WaypointConfig
-    from services.learner import evaluate as E
-    from sim.envspec import split_seeds
+    from contracts.policy.waypoints import WaypointConfig  # lazy: torch and mujoco; `fleet` starts without them
+    from services.learner import evaluate as E  # lazy: torch and mujoco; `fleet` starts without them
+    from sim.envspec import split_seeds  # lazy: torch and mujoco; `fleet` starts without them
 
     names = args.policy or ["ours"]
     if names == ["all"]:
@@ -141,7 +144,7 @@ def _eval(args: argparse.Namespace) -> int:
 
 
 def _pretrain(args: argparse.Namespace) -> int:
-    from services.learner import pretrain
+    from services.learner import pretrain  # lazy: torch and mujoco; `fleet` starts without them
 
     summary = pretrain.train(pretrain.config_of(args), args.out, progress=not args.no_progress)
     print(json.dumps(summary))
@@ -149,14 +152,14 @@ def _pretrain(args: argparse.Namespace) -> int:
 
 
 def _ship(args: argparse.Namespace) -> int:
-    from services.learner import export
+    from services.learner import export  # lazy: torch and mujoco; `fleet` starts without them
 
     print(json.dumps(export.ship(args.checkpoint, args.out, args.name, args.episodes, args.reverse_to_turn)))
     return 0
 
 
 def _offline(args: argparse.Namespace) -> int:
-    from services.learner import offline
+    from services.learner import offline  # lazy: torch and mujoco; `fleet` starts without them
 
     print(json.dumps(offline.train(args.data.resolve(), args.out, args.updates, args.seed,
                                    progress=not args.no_progress)))
@@ -164,8 +167,8 @@ def _offline(args: argparse.Namespace) -> int:
 
 
 def _motors(args: argparse.Namespace) -> int:
-    from contracts.motors import MIN_EPISODES
-    from services.learner import calibration, offline
+    from contracts.motors import MIN_EPISODES  # lazy: torch and mujoco; `fleet` starts without them
+    from services.learner import calibration, offline  # lazy: torch and mujoco; `fleet` starts without them
 
     if (args.calibrate is None) != (args.out is None):
         raise SystemExit("learner motors: --calibrate IN.onnx and --out OUT.onnx go together")

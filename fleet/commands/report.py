@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from fleet.studies.report import write
+    from fleet.studies.report import write  # lazy: torch; `fleet` starts without it
 
     write(args.runs, args.out, args.episodes, args.cil, args.finetuned)
     print((args.out / "report.md").read_text())

@@ -36,6 +36,7 @@ from torch import nn
 from bus.recording import messages
 from contracts.labels import decode_jpeg
 from contracts.policy.observations import MAX_GOAL_DISTANCE
+from fleet.studies import stack
 from services.perception.dataset import HEIGHT, WIDTH
 from services.perception.fit import fit
 
@@ -115,8 +116,8 @@ def teleop_recordings(episodes: int, seed: int = 0, max_duration_s: float = 60.0
     """Teleop recordings as the fleet's sim robots make them (robots.sim.drive.SimDrive, camera on),
     in train-split worlds; episodes the worker discards are not kept."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from contracts.policy.worlds import WorldPlan
-    from robots.sim.drive import RigPool, SimDrive
+    from contracts.policy.worlds import WorldPlan  # lazy: mujoco reads MUJOCO_GL, set just above
+    from robots.sim.drive import RigPool, SimDrive  # lazy: mujoco reads MUJOCO_GL, set just above
 
     pool = RigPool()
     drive = SimDrive("teacher", "r0", 0, seed=seed, plan=WorldPlan(split="train"), camera=True,
@@ -200,8 +201,6 @@ class CILDriver:
 
 def main(argv: list[str] | None = None) -> int:
     import sys
-
-    from fleet.studies import stack
 
     argv = list(sys.argv[1:] if argv is None else argv)
     p = argparse.ArgumentParser(prog="python -m fleet.studies.cil", description=__doc__,

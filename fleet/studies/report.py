@@ -60,15 +60,15 @@ def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Pat
     if got is not None and got.get("episodes") == episodes and all(got.get(k) == v for k, v in models.items()):
         return got
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from fleet.studies import stack
-    from services.learner.export import OnnxPolicy
+    from fleet.studies import stack  # lazy: mujoco reads MUJOCO_GL, set above
+    from services.learner.export import OnnxPolicy  # lazy: mujoco reads MUJOCO_GL, set above
 
     say(f"measuring {policy.name} with {backbone or 'the ground-truth boundary'} on {episodes} eval worlds"
         f"{' (the fleet robots)' if fleet_robots else ''} ...")
     feats = stack.backbone_features(backbone) if backbone else stack.gt_features
     where: dict[str, Any] = {}
     if fleet_robots:
-        from contracts.policy.worlds import WorldPlan
+        from contracts.policy.worlds import WorldPlan  # lazy: mujoco reads MUJOCO_GL, set above
 
         plan = WorldPlan()
         where = {"ranges": plan.ranges, "gaps": plan.gaps}

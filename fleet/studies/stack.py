@@ -26,6 +26,7 @@ from contracts.policy.observations import History, ObsSpec
 from contracts.policy.waypoints import Waypoints, config_for
 from services.learner import evaluate as E
 from services.learner.export import OnnxPolicy
+from services.perception.export import OnnxBackbone
 from sim.env import ProceduralSimEnv
 from sim.envspec import Ranges, split_seeds
 from sim.gaps import Gaps
@@ -43,8 +44,6 @@ def gt_features(env: ProceduralSimEnv, obs: dict) -> np.ndarray:
 
 def backbone_features(backbone_path: Path | bytes) -> Features:
     """The boundary the backbone gives for the env's camera image (one onnxruntime thread)."""
-    from services.perception.export import OnnxBackbone
-
     b = OnnxBackbone(backbone_path)
 
     def features(env: ProceduralSimEnv, obs: dict) -> np.ndarray:

@@ -34,7 +34,11 @@ from torch import Tensor, nn
 
 from bus import onnx_export
 from contracts.policy.observations import ObsSpec
+from contracts.policy.waypoints import config_for
+from services.learner import evaluate as E
+from services.learner.pretrain import PretrainConfig, command_of
 from services.learner.sac import Actor, SACConfig
+from sim.envspec import split_seeds
 
 
 class DeployedPolicy(nn.Module):
@@ -74,8 +78,6 @@ def actor_of(checkpoint: dict) -> tuple[Actor, ObsSpec, SACConfig]:
 def spec_of(checkpoint: dict) -> ObsSpec:
     """The observation of a checkpoint: its run's (pretrain's checkpoints carry the run's config), or
     the one saved with it (a shipped sac.pt, the online and offline learners' checkpoints)."""
-    from services.learner.pretrain import PretrainConfig
-
     if "config" in checkpoint:
         return PretrainConfig.from_saved(checkpoint["config"]).obs_spec()
     return ObsSpec(**checkpoint["obs"])
@@ -127,10 +129,6 @@ def ship(checkpoint: Path, out: Path, name: str = "ours", episodes: int = 100,
     `checkpoint` is a run's best.pt (or any of its checkpoints), or a shipped sac.pt with its
     meta.json beside it, shipped again (its training record kept). `reverse_to_turn` sets the
     output stage (SACConfig.reverse_to_turn) in place of the checkpoint's."""
-    from contracts.policy.waypoints import config_for
-    from services.learner import evaluate as E
-    from sim.envspec import split_seeds
-
     ckpt = torch.load(checkpoint, weights_only=False)
     shipped = checkpoint.parent / "meta.json"
     again = checkpoint.name == "sac.pt" and shipped.exists()
@@ -166,8 +164,6 @@ def _training_record(meta: dict) -> dict:
 
 def _run_record(ckpt: dict, checkpoint: Path) -> dict:
     """How a run's checkpoint was trained: its command and seed, its steps and wall time."""
-    from services.learner.pretrain import PretrainConfig, command_of
-
     run = checkpoint.parent
     # the config and wall time of the run, from the checkpoint or, for checkpoints that lack
     # them, from the run's latest.pt and progress.jsonl

@@ -18,7 +18,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from sim.envspec import Split, split_seeds
+from contracts.floor import label_frame
+from sim.envspec import Split, generate_with_cells, new_start_goal, split_seeds
 
 if TYPE_CHECKING:
     from sim.render import Frames
@@ -62,9 +63,8 @@ def world_seeds(split: Split | str, n: int) -> list[int]:
 def frames(seeds: list[int], frames_per_world: int, seed: int = 0) -> Iterator[tuple[int, Frames]]:
     """(world seed, rendered frames) at `frames_per_world` start poses in each world, in order."""
     os.environ.setdefault("MUJOCO_GL", "egl")
-    from sim.envspec import generate_with_cells, new_start_goal
-    from sim.render import CameraRenderer
-    from sim.world import build
+    from sim.render import CameraRenderer  # lazy: mujoco reads MUJOCO_GL, set just above
+    from sim.world import build  # lazy: mujoco reads MUJOCO_GL, set just above
 
     renderer = CameraRenderer(WIDTH, HEIGHT)
     try:
@@ -85,8 +85,6 @@ def render(seeds: list[int], frames_per_world: int, seed: int = 0, labels: str =
     """Renders `frames_per_world` frames in each world; `labels` "gt" trains on the simulator's
     segmentation, "auto" on the labeler's pipeline run on the rendered RGB and depth (the fleet's
     case: no ground truth), the depth first multiplied by 1 + N(0, depth_noise) per pixel."""
-    from contracts.floor import label_frame
-
     if labels not in ("gt", "auto"):
         raise ValueError(f"labels {labels!r}: use 'gt' or 'auto'")
     n = len(seeds) * frames_per_world
