@@ -39,6 +39,11 @@ def journal(stream: str) -> str:
     return f"{prefix()}/journal/{stream}"
 
 
+def journal_after(stream: str, seq: int) -> str:
+    """The stream's journal query for the events after `seq` (a page of them, and `last_seq`)."""
+    return f"{journal(stream)}?after={seq}"
+
+
 def command(service: str, name: str) -> str:
     return f"{prefix()}/cmd/{service}/{name}"
 
