@@ -27,12 +27,19 @@ def check_name(name: str, what: str = "name") -> str:
     return name
 
 
-def event(stream: str, type_: str) -> str:
-    return f"{prefix()}/ev/{stream}/{type_}"
+def event(stream: str, type_: str, root: str | None = None) -> str:
+    """An event's key; `root` in place of the prefix for events replayed under a prefix of their own."""
+    return f"{root or prefix()}/ev/{stream}/{type_}"
 
 
-def events_of(stream: str = "*") -> str:
-    return f"{prefix()}/ev/{stream}/*"
+def events_of(stream: str = "*", root: str | None = None) -> str:
+    return f"{root or prefix()}/ev/{stream}/*"
+
+
+def replay_root() -> str:
+    """Where `fleet replay publish` puts logged events by default: inside the site's ACL, apart from the
+    live streams (each has exactly one writer)."""
+    return f"{prefix()}/replay"
 
 
 def journal(stream: str) -> str:
@@ -46,6 +53,16 @@ def journal_after(stream: str, seq: int) -> str:
 
 def command(service: str, name: str) -> str:
     return f"{prefix()}/cmd/{service}/{name}"
+
+
+def commands_of(service: str) -> str:
+    """Every command of one service: the key expression its queryable serves."""
+    return command(service, "*")
+
+
+def user_commands() -> str:
+    """Every worker's commands: the gateway's queryable (the router authenticated each `<user>`)."""
+    return user("*", "cmd", "*")
 
 
 def user(name: str, *rest: str) -> str:
@@ -71,6 +88,21 @@ def blob(sha256: str) -> str:
 
 def live(kind: str, ident: str = "**") -> str:
     return f"{prefix()}/live/{kind}/{ident}"
+
+
+def live_all() -> str:
+    """Every liveliness token: services' and robots'."""
+    return f"{prefix()}/live/**"
+
+
+def live_of(key: str) -> tuple[str, str] | None:
+    """(kind, ident) of a liveliness token's key (`service`, `gateway`; `robot`, `alice/r1`); None for
+    a key outside `<prefix>/live/`."""
+    root = f"{prefix()}/live/"
+    if not key.startswith(root):
+        return None
+    kind, _, ident = key[len(root):].partition("/")
+    return kind, ident
 
 
 def public(*rest: str) -> str:

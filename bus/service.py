@@ -139,12 +139,11 @@ class ServiceShell:
         self._declared.append(self.session.declare_queryable(key, lambda q: self.inbox.put(Inbound(kind, q))))
 
     def start(self) -> None:
-        p = keys.prefix()
         stream = self.domain.stream
         if self.domain.service_commands:
-            self._declare(f"{p}/cmd/{self.name}/*", "service")
+            self._declare(keys.commands_of(self.name), "service")
         if self.domain.user_commands:
-            self._declare(f"{p}/user/*/cmd/*", "user")
+            self._declare(keys.user_commands(), "user")
         self._declare(keys.journal(stream), "journal")
         self._declared.append(self.session.liveliness().declare_token(keys.live("service", self.name)))
 

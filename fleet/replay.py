@@ -62,7 +62,7 @@ def replay(session: zenoh.Session, events: Iterable[Event], speed: float | None,
     N is N times faster, None publishes as fast as the bus takes them (reliable, blocking).
     The secret fields of each stream's service are removed first, as its live writer does."""
     redactors = {name: redact_fields(*domain_of(name).secret_fields) for name in DOMAINS}
-    prefix = prefix or f"{keys.prefix()}/replay"
+    prefix = prefix or keys.replay_root()
     start = time.perf_counter()
     first_ns: int | None = None
     n = 0
@@ -77,7 +77,7 @@ def replay(session: zenoh.Session, events: Iterable[Event], speed: float | None,
                 time.sleep(delay)
         if ev.stream in redactors:
             ev = redactors[ev.stream](ev)
-        session.put(f"{prefix}/ev/{ev.stream}/{ev.type}", codec.pack(ev.to_dict()),
+        session.put(keys.event(ev.stream, ev.type, root=prefix), codec.pack(ev.to_dict()),
                     congestion_control=zenoh.CongestionControl.BLOCK)
         n += 1
     return ReplayStats(n, time.perf_counter() - start)
@@ -122,7 +122,7 @@ class Recorder:
         self._closing = False
         self._thread = threading.Thread(target=self._drain, name="recorder", daemon=True)
         self._thread.start()
-        self._sub = session.declare_subscriber(f"{prefix}/ev/**", self._hear)
+        self._sub = session.declare_subscriber(keys.events_of("*", root=prefix), self._hear)
 
     def _hear(self, sample: zenoh.Sample) -> None:
         with self._cv:

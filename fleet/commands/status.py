@@ -15,11 +15,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     with admin_session(args) as s:
-        online = sorted(str(r.ok.key_expr) for r in s.liveliness().get(keys.live("**").replace("/**/**", "/**"),
-                                                                        timeout=2) if r.ok)
-        base = keys.prefix() + "/live/"
-        services = [k[len(base) + len("service/"):] for k in online if k.startswith(base + "service/")]
-        robots = [k[len(base) + len("robot/"):] for k in online if k.startswith(base + "robot/")]
+        online = sorted(filter(None, (keys.live_of(str(r.ok.key_expr)) for r in s.liveliness().get(keys.live_all(),
+                                                                                                 timeout=2) if r.ok)))
+        services = [ident for kind, ident in online if kind == "service"]
+        robots = [ident for kind, ident in online if kind == "robot"]
         try:
             counts = gateway(s, "status")
         except FleetError as e:

@@ -65,7 +65,6 @@ class Dashboard:
         self.inbox: queue.Queue[Heard] = queue.Queue()
         self.stop = stop
         self._declared: list[Any] = []  # subscribers and the token, undeclared on close
-        self._live_prefix = f"{keys.prefix()}/live/"
         self._stale = set(STREAMS)  # streams whose journal tail to read next
         self._resyncing: set[str] = set()  # of those, the ones read only because RESYNC_S passed
         self._retry_at: dict[str, float] = {}  # stream -> no journal read before (after a failed one)
@@ -76,7 +75,7 @@ class Dashboard:
         for stream in STREAMS:
             self._declared.append(self.session.declare_subscriber(
                 keys.events_of(stream), lambda s: self.inbox.put(Heard(raw=s.payload.to_bytes()))))
-        live = f"{keys.prefix()}/live/**"
+        live = keys.live_all()
         self._declared.append(self.session.liveliness().declare_subscriber(live, self._hear_live, history=True))
         self._declared.append(self.session.liveliness().declare_token(keys.live("service", NAME)))
         for r in self.session.liveliness().get(live, timeout=2):
@@ -125,7 +124,7 @@ class Dashboard:
                 return
             self._dirty |= self.order.offer(self.view, ev)
             return
-        kind, _, ident = item.live_key.removeprefix(self._live_prefix).partition("/")
+        kind, ident = keys.live_of(item.live_key) or ("", "")
         presence(self.view, kind, ident, item.alive, time.time_ns())
         self._dirty = True
         if kind == "service" and item.alive and ident in STREAMS:
