@@ -1,8 +1,9 @@
 """The labeler process: follows the gateway's accepted episodes, labels their frames, serves labels.
 
-A follower thread reads the gateway's journal after the last gateway seq the labeler has handled
-(at start, whenever an `episode.accepted` is heard live, and every RESYNC_S anyway: a lost live
-sample has no later one to reveal it), and for each accepted episode not yet labelled: fetches the
+A follower (bus.follower) reads the gateway's journal after the last gateway seq the labeler has
+handled, as its own fold says (at start, whenever an `episode.accepted` is heard live, and every
+RESYNC_S anyway: a lost live sample has no later one to reveal it), and for each accepted episode not
+yet labelled (a failure is retried, RETRY_S doubling, before the episodes after it): fetches the
 recording (`fleet/blob/<sha>`, the gateway answers), labels its frames (contracts/labels.py),
 stores the label blob durably, and only then submits `label.record` (or `label.skip` with the
 reason), which the shell's worker journals as `episode.labeled` / `episode.skipped`. A SIGKILL at
@@ -19,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -32,6 +32,7 @@ from bus import client, keys
 from bus.blobs import BlobStore, sha256
 from bus.envelope import Event
 from bus.errors import FleetError
+from bus.follower import Follower
 from bus.journal import Journal
 from bus.runner import service_main
 from bus.service import ServiceShell
@@ -63,50 +64,22 @@ class LabelerShell(ServiceShell):
         self.cfg = cfg
         self.stride = stride
         self.monocular = MonocularDepth(depth_model) if depth_model else None
-        self.wake = threading.Event()
-        self.after = self.state.gateway_seq  # the follower's own cursor (the worker owns the state)
-        self._follower = threading.Thread(target=self._follow, name=f"{NAME}-follow", daemon=True)
+        self.follower: Follower | None = None
 
     def start(self) -> None:
         super().start()
         self.serve_blobs(self.blobs)
-        self._declared.append(self.session.declare_subscriber(
-            keys.event(FOLLOWS, "episode.accepted"), lambda s: self.wake.set()))
-        self._follower.start()
+        # made here, not in __init__: service_main hands the shell its `stop` after building it
+        self.follower = Follower(self.session, FOLLOWS, self._handle, lambda: self.state.gateway_seq,
+                                 types=("episode.accepted",), stop=self.stop, handler_errors="retry",
+                                 resync_s=RESYNC_S, retry_s=RETRY_S, name=NAME).start()
 
-    # ---- the follower thread ----------------------------------------------------------------
+    def close(self) -> None:
+        if self.follower is not None:
+            self.follower.close()
+        super().close()
 
-    def _follow(self) -> None:
-        self.wake.set()  # catch up at once
-        while not self.stop.is_set():
-            if not self.wake.wait(RESYNC_S):
-                pass  # resync: read the tail anyway
-            self.wake.clear()
-            try:
-                self._catch_up()
-            except FleetError as e:
-                log.info("cannot follow the %s journal after seq %d yet: %s", FOLLOWS, self.after, e)
-                self.stop.wait(RETRY_S)
-                self.wake.set()
-            except Exception:
-                log.exception("the follower failed; retrying in %.0f s", RETRY_S)
-                self.stop.wait(RETRY_S)
-                self.wake.set()
-
-    def _catch_up(self) -> None:
-        while not self.stop.is_set():
-            page = client.call(self.session, f"{keys.journal(FOLLOWS)}?after={self.after}", timeout=10.0)
-            events = [Event.from_dict(d) for d in page["events"]]
-            for ev in events:
-                if self.stop.is_set():
-                    return
-                if ev.seq <= self.after:
-                    continue
-                if ev.type == "episode.accepted":
-                    self._handle(ev)
-                self.after = ev.seq
-            if not events or self.after >= page["last_seq"]:
-                return
+    # ---- the follower's handler -------------------------------------------------------------
 
     def _handle(self, ev: Event) -> None:
         body = label_body(ev)
