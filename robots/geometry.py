@@ -1,10 +1,11 @@
 """The OpenBot body in numbers: the one place host code reads them.
 
-Sources (keep in step with both):
-- firmware/src/core/config.h and firmware/README.md: 20 ticks per revolution per sensor, two sensors
-  per side summed in the `t` report, so 40 ticks make one wheel revolution.
-- sim/robot/openbot/openbot.xml: wheel radius 0.033 m, wheels at y = +-0.0725 m (track 0.145 m).
-- firmware/emu/obemu.c: 300 rpm at full duty (the emulator's default `--max-rpm`).
+Sources:
+- sim/robot/openbot/openbot.xml, read through `sim.robot.openbot.BODY`: the wheel radius and the
+  track (the wheel bodies' y), so the MJCF is their one source.
+- Copied from the firmware (keep in step): firmware/src/core/config.h and firmware/README.md: 20 ticks
+  per revolution per sensor, two sensors per side summed in the `t` report, so 40 ticks make one
+  wheel revolution; firmware/emu/obemu.c: 300 rpm at full duty (the emulator's default `--max-rpm`).
 """
 
 from __future__ import annotations
@@ -12,13 +13,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from sim.robot.openbot import BODY
+
 TICK_WRAP = 1 << 32  # the firmware's tick counters are 32-bit and wrap
 
 
 @dataclass(frozen=True)
 class Body:
-    wheel_radius_m: float = 0.033
-    track_m: float = 0.145  # distance between the left and right wheels
+    wheel_radius_m: float = BODY.wheel_radius
+    track_m: float = BODY.track  # distance between the left and right wheels
     ticks_per_rev: int = 40  # per side, as the `t` report counts them
     max_rpm: float = 300.0  # wheel rpm at full duty (255)
     max_duty: int = 255

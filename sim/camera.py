@@ -13,7 +13,10 @@ import numpy as np
 class CameraIntrinsics:
     width: int = 160
     height: int = 90
-    fx: float = 96.5  # about 79 deg horizontal and 50 deg vertical field of view at 160 x 90
+    # openbot.xml's fovy (50 deg) at 160 x 90, rounded (from_fovy(50) gives 96.503): about 79 deg
+    # horizontal. A literal, because from_fovy's value would move every ray and rendered pixel a
+    # little; tests/sim/test_robot_model.py checks that it stays within rounding of the MJCF's fovy.
+    fx: float = 96.5
     fy: float = 96.5
     cx: float = 80.0
     cy: float = 45.0

@@ -42,6 +42,7 @@ from sim.envspec import (
 )
 from sim.gaps import Gaps, GapState
 from sim.render import CameraRenderer, Frames
+from sim.robot.openbot import BODY
 from sim.sensors import RayCaster, Telemetry, floor_boundary
 from sim.world import Physics, World, build
 
@@ -49,8 +50,10 @@ ActionMode = Literal["wheels", "task", "residual"]
 OBSERVATIONS = ("goal", "boundary", "rays", "telemetry", "rgb", "depth", "segmentation")
 IMAGE_OBSERVATIONS = ("rgb", "depth", "segmentation")
 
-WHEEL_RADIUS = 0.033  # m, as openbot.xml
-WHEEL_TRACK = 0.145  # m between the wheel centres
+# The body's numbers, from openbot.xml; module constants because the odometry reads them every step.
+WHEEL_RADIUS = BODY.wheel_radius  # m
+WHEEL_TRACK = BODY.track  # m between the wheel centres
+SONAR_RANGE = BODY.sonar_range  # m: the rangefinder's cutoff, what the sonar reads without an echo
 GOAL_REWARD, COLLISION_REWARD = 5.0, -1.0
 #: Bound of distances and coordinates in the observation spaces (m); worlds span < 30 m.
 MAX_RANGE = 100.0
@@ -410,12 +413,12 @@ class ProceduralSimEnv(gym.Env[dict[str, np.ndarray], np.ndarray]):
         cfg = self.config
         enc = np.array([q[w.wheel_qpos[0]], q[w.wheel_qpos[1]]]) / math.tau * cfg.ticks_per_rev
         sonar = float(w.read("sonar")[0])
-        sonar = 3.0 if sonar < 0 else sonar
+        sonar = SONAR_RANGE if sonar < 0 else sonar
         gyro, acc = w.read("gyro").copy(), w.read("accelerometer").copy()
         if g is not None:
             gp = cfg.gaps
             enc = g.noisy(enc, gp.encoder_noise)
-            sonar = float(g.noisy(np.array([sonar]), gp.sonar_noise, 0.02, 3.0)[0])
+            sonar = float(g.noisy(np.array([sonar]), gp.sonar_noise, 0.02, SONAR_RANGE)[0])
             gyro, acc = g.noisy(gyro, gp.gyro_noise), g.noisy(acc, gp.accel_noise)
         speeds = (float(w.read("left_wheel_speed")[0]), float(w.read("right_wheel_speed")[0]))
         return Telemetry(

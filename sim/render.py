@@ -16,7 +16,7 @@ import mujoco
 import numpy as np
 
 from sim.envspec import EnvSpec
-from sim.world import WORLD_GROUPS, World
+from sim.world import LOW_HEIGHT, WORLD_GROUPS, World
 
 
 @dataclass(frozen=True)
@@ -154,7 +154,7 @@ def top_view(
     for k, s in enumerate(spec.solids):
         is_wall = k < len(spec.walls)
         color = "#555555" if is_wall else spec.colors[k - len(spec.walls)] if spec.colors else "#888888"
-        hatch = "///" if not is_wall and s.height < 0.11 else None
+        hatch = "///" if not is_wall and s.height < LOW_HEIGHT else None
         if s.kind == "cylinder":
             patch = mp.Circle((s.x, s.y), s.half_x, facecolor=color, hatch=hatch)
         else:

@@ -15,7 +15,7 @@ import numpy as np
 
 from sim.camera import CameraIntrinsics
 from sim.envspec import EnvSpec, Shape
-from sim.robot import OPENBOT_XML
+from sim.robot.openbot import BODY, OPENBOT_XML
 
 #: Collision bits, as in openbot.xml: 1 floor, 2 obstacles and walls.
 FLOOR_BITS, OBSTACLE_BITS = 1, 2
@@ -23,8 +23,10 @@ GROUP_TALL, GROUP_LOW = 0, 1
 #: Rays and camera renders see these groups (world only).
 WORLD_GROUPS = np.array([1, 1, 0, 0, 0, 0], dtype=np.uint8)
 #: Margin (m) under which an obstacle counts as low: the camera sits a little lower than its
-#: nominal 0.1 m on soft contacts.
+#: nominal height (openbot.xml's) on soft contacts.
 LOW_MARGIN = 0.01
+#: Obstacles lower than this (m) are low: the camera sees floor beyond them.
+LOW_HEIGHT = BODY.camera_height + LOW_MARGIN
 
 STAT_EXTENT = 20.0  # m
 
@@ -158,10 +160,9 @@ def build(spec: EnvSpec, intrinsics: CameraIntrinsics | None = None, physics: Ph
     )
     for w in merged_walls(spec.walls):
         _add_box(wb, w, GROUP_TALL, WALL_RGBA)
-    camera_height = 0.1
     low = False
     for k, o in enumerate(spec.obstacles):
-        is_low = o.height < camera_height + LOW_MARGIN
+        is_low = o.height < LOW_HEIGHT
         low |= is_low
         rgba = (*spec.colors[k], 1.0) if k < len(spec.colors) else (0.5, 0.5, 0.5, 1.0)
         _add_box(wb, o, GROUP_LOW if is_low else GROUP_TALL, rgba)
@@ -192,7 +193,7 @@ def build(spec: EnvSpec, intrinsics: CameraIntrinsics | None = None, physics: Ph
         sensor=sensor,
         wheel_qpos=wheels,
         has_low_obstacles=low,
-        camera_height=camera_height,
+        camera_height=BODY.camera_height,
     )
     world.reset()
     return world

@@ -15,6 +15,7 @@ import numpy as np
 from robots.app.interfaces import BodyReading, PoseSample
 from sim.env import ProceduralSimEnv
 from sim.render import Frames
+from sim.robot.openbot import BODY
 from sim.sensors import Telemetry
 
 BATTERY_FULL_V = 12.4
@@ -41,7 +42,7 @@ class SimBody:
     def read(self) -> BodyReading:
         t = self.telemetry or self.env.telemetry()
         rad_s = t.wheel_speed
-        radius = 0.033
+        radius = BODY.wheel_radius  # the sim's wheels roll on openbot.xml's
         bump = "cf" if t.bump_front else ("bb" if t.bump_back else None)
         return BodyReading(
             connected=True, wheel_speeds=(rad_s[0] * radius, rad_s[1] * radius),
