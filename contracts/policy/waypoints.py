@@ -32,10 +32,11 @@ import numpy as np
 from contracts.policy.observations import ObsSpec
 from sim.camera import CameraIntrinsics
 from sim.envspec import descend, wavefront
+from sim.robot.openbot import BODY
 from sim.unicycle import heading_to
 
-CAMERA_HEIGHT_M = 0.1  # the phone camera above the floor (sim/robot/openbot/openbot.xml)
-CAMERA_AHEAD_M = 0.105  # and ahead of the axle midpoint
+CAMERA_HEIGHT_M = BODY.camera_height  # the phone camera above the floor, m
+CAMERA_AHEAD_M = BODY.camera_ahead  # and ahead of the axle midpoint, m
 
 
 @dataclass(frozen=True)

@@ -20,7 +20,7 @@ import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 from scipy.stats import chi2
 
-from robots.geometry import OPENBOT, Body
+from contracts.policy.geometry import OPENBOT, Body
 
 _H_WHEELS = np.array([[0, 0, 0, 1, 0], [0, 0, 0, 0, 1]], dtype=float)
 _H_GYRO = np.array([[0, 0, 0, 0, 1]], dtype=float)

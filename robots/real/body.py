@@ -5,8 +5,8 @@ from __future__ import annotations
 import logging
 import time
 
+from contracts.policy.geometry import OPENBOT, Body, tick_delta
 from robots.app.interfaces import BodyReading
-from robots.geometry import OPENBOT, Body, tick_delta
 from robots.real.serial_link import SerialLink
 
 log = logging.getLogger(__name__)

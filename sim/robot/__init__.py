@@ -1,5 +1,1 @@
 """Robot models, one per folder (Menagerie style)."""
-
-from pathlib import Path
-
-OPENBOT_XML = Path(__file__).parent / "openbot" / "openbot.xml"

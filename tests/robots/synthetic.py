@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from robots.geometry import OPENBOT
+from contracts.policy.geometry import OPENBOT
 
 
 @dataclass

@@ -18,8 +18,8 @@ from cable import CabledRobot
 from models import tiny_policy
 
 from bus import client, keys, recording
+from contracts.policy.geometry import OPENBOT
 from fleet.testing import LocalSite, wait_until
-from robots.geometry import OPENBOT
 
 REPO = Path(__file__).resolve().parents[2]
 PASSWORD = "alice-password"

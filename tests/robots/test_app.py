@@ -17,6 +17,7 @@ import pytest
 from models import flat_backbone, tiny_backbone_and_policy, tiny_policy
 
 from bus import recording
+from contracts.policy.geometry import OPENBOT, tick_delta
 from robots.app import episode as E
 from robots.app.checks import CheckInputs, companion_battery_percent, failed, run_checks
 from robots.app.ekf import PoseEKF
@@ -24,7 +25,6 @@ from robots.app.interfaces import BodyReading, PoseSample
 from robots.app.operator import ScriptedOperator
 from robots.app.policy import PolicyDriver, PolicyRunner
 from robots.app.runner import RobotApp
-from robots.geometry import OPENBOT, tick_delta
 from robots.real.camera import OpenCvCamera
 from robots.real.pose_source import UdpPoseSource, decode_pose
 

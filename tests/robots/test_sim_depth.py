@@ -89,7 +89,7 @@ def test_depth_and_jpeg_only_rigs_are_not_mixed_in_the_pool():
 
 
 def test_the_depth_message_is_the_recordings_contract():
-    from services.labeler import labels
+    from contracts import labels
 
     assert labels.depth_msg is recording.depth_msg and labels.decode_depth is recording.decode_depth
     d = np.array([[0.0, -1.0, np.nan], [np.inf, 70.0, 1.23449]], np.float32)

@@ -11,6 +11,7 @@ from sim import unicycle
 from sim.env import DETOUR, ProceduralSimEnv, SimConfig
 from sim.envspec import EVAL_SEED_OFFSET, Shape, generate, shortest_path_length, split_of, validate
 from sim.gaps import Gaps, GapState
+from sim.robot.openbot import BODY
 from sim.vec import VecProceduralSim
 
 
@@ -115,7 +116,7 @@ def test_motor_model_speed_and_odometry(make_room):
     for _ in range(20):
         env.step(np.array([1.0, 1.0]))
     t = env.telemetry()
-    speed = 0.033 * np.mean(t.wheel_speed)
+    speed = BODY.wheel_radius * np.mean(t.wheel_speed)
     assert 0.4 < speed < 0.66, "TT motor at full PWM: about 0.5-0.6 m/s"
     assert t.odometry[0] == pytest.approx(t.pose[0] + 2.5, abs=0.02)
     assert t.wheel_ticks[0] > 0 and t.gyro[2] == pytest.approx(0.0, abs=1e-3)

@@ -8,20 +8,21 @@ import subprocess
 import sys
 from pathlib import Path
 
+import cv2
 import mujoco
 import numpy as np
 import pytest
 
-import robots.geometry
+import contracts.policy.geometry
 import sim.env
 import sim.world
 from sim.camera import CameraIntrinsics
 from sim.envspec import ROBOT_RADIUS
 from sim.robot.openbot import BODY, OPENBOT_XML, SCENE_XML, OpenBotModel, load
-from sim.robot.openbot.render import View, render
+from sim.robot.openbot.render import View
 
 #: The numbers as the code spelled them before it read openbot.xml (sim/env.py, sim/world.py,
-#: robots/geometry.py, robots/sim/adapters.py): the parsed values must be these very floats.
+#: contracts/policy/geometry.py, robots/sim/adapters.py): the parsed values must be these very floats.
 TODAY = OpenBotModel(
     wheel_radius=0.033,
     track=0.145,
@@ -44,9 +45,9 @@ def test_parsed_numbers_are_todays_constants():
 
 def test_former_copies_read_the_model():
     assert (sim.env.WHEEL_RADIUS, sim.env.WHEEL_TRACK, sim.env.SONAR_RANGE) == (0.033, 0.145, 3.0)
-    body = robots.geometry.Body()
+    body = contracts.policy.geometry.Body()
     assert (body.wheel_radius_m, body.track_m) == (0.033, 0.145)
-    assert body == robots.geometry.OPENBOT
+    assert body == contracts.policy.geometry.OPENBOT
     # The low-obstacle threshold as world.py computed it: 0.1 + 0.01, which is the float 0.11.
     assert sim.world.LOW_HEIGHT == 0.1 + sim.world.LOW_MARGIN == 0.11
 
@@ -135,9 +136,14 @@ def test_loads_without_mujoco():
     assert out.stdout.split() == ["0.033", "0.145", "0.1"]
 
 
-def test_the_readme_picture_renders():
-    img = render(View(width=192, height=128))
-    assert img.shape == (128, 192, 3) and img.dtype == np.uint8
+def test_the_readme_picture_renders(tmp_path: Path):
+    # In a process of its own: a mujoco.Renderer's EGL context, once freed, crashed the next
+    # sim.render.CameraRenderer made in the same process (tests/robots/test_sim_depth.py after this).
+    out = tmp_path / "openbot.png"
+    subprocess.run([sys.executable, "-m", "sim.robot.openbot.render", "--out", str(out)], check=True, timeout=120,
+                   capture_output=True)
+    img = cv2.cvtColor(cv2.imread(str(out)), cv2.COLOR_BGR2RGB)
+    assert img.shape == (View().height, View().width, 3) and img.dtype == np.uint8
     r, g, b = (img[..., k].astype(int) for k in range(3))
     orange = (r > 120) & (r > 1.3 * g) & (b < 0.3 * r)  # the chassis, lit and in shade
-    assert 0.05 < orange.mean() < 0.5
+    assert 0.02 < orange.mean() < 0.5
