@@ -22,9 +22,10 @@ from typing import Any
 
 import zenoh
 
-from bus import client, codec, keys
+from bus import codec, keys
 from bus.envelope import Event
 from bus.errors import FleetError
+from bus.follower import Follower, JournalUnreadable
 from bus.runner import exit_for_restart, setup_logging
 from bus.session import close_session, open_session
 from bus.site import Site, default_data_dir
@@ -69,6 +70,11 @@ class Dashboard:
         self._resyncing: set[str] = set()  # of those, the ones read only because RESYNC_S passed
         self._retry_at: dict[str, float] = {}  # stream -> no journal read before (after a failed one)
         self._dirty = True
+        # The journal reads, one follower per stream from the seq the view has applied. This worker
+        # decides when each reads (above), and offers the live samples itself: they come through `inbox`.
+        self.followers = {stream: Follower(session, stream, self._offer, lambda s=stream: self.view.seq[s],
+                                           stop=stop, timeout_s=JOURNAL_TIMEOUT_S, name=NAME)
+                          for stream in STREAMS}
 
     def start(self) -> None:
         """Subscribes before the first journal read, so that nothing published in between is missed."""
@@ -122,7 +128,7 @@ class Dashboard:
             except (FleetError, ValueError, TypeError) as e:
                 log.warning("dropped an event sample that does not decode: %s", e)
                 return
-            self._dirty |= self.order.offer(self.view, ev)
+            self._offer(ev)
             return
         kind, ident = keys.live_of(item.live_key) or ("", "")
         presence(self.view, kind, ident, item.alive, time.time_ns())
@@ -131,27 +137,24 @@ class Dashboard:
             self._stale.add(ident)  # a writer (re)appeared: it may have written while we could not hear it
             self._retry_at.pop(ident, None)
 
+    def _offer(self, ev: Event) -> None:
+        self._dirty |= self.order.offer(self.view, ev)
+
     def _catch_up(self, stream: str) -> None:
         """Reads the stream's journal after the last applied seq, page by page, to its end."""
         first = self.view.seq[stream]
-        while not self.stop.is_set():
-            after = self.view.seq[stream]
-            try:
-                page = client.call(self.session, f"{keys.journal(stream)}?after={after}", timeout=JOURNAL_TIMEOUT_S)
-                events = [Event.from_dict(d) for d in page["events"]]
-            except (FleetError, KeyError, TypeError, ValueError) as e:
-                self._retry_at[stream] = time.monotonic() + RETRY_S
-                if stream in self.view.services:
-                    log.info("cannot read the %s journal after seq %d yet: %s", stream, after, e)
-                else:
-                    # Its writer is not online (a site without a learner): its token's arrival brings us
-                    # back, rather than asking every RETRY_S until then (a hole still asks at that pace).
-                    self._stale.discard(stream)
-                return
-            for ev in events:
-                self._dirty |= self.order.offer(self.view, ev)
-            if not events or self.view.seq[stream] >= page["last_seq"] or self.view.seq[stream] == after:
-                break
+        follower = self.followers[stream]
+        try:
+            follower.catch_up()
+        except JournalUnreadable as e:
+            self._retry_at[stream] = time.monotonic() + RETRY_S
+            if stream in self.view.services:
+                log.info("cannot read the %s journal after seq %d yet: %s", stream, follower.after(), e)
+            else:
+                # Its writer is not online (a site without a learner): its token's arrival brings us
+                # back, rather than asking every RETRY_S until then (a hole still asks at that pace).
+                self._stale.discard(stream)
+            return
         self._stale.discard(stream)
         if stream in self._resyncing and self.view.seq[stream] > first:
             # Nothing showed these as missing: the subscription did not hear them (docs/bus.md).

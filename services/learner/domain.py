@@ -39,30 +39,27 @@ class LearnerState:
     learned: dict[str, dict[str, Any]] = field(default_factory=dict)  # sha -> episode.learned body
     versions: list[dict[str, Any]] = field(default_factory=list)  # version.trained bodies, in order
     request: dict[str, Any] | None = None  # the last request.opened body
-
-    @property
-    def transitions(self) -> int:
-        return sum(e["transitions"] for e in self.learned.values())
-
-    @property
-    def episodes_with_transitions(self) -> int:
-        """Learned episodes that gave transitions (teleop gives none): what `publish_every` counts."""
-        return sum(1 for e in self.learned.values() if e["transitions"])
+    # Totals over `learned`, kept as each episode is applied: the shell's train thread reads them while
+    # its worker applies events, and a sum over `learned` there could meet the dict changing size.
+    transitions: int = 0
+    episodes_with_transitions: int = 0  # those that gave transitions (teleop gives none): what publish_every counts
+    # the motors' left / right gain of every learned episode that measured it, in learning order
+    wheel_ratios: list[float] = field(default_factory=list)
 
     def since_last_version(self) -> int:
         """Episodes with transitions learned since the last trained version."""
         trained = [v for v in self.versions if v.get("change", "trained") == "trained"]
         return self.episodes_with_transitions - (trained[-1]["episodes"] if trained else 0)
 
-    @property
-    def wheel_ratios(self) -> list[float]:
-        """The motors' left / right gain of every learned episode that measured it, in learning order."""
-        return [e["wheel_ratio"] for e in self.learned.values() if e.get("wheel_ratio") is not None]
-
 
 def apply(s: LearnerState, ev: Event) -> LearnerState:
     b = ev.body
     if ev.type == "episode.learned":
+        if b["sha"] not in s.learned:  # never journalled twice (`learn` of a known sha answers `duplicate`)
+            s.transitions += b["transitions"]
+            s.episodes_with_transitions += 1 if b["transitions"] else 0
+            if b.get("wheel_ratio") is not None:
+                s.wheel_ratios.append(b["wheel_ratio"])
         s.learned[b["sha"]] = dict(b)
         s.gateway_seq = max(s.gateway_seq, b["gateway_seq"])
     elif ev.type == "version.trained":

@@ -3,11 +3,12 @@
     python -m services.learner.online --data DATA [--publish-every K] [--seed S]
 
 Three threads around the pure core of services/learner/domain.py:
-  follow   reads the gateway's journal from where the learner's own journal stands (woken by each
-           `episode.accepted`), fetches each accepted recording, turns it into transitions with the
-           same code as pretraining (services.learner.transitions), records `episode.learned`
-           (durable) and adds them to the replay buffer. A restarted learner refills the buffer from
-           the recordings it had learned, so nothing acknowledged is lost.
+  follow   reads the gateway's journal from where the learner's own journal stands (bus.follower: woken
+           by each `episode.accepted`, and a resync every RESYNC_S), fetches each accepted recording not
+           learned yet, turns it into transitions with the same code as pretraining
+           (services.learner.transitions), records `episode.learned` (durable) and adds them to the
+           replay buffer. A restarted learner refills the buffer from the recordings it had learned,
+           so nothing acknowledged is lost.
   train    SAC updates on the buffer, at most `updates_per_transition` per fleet transition (so
            collection and learning run side by side without the learner starving the robots). It
            starts from the shipped pretrained networks (critic included), the critic alone for
@@ -44,6 +45,7 @@ import zenoh
 from bus import client, keys, policies
 from bus.envelope import Event
 from bus.errors import FleetError
+from bus.follower import Follower
 from bus.journal import Journal
 from bus.runner import exit_process, service_main
 from bus.service import ServiceShell, new_command_id
@@ -63,6 +65,7 @@ from services.learner.transitions import Transitions, from_recording, of_recordi
 from sim.envspec import split_seeds
 
 NAME = "learner"
+RESYNC_S = 2.0  # the gateway's journal tail is read this often, episodes heard accepted or not
 log = logging.getLogger(NAME)
 T = TypeVar("T")
 
@@ -176,27 +179,22 @@ class LearnerShell(ServiceShell):
         self.sac.config.bc_weight = cfg.bc_weight
         self.critic_only = 0 if own.exists() else cfg.critic_warmup
         self.buffer = ReplayBuffer(cfg.buffer_size, self.spec.dim, seed=cfg.seed)
-        self.lock = threading.Lock()  # the buffer and the counters, between follow and train
-        self.wake = threading.Event()
+        # The buffer, between follow and train. What was learned (episodes, transitions, wheel ratios, the
+        # gateway seq, versions, the request) is read from the folded state, never copied beside it.
+        self.lock = threading.Lock()
         s = self.state  # read before the worker thread runs
-        self.known = set(s.learned)
-        self.cursor = s.gateway_seq
-        # the counters the follow and train threads share (under `lock`), from the journal's state
-        self.episodes, self.transitions = s.episodes_with_transitions, s.transitions
-        self.last_version_episodes = self.episodes - s.since_last_version()
-        self.updates = s.versions[-1]["updates"] if s.versions else 0
+        self.updates = s.versions[-1]["updates"] if s.versions else 0  # the train thread's, recorded per version
         self.live: Live | None = None
-        self.request = s.request
-        # the motors' gain ratio of each learned episode (under `lock`), and the wheel scale of each version
-        self.ratios = list(s.wheel_ratios)
+        # the wheel scale of each version: the learner's own, and the live one's as fetched from the registry
         self.scales = {v["version"]: tuple(v["wheel_scale"]) for v in s.versions if "wheel_scale" in v}
-        self.recalibrations = [tuple(v["wheel_scale"]) for v in s.versions if v.get("change") == "recalibrated"]
+        self.follower: Follower | None = None
         self._threads: list[threading.Thread] = []
 
     def start(self) -> None:
         super().start()
-        self._declared.append(self.session.declare_subscriber(
-            keys.event("gateway", "episode.accepted"), lambda _: self.wake.set()))
+        # made here, not in __init__: service_main hands the shell its `stop` after building it
+        self.follower = Follower(self.session, "gateway", self._accepted, lambda: self.state.gateway_seq,
+                                 types=("episode.accepted",), stop=self.stop, resync_s=RESYNC_S, name=NAME)
         for target in (self.follow, self.train):
             t = threading.Thread(target=self._guard, args=(target,), name=f"{NAME}-{target.__name__}", daemon=True)
             t.start()
@@ -223,21 +221,12 @@ class LearnerShell(ServiceShell):
     # ---- follow: accepted episodes -> transitions ----
     def follow(self) -> None:
         self._refill()
-        while not self.stop.is_set():
-            try:
-                page = client.call(self.session, f"{keys.journal('gateway')}?after={self.cursor}", timeout=10)
-            except FleetError as e:
-                log.info("cannot read the gateway journal yet: %s", e)
-                self.stop.wait(2.0)
-                continue
-            for d in page["events"]:
-                ev = Event.from_dict(d)
-                if ev.type == "episode.accepted" and ev.body["sha"] not in self.known:
-                    self._learn(ev)
-                self.cursor = ev.seq
-            if not page["events"] or self.cursor >= page["last_seq"]:
-                self.wake.wait(2.0)
-                self.wake.clear()
+        assert self.follower is not None
+        self.follower.run()  # an exception from _accepted ends it, and the learner (_guard)
+
+    def _accepted(self, ev: Event) -> None:
+        if ev.body["sha"] not in self.state.learned:
+            self._learn(ev)
 
     def _recording(self, sha: str) -> bytes:
         # durable at the gateway once accepted: silence is the gateway down or busy, never "gone"
@@ -261,14 +250,9 @@ class LearnerShell(ServiceShell):
                 "policy_version": b["policy_version"], "stop_reason": b["stop_reason"], "steps": b["steps"],
                 "transitions": n, "wheel_ratio": ratio}
         self._answer(self.submit("learn", body, command_id=f"learn-{b['sha'][:32]}"))
-        self.known.add(b["sha"])
-        with self.lock:
-            if ratio is not None:
-                self.ratios.append(ratio)
-            if n:
+        if tr is not None and n:
+            with self.lock:
                 self.buffer.add(tr)
-                self.episodes += 1
-                self.transitions += n
 
     def _refill(self) -> None:
         learned = [e for e in self.state.learned.values() if e["transitions"]]
@@ -285,8 +269,8 @@ class LearnerShell(ServiceShell):
         self._bootstrap()
         losses: dict[str, torch.Tensor] = {}
         while not self.stop.is_set():
+            owed = int(self.cfg.updates_per_transition * self.state.transitions) - self.updates
             with self.lock:
-                owed = int(self.cfg.updates_per_transition * self.transitions) - self.updates
                 ready = len(self.buffer) >= self.cfg.min_transitions
             if ready and owed > 0:
                 for _ in range(min(owed, 64)):
@@ -298,7 +282,7 @@ class LearnerShell(ServiceShell):
             else:
                 self.stop.wait(0.2)
             self._recalibrate()
-            if self.episodes - self.last_version_episodes >= self.cfg.publish_every and self.critic_only <= 0:
+            if self.state.since_last_version() >= self.cfg.publish_every and self.critic_only <= 0:
                 self._publish(losses)
 
     def _heldout(self, policy: E.Policy) -> Heldout:
@@ -343,8 +327,7 @@ class LearnerShell(ServiceShell):
         return OnnxPolicy(path)
 
     def _fleet_scale(self) -> tuple[float, float] | None:
-        with self.lock:
-            ratio = M.fleet_ratio(self.ratios, self.cfg.calibration_episodes)
+        ratio = M.fleet_ratio(self.state.wheel_ratios, self.cfg.calibration_episodes)
         return None if ratio is None else C.wheel_scale(ratio)
 
     def _recalibrate(self) -> None:
@@ -355,16 +338,14 @@ class LearnerShell(ServiceShell):
         scale = self._fleet_scale()
         if scale is None:
             return
-        tried = [self.scales[self.live.version], *self.recalibrations]
+        recalibrated = [tuple(v["wheel_scale"]) for v in self.state.versions if v.get("change") == "recalibrated"]
+        tried = [self.scales[self.live.version], *recalibrated]
         if any(max(abs(a - b) for a, b in zip(scale, t, strict=True)) < self.cfg.scale_tolerance for t in tried):
             return
-        self.recalibrations.append(scale)
         model = C.calibrated(self.live.model, scale)
         held = self._heldout(self._policy_of(model, "recalibrated.onnx"))
-        with self.lock:
-            measured = len(self.ratios)
         note = (f"{self.live.version} with wheel scale ({scale[0]:.3f}, {scale[1]:.3f}): the motors of "
-                f"{measured} fleet episodes")
+                f"{len(self.state.wheel_ratios)} fleet episodes")
         self._candidate(model, held, note, change="recalibrated")
 
     def _publish(self, losses: dict[str, torch.Tensor]) -> None:
@@ -374,11 +355,10 @@ class LearnerShell(ServiceShell):
         assert self.live is not None
         model = C.calibrated(path.read_bytes(), self._fleet_scale() or self.scales[self.live.version])
         held = self._heldout(self._policy_of(model, "candidate.onnx"))
-        note = f"fine-tuned online on {self.episodes} fleet episodes, {self.updates} updates" + (
+        note = f"fine-tuned online on {self.state.episodes_with_transitions} fleet episodes, {self.updates} updates" + (
             f"; q_loss {float(losses['q_loss']):.3f}" if losses else "")
         self._candidate(model, held, note, change="trained")
         torch.save({"sac": self.sac.checkpoint(), "obs": self.spec.__dict__}, self.folder / "sac.pt")
-        self.last_version_episodes = self.episodes
 
     def _candidate(self, model: bytes, held: Heldout, note: str, change: str) -> None:
         """Publish a candidate version, promoted when it beats the live one (`improves`)."""
@@ -397,8 +377,8 @@ class LearnerShell(ServiceShell):
                        change: str = "trained") -> str:
         spec = {"inputs": {"obs": {"shape": ["N", self.spec.dim], "dtype": "float32"}},
                 "outputs": {"wheels": {"shape": ["N", 2], "dtype": "float32"}}}
-        with self.lock:
-            episodes, steps = self.episodes, self.transitions
+        s = self.state
+        episodes, steps = s.episodes_with_transitions, s.transitions
         body = {"kind": "control", "spec": spec, "parent": parent, "episodes": episodes, "steps": steps,
                 "figures": {k: figures[k] for k in (*E.METRICS, "episodes")}, "note": note, "promote": promote}
         cid = new_command_id()  # one id for every try: a publish the registry did but could not answer is not redone
@@ -414,7 +394,8 @@ class LearnerShell(ServiceShell):
     def _open_request(self, version: str) -> None:
         """One open request for the live version, for every user; the previous one is cancelled."""
         rid = f"learner-{version}"
-        if self.request and self.request["request_id"] == rid:
+        request = self.state.request
+        if request and request["request_id"] == rid:
             return
         create = {"request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
                   "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}
@@ -423,20 +404,20 @@ class LearnerShell(ServiceShell):
         except FleetError as e:
             if e.code != "exists":
                 raise
-        if self.request:
+        if request:
             # drained: robots driving the old version still upload what they started
-            old = {"request_id": self.request["request_id"], "drain": True}
+            old = {"request_id": request["request_id"], "drain": True}
             try:
                 persist(lambda: client.gateway(self.session, "request.cancel", old), self.stop,
                         f"cancelling {old['request_id']}")
             except FleetError as e:
-                log.info("previous request %s: %s", self.request["request_id"], e)
-        self.request = {"request_id": rid, "policy_version": version}
-        self._answer(self.submit("opened", self.request))
+                log.info("previous request %s: %s", request["request_id"], e)
+        self._answer(self.submit("opened", {"request_id": rid, "policy_version": version}))
 
     def close(self) -> None:
         self.stop.set()
-        self.wake.set()
+        if self.follower is not None:
+            self.follower.close()  # wakes it; its thread is ours, joined below
         for t in self._threads:
             t.join(30)
         super().close()
