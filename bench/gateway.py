@@ -34,7 +34,7 @@ from bus.session import open_session
 from bus.site import Site
 from fleet.benchmark import emit
 from fleet.testing import LocalSite, synthetic_recording
-from services.fleet_gateway.domain import Gateway
+from services.fleet_gateway.domain import DOMAIN
 
 ECHO_KEY = "fleet/bench/echo"
 
@@ -144,7 +144,7 @@ def measure(quick: bool, window: int, uploaders: int) -> dict:
         for _ in range(repeats):
             t = time.perf_counter()
             jr = Journal.open(copy, "gateway")
-            f = fold(Gateway(), jr.read())
+            f = fold(DOMAIN, jr.read())
             replay_rates.append(f.seq / (time.perf_counter() - t))
         replayed = f.seq
     med = statistics.median

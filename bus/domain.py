@@ -1,19 +1,21 @@
 """The functional core's contract: a service is a pure fold plus pure command handlers.
 
-    apply(state, event) -> state        the only way state changes (replay and live alike)
+    decode(event) -> fact                     the event's typed body (its stream's contract, contracts/)
+    apply(state, fact, event) -> state        the only way state changes (replay and live alike)
     decide(state, command) -> [Draft] | Answer | raises FleetError
-    answer(state, event) -> reply       what the command that caused `event` (its last) answered
+    answer(state, fact, event) -> reply       what the command that caused `event` (its last) answered
 
 `decide` never changes state and never does I/O; the clock reaches it as `Command.now_ns`.
 `apply` may update the state it is given in place and returns it (a fold that owns its
-accumulator), so replaying a long journal does not copy the state per event.
+accumulator), so replaying a long journal does not copy the state per event. The fold decodes each
+event once, for both `apply` and `answer`. A service declares one `ServiceDomain` of these.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import Any, Generic, Protocol, TypeVar
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
+from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from bus.envelope import Event
 from bus.schema import Schema
@@ -30,12 +32,24 @@ class Command:
     now_ns: int
 
 
+class Body(Protocol):
+    """A typed event body (contracts.event.Fact): its type name, and the body it is on the wire."""
+
+    TYPE: ClassVar[str]
+
+    def to_body(self) -> dict[str, Any]: ...
+
+
 @dataclass(frozen=True)
 class Draft:
     """An event that decide wants; the shell gives it stream, seq, id, time and causation."""
 
     type: str
     body: dict[str, Any]
+
+    @classmethod
+    def of(cls, fact: Body) -> Draft:
+        return cls(fact.TYPE, fact.to_body())
 
 
 @dataclass(frozen=True)
@@ -67,19 +81,33 @@ class Notice:
     body: dict[str, Any]
 
 
-class Domain(Protocol, Generic[S]):
+@dataclass(frozen=True)
+class ServiceDomain(Generic[S]):
+    """What the shell runs for one service: its stream's fold, its command handlers and its commands."""
+
     stream: str
-    service_commands: dict[str, CommandSpec]
-    user_commands: dict[str, CommandSpec]
-    secret_fields: tuple[str, ...]  # event body fields kept in the journal but never published or shown
+    initial: Callable[[], S]
+    decode: Callable[[Event], Any]  # the stream's contract: an event's typed body, or a FleetError("invalid")
+    apply: Callable[[S, Any, Event], S]
+    decide: Callable[[S, Command], Decision]
+    answer: Callable[[S, Any, Event], Any]
+    service_commands: Mapping[str, CommandSpec] = field(default_factory=dict)  # `<prefix>/cmd/<service>/...`
+    user_commands: Mapping[str, CommandSpec] = field(default_factory=dict)  # `<prefix>/user/<u>/cmd/...`
+    secret_fields: tuple[str, ...] = ()  # event body fields kept in the journal but never published or shown
 
-    def initial(self) -> S: ...
+    def step(self, state: S, event: Event) -> S:
+        """Applies one event (decoded here): the fold of one."""
+        return self.apply(state, self.decode(event), event)
 
-    def apply(self, state: S, event: Event) -> S: ...
+    def prepared(self, prepare: Mapping[str, Callable[[Command], Command]]) -> ServiceDomain[S]:
+        """This domain with the shell's I/O step before decide for the commands it names (CommandSpec.prepare)."""
+        def specs(commands: Mapping[str, CommandSpec]) -> dict[str, CommandSpec]:
+            return {n: replace(c, prepare=prepare.get(n, c.prepare)) for n, c in commands.items()}
 
-    def decide(self, state: S, command: Command) -> Decision: ...
+        return replace(self, service_commands=specs(self.service_commands), user_commands=specs(self.user_commands))
 
-    def answer(self, state: S, event: Event) -> Any: ...
+
+Domain = ServiceDomain
 
 
 @dataclass
@@ -101,7 +129,8 @@ def fold(domain: Domain[S], events: Any, start: Folded[S] | None = None) -> Fold
     """Replays events into a state, remembering each command's answer for idempotent repeats."""
     f = start or Folded(domain.initial())
     for ev in events:
-        f.state = domain.apply(f.state, ev)
+        fact = domain.decode(ev)
+        f.state = domain.apply(f.state, fact, ev)
         f.seq = ev.seq
-        f.answers[ev.causation] = domain.answer(f.state, ev)
+        f.answers[ev.causation] = domain.answer(f.state, fact, ev)
     return f

@@ -29,21 +29,22 @@ from bus.envelope import ENVELOPE, Event
 from bus.journal import read_events
 from bus.service import redact_fields
 
-# service -> "module:Domain class"; the class takes no arguments for offline use.
+# service -> "module:ServiceDomain instance" (imported when asked for: a service's domain module is
+# light, but the dashboard and the exports need only some of them)
 DOMAINS = {
-    "gateway": "services.fleet_gateway.domain:Gateway",
-    "registry": "services.registry.domain:Registry",
-    "learner": "services.learner.domain:Learner",
-    "labeler": "services.labeler.domain:Labeler",
+    "gateway": "services.fleet_gateway.domain:DOMAIN",
+    "registry": "services.registry.domain:DOMAIN",
+    "learner": "services.learner.domain:DOMAIN",
+    "labeler": "services.labeler.domain:DOMAIN",
 }
 
 
 def domain_of(service: str) -> Domain[Any]:
     try:
-        module, cls = DOMAINS[service].split(":")
+        module, name = DOMAINS[service].split(":")
     except KeyError:
         raise ValueError(f"no service {service!r} to rebuild; one of {sorted(DOMAINS)}") from None
-    return getattr(importlib.import_module(module), cls)()
+    return getattr(importlib.import_module(module), name)
 
 
 def rebuild(service: str, journal_dir: Path, until_seq: int | None = None) -> Folded[Any]:

@@ -7,17 +7,36 @@ No I/O here: the shell stores blobs, hashes passwords and reads the clock before
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, causation
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, causation
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.keys import NAME_RE
 from bus.schema import Field, in_range, one_of
+from contracts.event import Fact
+from contracts.gateway import (
+    GATEWAY,
+    SECRET_FIELDS,
+    ClaimExpired,
+    ClaimReleased,
+    ClaimRenewed,
+    EpisodeAccepted,
+    EpisodeRejected,
+    PasswordChanged,
+    RequestCancelled,
+    RequestClaimed,
+    RequestCreated,
+    RequestExpired,
+    Upload,
+    UserAdded,
+    UserDisabled,
+    UserEnabled,
+)
 
-STREAM = "gateway"
+STREAM = GATEWAY.name
 ALL_USERS = "*"
 DEFAULT_LEASE_S = 120.0
 # A recording on a lapsed claim is still taken this long after its lease's end; after it the claim
@@ -25,7 +44,6 @@ DEFAULT_LEASE_S = 120.0
 # of every robot that never came back.
 LAPSED_KEEP_S = 7 * 24 * 3600.0
 MAX_UPLOAD_BYTES = 64 << 20
-SECRET_FIELDS = ("salt", "password_hash", "bus_key")  # kept in the journal, never shown or sent
 
 
 def _name(v: str) -> str | None:
@@ -131,57 +149,81 @@ class GatewayState:
 
 # ---- the fold ----------------------------------------------------------------------------------
 
-def apply(s: GatewayState, ev: Event) -> GatewayState:
-    b = ev.body
-    t = ev.type
-    if t == "user.added":
-        s.users[b["name"]] = User(b["name"], b["salt"], b["password_hash"], b["bus_key"], ev.time_ns)
-        s.stats.setdefault(b["name"], WorkerStats())
-    elif t in ("user.disabled", "user.enabled"):
-        s.users[b["name"]].disabled = t == "user.disabled"
-    elif t == "user.password_changed":
-        u = s.users[b["name"]]
-        u.salt, u.password_hash, u.bus_key = b["salt"], b["password_hash"], b["bus_key"]
-    elif t == "request.created":
-        s.requests[b["request_id"]] = Request(
-            b["request_id"], b["policy"], b["task"], list(b["users"]), b["episodes"], b["lease_s"],
-            ev.time_ns, b["expires_ns"])
-    elif t in ("request.cancelled", "request.expired"):
-        req = s.requests[b["request_id"]]
-        req.status = t.split(".")[1]
-        if not b.get("drain"):  # a drained request keeps its claims until they upload, release or expire
+def _user_added(s: GatewayState, f: UserAdded, ev: Event) -> None:
+    s.users[f.name] = User(f.name, f.salt, f.password_hash, f.bus_key, ev.time_ns)
+    s.stats.setdefault(f.name, WorkerStats())
+
+
+def _user_disabled(s: GatewayState, f: UserDisabled | UserEnabled, ev: Event) -> None:
+    s.users[f.name].disabled = isinstance(f, UserDisabled)
+
+
+def _password_changed(s: GatewayState, f: PasswordChanged, ev: Event) -> None:
+    u = s.users[f.name]
+    u.salt, u.password_hash, u.bus_key = f.salt, f.password_hash, f.bus_key
+
+
+def _request_created(s: GatewayState, f: RequestCreated, ev: Event) -> None:
+    s.requests[f.request_id] = Request(f.request_id, f.policy, f.task, list(f.users), f.episodes, f.lease_s,
+                                       ev.time_ns, f.expires_ns)
+
+
+def _request_ended(s: GatewayState, f: RequestCancelled | RequestExpired, ev: Event) -> None:
+    req = s.requests[f.request_id]
+    req.status = "cancelled" if isinstance(f, RequestCancelled) else "expired"
+    if not (isinstance(f, RequestCancelled) and f.drain):  # a drained request keeps its claims until they
+        _drop_claims(s, req, ev.time_ns)                   # upload, release or expire
+
+
+def _claimed(s: GatewayState, f: RequestClaimed, ev: Event) -> None:
+    c = Claim(f.claim_id, f.request_id, f.user, f.robot, ev.time_ns, f.lease_until_ns)
+    s.requests[c.request_id].claims[c.claim_id] = c
+    s.claims[c.claim_id] = c.request_id
+
+
+def _renewed(s: GatewayState, f: ClaimRenewed, ev: Event) -> None:
+    s.requests[s.claims[f.claim_id]].claims[f.claim_id].lease_until_ns = f.lease_until_ns
+
+
+def _released(s: GatewayState, f: ClaimReleased, ev: Event) -> None:
+    _release(s, f.claim_id)
+
+
+def _claim_expired(s: GatewayState, f: ClaimExpired, ev: Event) -> None:
+    _lapse(s, s.requests[f.request_id], f.claim_id, ev.time_ns)
+
+
+def _episode(s: GatewayState, f: Upload, ev: Event) -> None:
+    accepted = isinstance(f, EpisodeAccepted)
+    ep = Episode(f.sha, f.user, f.robot, f.request_id, f.claim_id, accepted, f.reason, f.mode, f.policy_version,
+                 f.stop_reason, f.duration_s, f.steps, f.size, ev.time_ns)
+    s.episodes[ep.sha] = ep
+    st = s.stats.setdefault(ep.user, WorkerStats())
+    _release(s, ep.claim_id)
+    s.lapsed.pop(ep.claim_id, None)
+    if accepted:
+        st.accepted += 1
+        st.recordings += 1
+        st.total_s += ep.duration_s
+        req = s.requests[ep.request_id]
+        req.done += 1
+        if req.done >= req.episodes and req.status == "open":
+            req.status = "closed"
             _drop_claims(s, req, ev.time_ns)
-    elif t == "request.claimed":
-        c = Claim(b["claim_id"], b["request_id"], b["user"], b["robot"], ev.time_ns, b["lease_until_ns"])
-        s.requests[c.request_id].claims[c.claim_id] = c
-        s.claims[c.claim_id] = c.request_id
-    elif t == "claim.renewed":
-        s.requests[s.claims[b["claim_id"]]].claims[b["claim_id"]].lease_until_ns = b["lease_until_ns"]
-    elif t == "claim.released":
-        _release(s, b["claim_id"])
-    elif t == "claim.expired":
-        _lapse(s, s.requests[b["request_id"]], b["claim_id"], ev.time_ns)
-    elif t in ("episode.accepted", "episode.rejected"):
-        accepted = t == "episode.accepted"
-        ep = Episode(**{k: b[k] for k in Episode.__dataclass_fields__ if k not in ("accepted", "time_ns")},
-                     accepted=accepted, time_ns=ev.time_ns)
-        s.episodes[ep.sha] = ep
-        st = s.stats.setdefault(ep.user, WorkerStats())
-        _release(s, ep.claim_id)
-        s.lapsed.pop(ep.claim_id, None)
-        if accepted:
-            st.accepted += 1
-            st.recordings += 1
-            st.total_s += ep.duration_s
-            req = s.requests[ep.request_id]
-            req.done += 1
-            if req.done >= req.episodes and req.status == "open":
-                req.status = "closed"
-                _drop_claims(s, req, ev.time_ns)
-        else:
-            st.rejected += 1
     else:
-        raise ValueError(f"gateway cannot apply unknown event type {t!r}")
+        st.rejected += 1
+
+
+_FOLD: Mapping[type[Fact], Callable[[GatewayState, Any, Event], None]] = {
+    UserAdded: _user_added, UserDisabled: _user_disabled, UserEnabled: _user_disabled,
+    PasswordChanged: _password_changed, RequestCreated: _request_created, RequestCancelled: _request_ended,
+    RequestExpired: _request_ended, RequestClaimed: _claimed, ClaimRenewed: _renewed, ClaimReleased: _released,
+    ClaimExpired: _claim_expired, EpisodeAccepted: _episode, EpisodeRejected: _episode,
+}
+
+
+def apply(s: GatewayState, fact: Fact, ev: Event) -> GatewayState:
+    _FOLD[type(fact)](s, fact, ev)
     return s
 
 
@@ -210,20 +252,20 @@ def _drop_claims(s: GatewayState, req: Request, now_ns: int) -> None:
         _lapse(s, req, cid, now_ns)
 
 
-def answer(s: GatewayState, ev: Event) -> Any:
-    b = ev.body
-    t = ev.type
-    if t.startswith("user."):
-        return {"name": b["name"], "event": t}
-    if t.startswith("request.") and t != "request.claimed":
-        return s.requests[b["request_id"]].summary()
-    if t in ("request.claimed", "claim.renewed"):
-        return {"claim_id": b["claim_id"], "request_id": s.claims.get(b["claim_id"], b.get("request_id")),
-                "lease_until_ns": b["lease_until_ns"]}
-    if t in ("claim.released", "claim.expired"):
-        return {"claim_id": b["claim_id"], "event": t}
-    if t.startswith("episode."):
-        return episode_answer(s.episodes[b["sha"]], s)
+def answer(s: GatewayState, f: Fact, ev: Event) -> Any:
+    match f:
+        case UserAdded() | UserDisabled() | UserEnabled() | PasswordChanged():
+            return {"name": f.name, "event": f.TYPE}
+        case RequestCreated() | RequestCancelled() | RequestExpired():
+            return s.requests[f.request_id].summary()
+        case RequestClaimed() | ClaimRenewed():
+            return {"claim_id": f.claim_id,
+                    "request_id": s.claims.get(f.claim_id, f.request_id if isinstance(f, RequestClaimed) else None),
+                    "lease_until_ns": f.lease_until_ns}
+        case ClaimReleased() | ClaimExpired():
+            return {"claim_id": f.claim_id, "event": f.TYPE}
+        case Upload():
+            return episode_answer(s.episodes[f.sha], s)
     return None
 
 
@@ -249,7 +291,7 @@ def _user_add(s: GatewayState, c: Command) -> Decision:
     b = c.body
     if b["name"] in s.users:
         raise _refuse("exists", f"user {b['name']!r} exists; pick another name")
-    return [Draft("user.added", {k: b[k] for k in ("name", "salt", "password_hash", "bus_key")})]
+    return [Draft.of(UserAdded(b["name"], b["salt"], b["password_hash"], b["bus_key"]))]
 
 
 def _known_user(s: GatewayState, c: Command) -> User:
@@ -262,21 +304,21 @@ def _known_user(s: GatewayState, c: Command) -> User:
 def _user_disable(s: GatewayState, c: Command) -> Decision:
     u = _known_user(s, c)
     if u.disabled:
-        return Answer({"name": u.name, "event": "user.disabled"})
-    return [Draft("user.disabled", {"name": u.name})]
+        return Answer({"name": u.name, "event": UserDisabled.TYPE})
+    return [Draft.of(UserDisabled(u.name))]
 
 
 def _user_enable(s: GatewayState, c: Command) -> Decision:
     u = _known_user(s, c)
     if not u.disabled:
-        return Answer({"name": u.name, "event": "user.enabled"})
-    return [Draft("user.enabled", {"name": u.name})]
+        return Answer({"name": u.name, "event": UserEnabled.TYPE})
+    return [Draft.of(UserEnabled(u.name))]
 
 
 def _user_password(s: GatewayState, c: Command) -> Decision:
     u = _known_user(s, c)
-    return [Draft("user.password_changed", {"name": u.name, **{k: c.body[k] for k in ("salt", "password_hash",
-                                                                                       "bus_key")}})]
+    b = c.body
+    return [Draft.of(PasswordChanged(u.name, b["salt"], b["password_hash"], b["bus_key"]))]
 
 
 def _user_list(s: GatewayState, c: Command) -> Decision:
@@ -293,18 +335,13 @@ def _request_create(s: GatewayState, c: Command) -> Decision:
     if unknown:
         raise FleetError("invalid", "the request names unknown users; add them first",
                          {"users": f"unknown: {unknown[:5]}"})
-    return [Draft("request.created", {
-        "request_id": rid, "policy": b["policy"], "task": b["task"], "users": b["users"],
-        "episodes": b["episodes"], "lease_s": b["lease_s"],
-        "expires_ns": c.now_ns + int(b["expires_s"] * 1e9)})]
+    return [Draft.of(RequestCreated(rid, b["policy"], b["task"], b["users"], b["episodes"], b["lease_s"],
+                                    c.now_ns + int(b["expires_s"] * 1e9)))]
 
 
 def _request_cancel(s: GatewayState, c: Command) -> Decision:
     req = _open_request(s, c.body["request_id"])
-    body: dict[str, Any] = {"request_id": req.request_id}
-    if c.body.get("drain"):
-        body["drain"] = True
-    return [Draft("request.cancelled", body)]
+    return [Draft.of(RequestCancelled(req.request_id, drain=bool(c.body.get("drain"))))]
 
 
 def _request_list(s: GatewayState, c: Command) -> Decision:
@@ -362,9 +399,8 @@ def _claim(s: GatewayState, c: Command) -> Decision:
         raise _refuse("forbidden", f"request {req.request_id!r} is not for user {c.user!r}")
     if req.free() <= 0:
         raise _refuse("taken", f"request {req.request_id!r} has no free episode; another worker claimed it")
-    return [Draft("request.claimed", {
-        "claim_id": causation(c), "request_id": req.request_id, "user": c.user, "robot": c.body["robot"],
-        "lease_until_ns": c.now_ns + int(req.lease_s * 1e9)})]
+    return [Draft.of(RequestClaimed(causation(c), req.request_id, c.user or "", c.body["robot"],
+                                    c.now_ns + int(req.lease_s * 1e9)))]
 
 
 def _own_claim(s: GatewayState, c: Command) -> Claim:
@@ -380,12 +416,12 @@ def _own_claim(s: GatewayState, c: Command) -> Claim:
 def _renew(s: GatewayState, c: Command) -> Decision:
     claim = _own_claim(s, c)
     lease = s.requests[claim.request_id].lease_s
-    return [Draft("claim.renewed", {"claim_id": claim.claim_id, "lease_until_ns": c.now_ns + int(lease * 1e9)})]
+    return [Draft.of(ClaimRenewed(claim.claim_id, c.now_ns + int(lease * 1e9)))]
 
 
 def _release_cmd(s: GatewayState, c: Command) -> Decision:
     claim = _own_claim(s, c)
-    return [Draft("claim.released", {"claim_id": claim.claim_id, "request_id": claim.request_id})]
+    return [Draft.of(ClaimReleased(claim.claim_id, claim.request_id))]
 
 
 def _upload(s: GatewayState, c: Command) -> Decision:
@@ -412,22 +448,20 @@ def _upload(s: GatewayState, c: Command) -> Decision:
         # Kept (it is stored), not counted: the request went on without this claim.
         reason = (f"late: claim {claim.claim_id!r} had lapsed (its lease ran out, or the request ended) and request "
                   f"{req.request_id!r} ({req.status}) has no free episode left for it")
-    body = {
-        "sha": b["sha"], "user": c.user, "robot": claim.robot, "request_id": claim.request_id,
-        "claim_id": claim.claim_id, "reason": reason, "mode": meta["mode"],
-        "policy_version": meta["policy_version"], "stop_reason": meta["stop_reason"],
-        "duration_s": (meta["ended_ns"] - meta["started_ns"]) / 1e9, "steps": meta["steps"], "size": b["size"],
-    }
-    return [Draft("episode.rejected" if reason else "episode.accepted", body)]
+    upload = EpisodeRejected if reason else EpisodeAccepted
+    return [Draft.of(upload(
+        b["sha"], c.user or "", claim.robot, claim.request_id, claim.claim_id, reason, meta["mode"],
+        meta["policy_version"], meta["stop_reason"], (meta["ended_ns"] - meta["started_ns"]) / 1e9, meta["steps"],
+        b["size"]))]
 
 
 def _tick(s: GatewayState, c: Command) -> Decision:
     drafts: list[Draft] = []
     for req in s.requests.values():
         if req.status == "open" and req.expires_ns <= c.now_ns:
-            drafts.append(Draft("request.expired", {"request_id": req.request_id}))
+            drafts.append(Draft.of(RequestExpired(req.request_id)))
             continue
-        drafts += [Draft("claim.expired", {"claim_id": cl.claim_id, "request_id": req.request_id})
+        drafts += [Draft.of(ClaimExpired(cl.claim_id, req.request_id))
                    for cl in req.claims.values() if cl.lease_until_ns <= c.now_ns]
     return drafts
 
@@ -482,23 +516,14 @@ USER_COMMANDS: dict[str, CommandSpec] = {
     "stats": CommandSpec(_EMPTY),
 }
 
-class Gateway:
-    """The Domain the shell runs (bus.domain.Domain)."""
+DOMAIN = ServiceDomain(STREAM, GatewayState, GATEWAY.decode, apply, decide, answer, SERVICE_COMMANDS,
+                       USER_COMMANDS, SECRET_FIELDS)
 
-    stream = STREAM
-    secret_fields = SECRET_FIELDS
 
-    def __init__(self, max_upload_bytes: int = MAX_UPLOAD_BYTES,
-                 prepare: dict[str, Callable[[Command], Command]] | None = None):
-        """prepare: the shell's I/O step per command name (see CommandSpec.prepare)."""
-        prepare = prepare or {}
-        self.service_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in SERVICE_COMMANDS.items()}
-        self.user_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in USER_COMMANDS.items()}
-        self.user_commands["upload"] = replace(self.user_commands["upload"], max_bytes=max_upload_bytes)
-
-    def initial(self) -> GatewayState:
-        return GatewayState()
-
-    apply = staticmethod(apply)
-    decide = staticmethod(decide)
-    answer = staticmethod(answer)
+def gateway_domain(max_upload_bytes: int = MAX_UPLOAD_BYTES,
+           prepare: Mapping[str, Callable[[Command], Command]] | None = None) -> ServiceDomain[GatewayState]:
+    """The Domain the shell runs: with its I/O step per command name (see CommandSpec.prepare), and
+    its limit on uploads."""
+    d = DOMAIN.prepared(prepare or {})
+    upload = replace(d.user_commands["upload"], max_bytes=max_upload_bytes)
+    return replace(d, user_commands={**d.user_commands, "upload": upload})

@@ -22,9 +22,11 @@ from bus.runner import service_main
 from bus.service import ServiceShell, reply_error
 from bus.session import bus_key
 from bus.site import Site, write_private
-from services.fleet_gateway.domain import MAX_UPLOAD_BYTES, Gateway, GatewayState
+from contracts.gateway import GATEWAY, REQUEST_FACTS, USER_FACTS, Upload
+from services.fleet_gateway.domain import MAX_UPLOAD_BYTES, GatewayState, gateway_domain
 
 NAME = "gateway"
+USER_TYPES = frozenset(f.TYPE for f in USER_FACTS)  # the events that change the router's users file
 
 
 def password_hash(password: str, salt: str) -> str:
@@ -35,12 +37,12 @@ def notices(s: GatewayState, ev: Event) -> list[Notice]:
     """Real-time notifications that follow the gateway's events (the paper's real-time listeners):
     the uploader hears of their episode; every permitted worker hears of a request whose free count
     or status changed."""
-    b = ev.body
+    f = GATEWAY.decode(ev)
     out: list[Notice] = []
-    if ev.type.startswith("episode."):
-        out.append(Notice(keys.user_notify(b["user"], "episode"), {"event": ev.type, **b}))
-    if ev.type != "claim.renewed" and "request_id" in b and b["request_id"] in s.requests:
-        out += _request_notices(s, s.requests[b["request_id"]])
+    if isinstance(f, Upload):
+        out.append(Notice(keys.user_notify(f.user, "episode"), {"event": ev.type, **ev.body}))
+    if isinstance(f, REQUEST_FACTS) and f.request_id in s.requests:
+        out += _request_notices(s, s.requests[f.request_id])
     return out
 
 
@@ -53,9 +55,9 @@ class GatewayShell(ServiceShell):
     def __init__(self, site: Site, session: zenoh.Session, max_upload_bytes: int = MAX_UPLOAD_BYTES):
         self.site = site
         self.blobs = BlobStore(site.service_dir(NAME) / "blobs")
-        domain = Gateway(max_upload_bytes, prepare={"user.add": self.prepare_user_add,
-                                                    "user.password": self.prepare_user_add,
-                                                    "upload": self.prepare_upload})
+        domain = gateway_domain(max_upload_bytes, prepare={"user.add": self.prepare_user_add,
+                                                           "user.password": self.prepare_user_add,
+                                                           "upload": self.prepare_upload})
         super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream),
                          tick_s=0.5, notices=notices, on_events=self.after_events)
         self.write_router_users()
@@ -93,7 +95,7 @@ class GatewayShell(ServiceShell):
 
     # -- after durable events --
     def after_events(self, s: GatewayState, events: list[Event]) -> None:
-        if any(ev.type.startswith("user.") for ev in events):
+        if any(ev.type in USER_TYPES for ev in events):
             self.write_router_users()
 
     def write_router_users(self) -> None:

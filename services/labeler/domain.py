@@ -1,13 +1,8 @@
 """The labeler's functional core: labelled episodes, the gateway seq they follow, and data sets.
 
-Events of stream `labeler`:
-
-  episode.labeled   {sha, user, robot, request_id, gateway_seq, labels, frames, depth, floor_fraction,
-                     boundary_mean}   an accepted episode's frames were labelled; `labels` is the
-                                      label blob (contracts/labels.py), served on fleet/blob/<sha>
-  episode.skipped   {sha, user, robot, request_id, gateway_seq, reason}   not labelled, and why
-                                      (no camera frames, no depth and no monocular model, ...)
-  dataset.created   {name, episodes: [sha...], frames, note}   a frozen, named set of labelled episodes
+Its events (stream `labeler`) are contracts/labeler.py's: episode.labeled (an accepted episode's
+frames were labelled), episode.skipped (not labelled, and why), dataset.created (a frozen, named set
+of labelled episodes).
 
 The labeler follows the gateway's stream: `gateway_seq` is the seq of the `episode.accepted` event
 each episode came from, so the state knows how far it has followed (the largest one), and a
@@ -17,17 +12,20 @@ restart re-reads the gateway's journal from there. An episode is labelled once: 
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range, list_of
+from contracts.event import Fact
+from contracts.gateway import GATEWAY
+from contracts.labeler import LABELER, DatasetCreated, EpisodeLabeled, EpisodeSkipped, Labelled
 
-STREAM = "labeler"
-FOLLOWS = "gateway"
+STREAM = LABELER.name
+FOLLOWS = GATEWAY.name
 SHA = Field(str, check=lambda v: None if len(v) == 64 and all(c in "0123456789abcdef" for c in v) else
             "must be a sha256 (64 lowercase hex digits)")
 
@@ -68,17 +66,29 @@ class LabelerState:
         return [e for e in self.episodes.values() if e.status == "labeled"]
 
 
-def apply(s: LabelerState, ev: Event) -> LabelerState:
-    b = ev.body
-    if ev.type in ("episode.labeled", "episode.skipped"):
-        status = ev.type.split(".")[1]
-        s.episodes[b["sha"]] = LabeledEpisode(
-            **{k: b[k] for k in LabeledEpisode.__dataclass_fields__ if k in b}, status=status, time_ns=ev.time_ns)
-        s.gateway_seq = max(s.gateway_seq, b["gateway_seq"])
-    elif ev.type == "dataset.created":
-        s.datasets[b["name"]] = Dataset(b["name"], list(b["episodes"]), b["frames"], b["note"], ev.time_ns)
-    else:
-        raise ValueError(f"labeler cannot apply unknown event type {ev.type!r}")
+def _labeled(s: LabelerState, f: EpisodeLabeled, ev: Event) -> None:
+    s.episodes[f.sha] = LabeledEpisode(f.sha, f.user, f.robot, f.request_id, f.gateway_seq, "labeled", f.labels,
+                                       f.frames, f.depth, f.floor_fraction, f.boundary_mean, time_ns=ev.time_ns)
+    s.gateway_seq = max(s.gateway_seq, f.gateway_seq)
+
+
+def _skipped(s: LabelerState, f: EpisodeSkipped, ev: Event) -> None:
+    s.episodes[f.sha] = LabeledEpisode(f.sha, f.user, f.robot, f.request_id, f.gateway_seq, "skipped",
+                                       reason=f.reason, time_ns=ev.time_ns)
+    s.gateway_seq = max(s.gateway_seq, f.gateway_seq)
+
+
+def _dataset(s: LabelerState, f: DatasetCreated, ev: Event) -> None:
+    s.datasets[f.name] = Dataset(f.name, list(f.episodes), f.frames, f.note, ev.time_ns)
+
+
+_FOLD: Mapping[type[Fact], Callable[[LabelerState, Any, Event], None]] = {
+    EpisodeLabeled: _labeled, EpisodeSkipped: _skipped, DatasetCreated: _dataset,
+}
+
+
+def apply(s: LabelerState, fact: Fact, ev: Event) -> LabelerState:
+    _FOLD[type(fact)](s, fact, ev)
     return s
 
 
@@ -103,10 +113,10 @@ def _all(s: LabelerState) -> Dataset:
                    max((e.time_ns for e in eps), default=0))
 
 
-def answer(s: LabelerState, ev: Event) -> Any:
-    if ev.type == "dataset.created":
-        return dataset_json(s, s.datasets[ev.body["name"]])
-    return episode_json(s.episodes[ev.body["sha"]])
+def answer(s: LabelerState, f: Labelled | DatasetCreated, ev: Event) -> Any:
+    if isinstance(f, DatasetCreated):
+        return dataset_json(s, s.datasets[f.name])
+    return episode_json(s.episodes[f.sha])
 
 
 def _record(s: LabelerState, c: Command) -> Decision:
@@ -115,8 +125,11 @@ def _record(s: LabelerState, c: Command) -> Decision:
     if known is not None:
         return Answer(episode_json(known))
     if c.name == "label.record":
-        return [Draft("episode.labeled", b)]
-    return [Draft("episode.skipped", b)]
+        return [Draft.of(EpisodeLabeled(b["sha"], b["user"], b["robot"], b["request_id"], b["gateway_seq"],
+                                        b["labels"], b["frames"], b["depth"], b["floor_fraction"],
+                                        b["boundary_mean"]))]
+    return [Draft.of(EpisodeSkipped(b["sha"], b["user"], b["robot"], b["request_id"], b["gateway_seq"],
+                                    b["reason"]))]
 
 
 def _dataset_create(s: LabelerState, c: Command) -> Decision:
@@ -128,8 +141,7 @@ def _dataset_create(s: LabelerState, c: Command) -> Decision:
     if not eps:
         raise FleetError("empty", "no labelled episodes to put in a data set yet"
                          + (f" from users {b['users']}" if b["users"] else ""))
-    return [Draft("dataset.created", {"name": name, "episodes": [e.sha for e in eps],
-                                      "frames": sum(e.frames for e in eps), "note": b["note"]})]
+    return [Draft.of(DatasetCreated(name, [e.sha for e in eps], sum(e.frames for e in eps), b["note"]))]
 
 
 def _datasets(s: LabelerState, c: Command) -> Decision:
@@ -184,17 +196,4 @@ COMMANDS: dict[str, CommandSpec] = {
 }
 
 
-class Labeler:
-    """The Domain the shell runs (bus.domain.Domain); takes no arguments (fleet replay)."""
-
-    stream = STREAM
-    service_commands = COMMANDS
-    user_commands: dict[str, CommandSpec] = {}
-    secret_fields: tuple[str, ...] = ()
-
-    def initial(self) -> LabelerState:
-        return LabelerState()
-
-    apply = staticmethod(apply)
-    decide = staticmethod(decide)
-    answer = staticmethod(answer)
+DOMAIN = ServiceDomain(STREAM, LabelerState, LABELER.decode, apply, decide, answer, COMMANDS)

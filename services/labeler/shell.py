@@ -38,8 +38,9 @@ from bus.runner import service_main
 from bus.service import ServiceShell
 from bus.site import Site
 from contracts.floor import LabelConfig, MonocularDepth
+from contracts.gateway import GATEWAY, EpisodeAccepted
 from contracts.labels import DEFAULT_CONFIG, NoDepth, label_recording
-from services.labeler.domain import FOLLOWS, Labeler, LabelerState
+from services.labeler.domain import DOMAIN, FOLLOWS, LabelerState
 
 NAME = "labeler"
 RESYNC_S = 10.0
@@ -50,17 +51,16 @@ log = logging.getLogger(NAME)
 
 
 def label_body(ev: Event) -> dict[str, Any]:
-    b = ev.body
-    return {"sha": b["sha"], "user": b["user"], "robot": b["robot"], "request_id": b["request_id"],
-            "gateway_seq": ev.seq}
+    """The label.record (label.skip) body of the episode that an episode.accepted event names."""
+    f = GATEWAY.decode_as(ev, EpisodeAccepted)
+    return {"sha": f.sha, "user": f.user, "robot": f.robot, "request_id": f.request_id, "gateway_seq": ev.seq}
 
 
 class LabelerShell(ServiceShell):
     def __init__(self, site: Site, session: zenoh.Session, depth_model: Path | None = None, stride: int = 1,
                  cfg: LabelConfig = DEFAULT_CONFIG):
         self.blobs = BlobStore(site.service_dir(NAME) / "blobs")
-        domain = Labeler()
-        super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream))
+        super().__init__(NAME, DOMAIN, session, Journal.open(site.service_dir(NAME) / "journal", DOMAIN.stream))
         self.cfg = cfg
         self.stride = stride
         self.monocular = MonocularDepth(depth_model) if depth_model else None
@@ -71,7 +71,7 @@ class LabelerShell(ServiceShell):
         self.serve_blobs(self.blobs)
         # made here, not in __init__: service_main hands the shell its `stop` after building it
         self.follower = Follower(self.session, FOLLOWS, self._handle, lambda: self.state.gateway_seq,
-                                 types=("episode.accepted",), stop=self.stop, handler_errors="retry",
+                                 types=(EpisodeAccepted.TYPE,), stop=self.stop, handler_errors="retry",
                                  resync_s=RESYNC_S, retry_s=RETRY_S, name=NAME).start()
 
     def close(self) -> None:

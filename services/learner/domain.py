@@ -1,16 +1,9 @@
 """The online learner's functional core: what it has learned from, and what it has made.
 
-Events (stream `learner`):
-  episode.learned   {sha, gateway_seq, user, robot, policy_version, stop_reason, steps, transitions,
-                     wheel_ratio}
-                    an accepted fleet episode is in the replay buffer (transitions 0: nothing to learn,
-                    e.g. teleop); `gateway_seq` is where the learner's reading of the gateway stands;
-                    `wheel_ratio` its motors' left / right gain (services.learner.calibration), or null
-  version.trained   {version, parent, episodes, transitions, updates, figures, promoted, change,
-                     wheel_scale}
-                    a policy published to the registry, with its held-out figures: fine-tuned
-                    (`change` "trained") or the live one with the fleet's new wheel scale ("recalibrated")
-  request.opened    {request_id, policy_version}   the request it keeps open for the fleet
+Its events (stream `learner`) are contracts/learner.py's: episode.learned (an accepted fleet
+episode is in the replay buffer), version.trained (a policy it published to the registry, with its
+held-out figures), request.opened (the request it keeps open for the fleet). The state keeps their
+bodies as journalled, which `status` answers.
 
 The shell follows the gateway's journal from the last `gateway_seq`, so a restarted learner
 continues where its journal ends and never learns an episode twice (`learn` of a known sha
@@ -19,18 +12,19 @@ answers `duplicate`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range
+from contracts.event import Fact
+from contracts.learner import CHANGES, LEARNER, EpisodeLearned, RequestOpened, VersionTrained
 from contracts.motors import fleet_ratio
 
-STREAM = "learner"
-CHANGES = ("trained", "recalibrated")  # what a version changed from its parent: the actor, or the wheel scale
+STREAM = LEARNER.name
 
 
 @dataclass
@@ -52,22 +46,31 @@ class LearnerState:
         return self.episodes_with_transitions - (trained[-1]["episodes"] if trained else 0)
 
 
-def apply(s: LearnerState, ev: Event) -> LearnerState:
-    b = ev.body
-    if ev.type == "episode.learned":
-        if b["sha"] not in s.learned:  # never journalled twice (`learn` of a known sha answers `duplicate`)
-            s.transitions += b["transitions"]
-            s.episodes_with_transitions += 1 if b["transitions"] else 0
-            if b.get("wheel_ratio") is not None:
-                s.wheel_ratios.append(b["wheel_ratio"])
-        s.learned[b["sha"]] = dict(b)
-        s.gateway_seq = max(s.gateway_seq, b["gateway_seq"])
-    elif ev.type == "version.trained":
-        s.versions.append(dict(b))
-    elif ev.type == "request.opened":
-        s.request = dict(b)
-    else:
-        raise ValueError(f"learner cannot apply unknown event type {ev.type!r}")
+def _episode_learned(s: LearnerState, f: EpisodeLearned, ev: Event) -> None:
+    if f.sha not in s.learned:  # never journalled twice (`learn` of a known sha answers `duplicate`)
+        s.transitions += f.transitions
+        s.episodes_with_transitions += 1 if f.transitions else 0
+        if f.wheel_ratio is not None:
+            s.wheel_ratios.append(f.wheel_ratio)
+    s.learned[f.sha] = dict(ev.body)
+    s.gateway_seq = max(s.gateway_seq, f.gateway_seq)
+
+
+def _version_trained(s: LearnerState, f: VersionTrained, ev: Event) -> None:
+    s.versions.append(dict(ev.body))
+
+
+def _request_opened(s: LearnerState, f: RequestOpened, ev: Event) -> None:
+    s.request = dict(ev.body)
+
+
+_FOLD: Mapping[type[Fact], Callable[[LearnerState, Any, Event], None]] = {
+    EpisodeLearned: _episode_learned, VersionTrained: _version_trained, RequestOpened: _request_opened,
+}
+
+
+def apply(s: LearnerState, fact: Fact, ev: Event) -> LearnerState:
+    _FOLD[type(fact)](s, fact, ev)
     return s
 
 
@@ -83,19 +86,19 @@ def status(s: LearnerState) -> dict[str, Any]:
 def _learn(s: LearnerState, c: Command) -> Decision:
     if c.body["sha"] in s.learned:
         return Answer({"duplicate": True, **s.learned[c.body["sha"]]})
-    return [Draft("episode.learned", dict(c.body))]
+    return [Draft.of(EpisodeLearned(**c.body))]
 
 
 def _trained(s: LearnerState, c: Command) -> Decision:
     if any(v["version"] == c.body["version"] for v in s.versions):
         raise FleetError("conflict", f"version {c.body['version']!r} is recorded already")
-    return [Draft("version.trained", dict(c.body))]
+    return [Draft.of(VersionTrained(**c.body))]
 
 
 def _opened(s: LearnerState, c: Command) -> Decision:
     if s.request == c.body:
         return Answer(s.request)
-    return [Draft("request.opened", dict(c.body))]
+    return [Draft.of(RequestOpened(**c.body))]
 
 
 def _status(s: LearnerState, c: Command) -> Decision:
@@ -111,7 +114,7 @@ def decide(s: LearnerState, c: Command) -> Decision:
     return _HANDLERS[c.name](s, c)
 
 
-def answer(s: LearnerState, ev: Event) -> Any:
+def answer(s: LearnerState, f: Fact, ev: Event) -> Any:
     return ev.body
 
 
@@ -144,17 +147,4 @@ COMMANDS: dict[str, CommandSpec] = {
 }
 
 
-class Learner:
-    """The Domain the shell runs (bus.domain.Domain)."""
-
-    stream = STREAM
-    service_commands = COMMANDS
-    user_commands: dict[str, CommandSpec] = {}
-    secret_fields: tuple[str, ...] = ()
-
-    def initial(self) -> LearnerState:
-        return LearnerState()
-
-    apply = staticmethod(apply)
-    decide = staticmethod(decide)
-    answer = staticmethod(answer)
+DOMAIN = ServiceDomain(STREAM, LearnerState, LEARNER.decode, apply, decide, answer, COMMANDS)

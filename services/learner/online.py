@@ -51,13 +51,14 @@ from bus.runner import exit_process, service_main
 from bus.service import ServiceShell, new_command_id
 from bus.site import Site
 from contracts import motors as M
+from contracts.gateway import GATEWAY, EpisodeAccepted
 from contracts.policy.observations import ObsSpec
 from contracts.policy.waypoints import config_for
 from contracts.policy.worlds import WorldPlan
 from services.learner import PRETRAINED
 from services.learner import calibration as C
 from services.learner import evaluate as E
-from services.learner.domain import STREAM, Learner
+from services.learner.domain import DOMAIN, STREAM
 from services.learner.export import OnnxPolicy, export_onnx
 from services.learner.replay import ReplayBuffer
 from services.learner.sac import SAC
@@ -169,7 +170,7 @@ def persist(call: Callable[[], T], stop: threading.Event, what: str, first_wait_
 class LearnerShell(ServiceShell):
     def __init__(self, site: Site, session: zenoh.Session, cfg: OnlineConfig):
         folder = site.service_dir(NAME)
-        super().__init__(NAME, Learner(), session, Journal.open(folder / "journal", STREAM))
+        super().__init__(NAME, DOMAIN, session, Journal.open(folder / "journal", STREAM))
         torch.set_num_threads(cfg.threads)
         torch.manual_seed(cfg.seed)
         self.cfg, self.folder = cfg, folder
@@ -194,7 +195,7 @@ class LearnerShell(ServiceShell):
         super().start()
         # made here, not in __init__: service_main hands the shell its `stop` after building it
         self.follower = Follower(self.session, "gateway", self._accepted, lambda: self.state.gateway_seq,
-                                 types=("episode.accepted",), stop=self.stop, resync_s=RESYNC_S, name=NAME)
+                                 types=(EpisodeAccepted.TYPE,), stop=self.stop, resync_s=RESYNC_S, name=NAME)
         for target in (self.follow, self.train):
             t = threading.Thread(target=self._guard, args=(target,), name=f"{NAME}-{target.__name__}", daemon=True)
             t.start()
@@ -225,8 +226,9 @@ class LearnerShell(ServiceShell):
         self.follower.run()  # an exception from _accepted ends it, and the learner (_guard)
 
     def _accepted(self, ev: Event) -> None:
-        if ev.body["sha"] not in self.state.learned:
-            self._learn(ev)
+        ep = GATEWAY.decode_as(ev, EpisodeAccepted)
+        if ep.sha not in self.state.learned:
+            self._learn(ep, ev.seq)
 
     def _recording(self, sha: str) -> bytes:
         # durable at the gateway once accepted: silence is the gateway down or busy, never "gone"
@@ -240,16 +242,15 @@ class LearnerShell(ServiceShell):
             log.warning("a %s episode gives nothing to learn: %s", version, unusable(steps, self.spec))
         return tr
 
-    def _learn(self, ev: Event) -> None:
-        b = ev.body
-        blob = self._recording(b["sha"])
-        tr = self._transitions_of(blob, b["policy_version"])
+    def _learn(self, ep: EpisodeAccepted, gateway_seq: int) -> None:
+        blob = self._recording(ep.sha)
+        tr = self._transitions_of(blob, ep.policy_version)
         ratio = C.recording_ratio(blob)
         n = len(tr) if tr is not None else 0
-        body = {"sha": b["sha"], "gateway_seq": ev.seq, "user": b["user"], "robot": b["robot"],
-                "policy_version": b["policy_version"], "stop_reason": b["stop_reason"], "steps": b["steps"],
+        body = {"sha": ep.sha, "gateway_seq": gateway_seq, "user": ep.user, "robot": ep.robot,
+                "policy_version": ep.policy_version, "stop_reason": ep.stop_reason, "steps": ep.steps,
                 "transitions": n, "wheel_ratio": ratio}
-        self._answer(self.submit("learn", body, command_id=f"learn-{b['sha'][:32]}"))
+        self._answer(self.submit("learn", body, command_id=f"learn-{ep.sha[:32]}"))
         if tr is not None and n:
             with self.lock:
                 self.buffer.add(tr)

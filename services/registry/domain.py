@@ -2,17 +2,18 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range, one_of
+from contracts.event import Fact
+from contracts.registry import KINDS, REGISTRY, VersionPromoted, VersionPublished, VersionRolledBack
 
-STREAM = "registry"
-KINDS = ("control", "perception")
+STREAM = REGISTRY.name
 MAX_MODEL_BYTES = 64 << 20
 
 
@@ -41,19 +42,28 @@ class RegistryState:
         return sum(v.kind == kind for v in self.versions.values())
 
 
-def apply(s: RegistryState, ev: Event) -> RegistryState:
-    b = ev.body
-    if ev.type == "version.published":
-        s.versions[b["version"]] = Version(**{k: b[k] for k in Version.__dataclass_fields__ if k != "created_ns"},
-                                           created_ns=ev.time_ns)
-    elif ev.type == "version.promoted":
-        s.live[b["kind"]] = b["version"]
-        s.promotions.setdefault(b["kind"], []).append(b["version"])
-    elif ev.type == "version.rolled_back":
-        s.live[b["kind"]] = b["version"]
-        s.promotions[b["kind"]] = s.promotions[b["kind"]][:-1]
-    else:
-        raise ValueError(f"registry cannot apply unknown event type {ev.type!r}")
+def _published(s: RegistryState, f: VersionPublished, ev: Event) -> None:
+    s.versions[f.version] = Version(f.version, f.kind, f.sha, f.size, f.spec, f.parent, f.episodes, f.steps,
+                                    f.figures, f.note, ev.time_ns)
+
+
+def _promoted(s: RegistryState, f: VersionPromoted, ev: Event) -> None:
+    s.live[f.kind] = f.version
+    s.promotions.setdefault(f.kind, []).append(f.version)
+
+
+def _rolled_back(s: RegistryState, f: VersionRolledBack, ev: Event) -> None:
+    s.live[f.kind] = f.version
+    s.promotions[f.kind] = s.promotions[f.kind][:-1]
+
+
+_FOLD: Mapping[type[Fact], Callable[[RegistryState, Any, Event], None]] = {
+    VersionPublished: _published, VersionPromoted: _promoted, VersionRolledBack: _rolled_back,
+}
+
+
+def apply(s: RegistryState, fact: Fact, ev: Event) -> RegistryState:
+    _FOLD[type(fact)](s, fact, ev)
     return s
 
 
@@ -61,8 +71,8 @@ def describe(s: RegistryState, v: Version) -> dict[str, Any]:
     return {**asdict(v), "live": s.live.get(v.kind) == v.version}
 
 
-def answer(s: RegistryState, ev: Event) -> Any:
-    return describe(s, s.versions[ev.body["version"]])
+def answer(s: RegistryState, f: VersionPublished | VersionPromoted | VersionRolledBack, ev: Event) -> Any:
+    return describe(s, s.versions[f.version])
 
 
 def _version(s: RegistryState, name: str) -> Version:
@@ -77,11 +87,9 @@ def _publish(s: RegistryState, c: Command) -> Decision:
     if b["parent"] and b["parent"] not in s.versions:
         raise FleetError("invalid", "the parent version is unknown", {"parent": f"no version {b['parent']!r}"})
     version = f"{b['kind']}-v{s.count(b['kind']) + 1}"
-    published = Draft("version.published", {
-        "version": version, "kind": b["kind"], "sha": b["sha"], "size": b["size"], "spec": b["spec"],
-        "parent": b["parent"], "episodes": b["episodes"], "steps": b["steps"], "figures": b["figures"],
-        "note": b["note"]})
-    promoted = Draft("version.promoted", {"version": version, "kind": b["kind"]})
+    published = Draft.of(VersionPublished(version, b["kind"], b["sha"], b["size"], b["spec"], b["parent"],
+                                          b["episodes"], b["steps"], b["figures"], b["note"]))
+    promoted = Draft.of(VersionPromoted(version, b["kind"]))
     return [published, promoted] if b["promote"] else [published]
 
 
@@ -89,7 +97,7 @@ def _promote(s: RegistryState, c: Command) -> Decision:
     v = _version(s, c.body["version"])
     if s.live.get(v.kind) == v.version:
         return Answer(describe(s, v))
-    return [Draft("version.promoted", {"version": v.version, "kind": v.kind})]
+    return [Draft.of(VersionPromoted(v.version, v.kind))]
 
 
 def _rollback(s: RegistryState, c: Command) -> Decision:
@@ -98,7 +106,7 @@ def _rollback(s: RegistryState, c: Command) -> Decision:
     if len(history) < 2:
         raise FleetError("nothing_to_roll_back", f"{kind} has had {len(history)} live version(s); "
                          "promote a version instead")
-    return [Draft("version.rolled_back", {"kind": kind, "version": history[-2], "from": history[-1]})]
+    return [Draft.of(VersionRolledBack(kind, history[-2], previous=history[-1]))]
 
 
 def _list(s: RegistryState, c: Command) -> Decision:
@@ -154,20 +162,4 @@ COMMANDS: dict[str, CommandSpec] = {
 }
 
 
-class Registry:
-    """The Domain the shell runs (bus.domain.Domain)."""
-
-    stream = STREAM
-    user_commands: dict[str, CommandSpec] = {}
-    secret_fields: tuple[str, ...] = ()
-
-    def __init__(self, prepare: dict[str, Callable[[Command], Command]] | None = None):
-        prepare = prepare or {}
-        self.service_commands = {n: replace(c, prepare=prepare.get(n)) for n, c in COMMANDS.items()}
-
-    def initial(self) -> RegistryState:
-        return RegistryState()
-
-    apply = staticmethod(apply)
-    decide = staticmethod(decide)
-    answer = staticmethod(answer)
+DOMAIN = ServiceDomain(STREAM, RegistryState, REGISTRY.decode, apply, decide, answer, COMMANDS)

@@ -22,7 +22,8 @@ from bus.journal import Journal
 from bus.runner import service_main
 from bus.service import ServiceShell, reply_error, reply_ok
 from bus.site import Site
-from services.registry.domain import Registry, RegistryState, describe
+from contracts.registry import LIVE_FACTS, REGISTRY
+from services.registry.domain import DOMAIN, RegistryState, describe
 
 NAME = "registry"
 
@@ -42,15 +43,16 @@ def check_model(model: bytes, spec: dict) -> None:
 
 
 def notices(s: RegistryState, ev: Event) -> list[Notice]:
-    if ev.type in ("version.promoted", "version.rolled_back"):
-        return [Notice(keys.public("live", ev.body["kind"]), describe(s, s.versions[ev.body["version"]]))]
+    f = REGISTRY.read(ev, *LIVE_FACTS)
+    if f is not None:
+        return [Notice(keys.public("live", f.kind), describe(s, s.versions[f.version]))]
     return []
 
 
 class RegistryShell(ServiceShell):
     def __init__(self, site: Site, session: zenoh.Session):
         self.blobs = BlobStore(site.service_dir(NAME) / "blobs")
-        domain = Registry(prepare={"publish": self.prepare_publish})
+        domain = DOMAIN.prepared({"publish": self.prepare_publish})
         super().__init__(NAME, domain, session, Journal.open(site.service_dir(NAME) / "journal", domain.stream),
                          notices=notices)
 

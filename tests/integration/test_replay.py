@@ -12,7 +12,7 @@ from bus.domain import Command
 from bus.journal import read_events
 from fleet.replay import Recorder, rebuild, replay
 from fleet.testing import LocalSite, synthetic_recording
-from services.fleet_gateway.domain import Gateway
+from services.fleet_gateway.domain import DOMAIN
 
 
 def drive(site: LocalSite, alice, n: int) -> None:
@@ -35,7 +35,7 @@ def test_offline_rebuild_equals_live_state_and_record_replay(site: LocalSite, tm
 
     journal = site.data / "gateway" / "journal"
     folded = rebuild("gateway", journal)  # while the gateway runs, read only
-    g = Gateway()
+    g = DOMAIN
     for query in ("status", "stats", "request.list", "episodes", "user.list"):
         body = {"status": ""} if query == "request.list" else {}
         offline = g.decide(folded.state, Command(query, "q", body, None, 0)).result

@@ -5,9 +5,9 @@ import pytest
 from bus.domain import Answer, Command, fold
 from bus.envelope import Event
 from bus.errors import FleetError
-from services.labeler.domain import Labeler
+from services.labeler.domain import DOMAIN
 
-D = Labeler()
+D = DOMAIN
 
 
 def sha(i: int) -> str:

@@ -17,7 +17,7 @@ from bus.journal import read_events
 from contracts.labels import LabelSet
 from fleet.camera_data import camera_recording, rendered_frames
 from fleet.testing import LocalSite, synthetic_recording, wait_until
-from services.labeler.domain import Labeler
+from services.labeler.domain import DOMAIN
 from services.perception.dataset import world_seeds
 from services.perception.metrics import confusion, miou
 
@@ -104,7 +104,7 @@ def test_the_labeler_labels_an_uploaded_episode_end_to_end(tmp_path):
         finally:
             assert lab.stop() == 0, lab.text()
         # The journal rebuilds the same state offline (what `fleet replay state labeler` folds).
-        f = fold(Labeler(), read_events(data / "labeler" / "journal"))
+        f = fold(DOMAIN, read_events(data / "labeler" / "journal"))
         assert sorted(f.state.episodes) == sorted([first, no_depth, third, bad])
         assert list(f.state.datasets) == ["labels-v1"]
         assert f.state.gateway_seq == max(e["gateway_seq"] for e in labeler_eps)

@@ -5,7 +5,9 @@ import pytest
 from bus.domain import Answer, Command, Draft
 from bus.envelope import Event
 from bus.errors import FleetError
-from services.learner.domain import Learner, LearnerState, apply, decide, status
+from services.learner.domain import DOMAIN, LearnerState, decide, status
+
+apply = DOMAIN.step  # one event, decoded and applied
 
 SHA = "a" * 64
 
@@ -31,7 +33,7 @@ def trained(version: str, episodes: int) -> dict:
 def test_an_episode_is_learned_once_and_moves_the_gateway_cursor():
     s = LearnerState()
     drafts = decide(s, cmd("learn", learned()))
-    assert drafts == [Draft("episode.learned", learned())]
+    assert drafts == [Draft("episode.learned", {**learned(), "wheel_ratio": None})]  # as `learn` validated it
     s = apply(s, event("episode.learned", learned()))
     assert s.gateway_seq == 7 and s.transitions == 50
     again = decide(s, cmd("learn", learned(seq=9)))
@@ -64,7 +66,7 @@ def test_request_opened_is_idempotent_and_unknown_events_are_refused():
 
 
 def test_the_commands_validate_their_fields():
-    spec = Learner().service_commands["learn"].schema
+    spec = DOMAIN.service_commands["learn"].schema
     from bus.schema import validate
 
     with pytest.raises(FleetError) as e:
@@ -86,7 +88,7 @@ def test_the_fleets_wheel_ratio_comes_from_the_learned_episodes_and_recalibratio
     s = apply(s, event("version.trained", {**trained("control-v2", 11), "change": "recalibrated",
                                            "wheel_scale": [1.0, 0.81]}))
     assert s.since_last_version() == 11
-    specs = Learner().service_commands
+    specs = DOMAIN.service_commands
     clean = validate(specs["trained"].schema, trained("control-v3", 11), "trained")
     assert clean["change"] == "trained" and clean["wheel_scale"] == [1.0, 1.0]  # what versions before it meant
     with pytest.raises(FleetError) as e:

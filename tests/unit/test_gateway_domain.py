@@ -10,10 +10,10 @@ from bus.envelope import Event
 from bus.errors import FleetError
 from bus.recording import inspect
 from fleet.testing import synthetic_recording
-from services.fleet_gateway.domain import LAPSED_KEEP_S, Gateway, GatewayState
+from services.fleet_gateway.domain import DOMAIN, LAPSED_KEEP_S, GatewayState
 
 S = 1_000_000_000
-G = Gateway()
+G = DOMAIN
 
 
 class Harness:

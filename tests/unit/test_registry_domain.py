@@ -3,9 +3,9 @@ import pytest
 from bus.domain import Answer, Command, Folded, fold
 from bus.envelope import Event
 from bus.errors import FleetError
-from services.registry.domain import Registry
+from services.registry.domain import DOMAIN
 
-R = Registry()
+R = DOMAIN
 SPEC = {"inputs": {"obs": {}}, "outputs": {"wheels": {}}}
 
 
