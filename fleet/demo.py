@@ -28,7 +28,7 @@ from bus.errors import FleetError
 from bus.progress import bar as progress_bar
 from bus.session import close_session, open_session
 from bus.site import Site, write_private
-from contracts.learner import change_of
+from contracts.learner import VersionTrained
 from fleet.export.foxglove import export_journal
 from fleet.launcher import Supervisor, core_processes, python_module
 
@@ -118,7 +118,7 @@ def learner_status(session: zenoh.Session) -> dict[str, Any]:
     return client.call(session, keys.command("learner", "status"), timeout=10, retry_s=10)
 
 
-def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path,
+def plot(eps: list[dict[str, Any]], versions: list[VersionTrained], out: Path,
          test: dict[str, dict[str, Any]] | None = None) -> Path:
     """The fleet's rolling success, each version on the held-out worlds (filled: promoted), and the
     test worlds' figures of the zero-shot and the last promoted version."""
@@ -130,11 +130,11 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path,
     fig, ax = plt.subplots(figsize=(8, 4.5))
     rolling = rolling_success(eps)
     ax.plot(range(1, len(eps) + 1), rolling, color="tab:blue", label=f"fleet episodes, rolling {WINDOW}")
-    xs = [v["episodes"] for v in versions]
-    ys = [v["figures"]["success_rate"] for v in versions]
+    xs = [v.episodes for v in versions]
+    ys = [v.figures["success_rate"] for v in versions]
     ax.plot(xs, ys, "--", color="tab:orange", lw=1)
     for promoted, label in ((True, "a version on held-out worlds, promoted"), (False, "a version not promoted")):
-        pick = [(x, y) for x, y, v in zip(xs, ys, versions, strict=True) if v["promoted"] == promoted]
+        pick = [(x, y) for x, y, v in zip(xs, ys, versions, strict=True) if v.promoted == promoted]
         if pick:
             ax.plot(*zip(*pick, strict=True), "o", color="tab:orange", mfc="tab:orange" if promoted else "white",
                     label=label)
@@ -142,7 +142,7 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path,
     last_x, above = -span, True
     for x, y, v in zip(xs, ys, versions, strict=True):
         above = not above if x - last_x < 0.06 * span else True  # neighbours' labels above and below
-        ax.annotate(v["version"].replace("control-", ""), (x, y), textcoords="offset points",
+        ax.annotate(v.version.replace("control-", ""), (x, y), textcoords="offset points",
                     xytext=(0, 6 if above else -12), ha="center", fontsize=7)
         last_x = x
     for role, r in (test or {}).items():
@@ -160,16 +160,15 @@ def plot(eps: list[dict[str, Any]], versions: list[dict[str, Any]], out: Path,
     return out
 
 
-def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]], earlier: int = 0) -> str:
+def summary_table(versions: list[VersionTrained], eps: list[dict[str, Any]], earlier: int = 0) -> str:
     rows = ["| version | parent | change | wheel scale | episodes | success | collisions | SPL | goal distance (m) "
             "| promoted |", "|---|---|---|---|---|---|---|---|---|---|"]
     for v in versions:
-        f = v["figures"]
-        scale = v.get("wheel_scale", (1.0, 1.0))
-        change = change_of(v)
-        rows.append(f"| {v['version']} | {v['parent'] or '-'} | {change} | {scale[0]:.3f}, {scale[1]:.3f} | "
-                    f"{v['episodes']} | {f['success_rate']:.2f} | {f['collision_rate']:.2f} | {f['spl']:.2f} | "
-                    f"{f['goal_distance_m']:.2f} | {'yes' if v['promoted'] else 'no'} |")
+        f = v.figures
+        scale = v.scale
+        rows.append(f"| {v.version} | {v.parent or '-'} | {v.made} | {scale[0]:.3f}, {scale[1]:.3f} | "
+                    f"{v.episodes} | {f['success_rate']:.2f} | {f['collision_rate']:.2f} | {f['spl']:.2f} | "
+                    f"{f['goal_distance_m']:.2f} | {'yes' if v.promoted else 'no'} |")
     by_version: dict[str, list[bool]] = {}
     for e in eps:
         by_version.setdefault(e["policy_version"], []).append(e["stop_reason"] == "goal_reached")
@@ -181,7 +180,7 @@ def summary_table(versions: list[dict[str, Any]], eps: list[dict[str, Any]], ear
     return "\n".join(rows)
 
 
-def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str],
+def test_figures(site: Site, versions: list[VersionTrained], shas: dict[str, str],
                  waypoints: bool | None = None) -> dict[str, dict[str, Any]]:
     """The zero-shot version and the last promoted one on test worlds of the fleet's distribution
     that neither pretraining nor the learner's promotion decisions ever saw (an unbiased figure:
@@ -189,18 +188,18 @@ def test_figures(site: Site, versions: list[dict[str, Any]], shas: dict[str, str
     from services.learner.export import OnnxPolicy  # lazy: torch; `fleet` starts without it
     from services.learner.online import OnlineConfig, heldout  # lazy: torch; `fleet` starts without it
 
-    promoted = [v for v in versions if v["promoted"]]
+    promoted = [v for v in versions if v.promoted]
     if not promoted:
         return {}
     blobs = BlobStore(site.service_dir("registry") / "blobs")
     cfg = OnlineConfig(eval_episodes=TEST_WORLDS, eval_first=TEST_FIRST, waypoints=waypoints)
     out = {}
     for role, v in (("zero-shot", promoted[0]), ("last promoted", promoted[-1])):
-        path = site.data / "demo" / f"{v['version']}.onnx"
-        path.write_bytes(blobs.get(shas[v["version"]]))
+        path = site.data / "demo" / f"{v.version}.onnx"
+        path.write_bytes(blobs.get(shas[v.version]))
         policy = OnnxPolicy(path)
         figures = heldout(policy, policy.spec, cfg).figures
-        out[role] = {**figures, "version": v["version"], "change": change_of(v), "episodes": v["episodes"],
+        out[role] = {**figures, "version": v.version, "change": v.made, "episodes": v.episodes,
                      "worlds": figures["episodes"]}
     return out
 
@@ -240,7 +239,8 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
                     "give a new --data for a fresh run")
             rc = _watch(session, sup, cfg, stop, already=earlier)
             eps = policy_episodes(session)
-            versions = learner_status(session)["versions"]
+            versions = [VersionTrained.from_body(v, "a version in the learner's status")
+                        for v in learner_status(session)["versions"]]
             shas = {v["version"]: v["sha"] for v in client.call(session, keys.command("registry", "list"), {})}
         finally:
             close_session(session)
@@ -253,7 +253,7 @@ def run(site: Site, cfg: DemoConfig, stop: threading.Event, say: Callable[[str],
     (out / "summary.md").write_text(table + "\n")
     wall_s = round(time.monotonic() - started)
     (out / "summary.json").write_text(json.dumps({
-        "config": asdict(cfg), "versions": [{**v, "change": change_of(v)} for v in versions], "test": test,
+        "config": asdict(cfg), "versions": [{**v.to_body(), "change": v.made} for v in versions], "test": test,
         "fleet_episodes": len(eps), "earlier_episodes": earlier, "wall_s": wall_s}, indent=2))
     for service in ("gateway", "registry", "learner"):
         export_journal(site.data, service, out / "journals" / f"{service}.mcap")

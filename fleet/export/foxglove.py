@@ -25,8 +25,9 @@ from bus.errors import FleetError
 from bus.journal import read_events
 from bus.recording import CHANNELS, EpisodeMeta, stamp
 from bus.service import redact_fields
+from contracts.gateway import SECRET_FIELDS as GATEWAY_SECRETS
+from contracts.gateway import ClaimExpired, EpisodeRejected, RequestCancelled, RequestExpired, UserDisabled
 from fleet.replay import DOMAINS, EVENT_SCHEMA, domain_of, jsonable
-from services.fleet_gateway.domain import SECRET_FIELDS as GATEWAY_SECRETS
 
 LOG_TOPIC = "/log"
 # foxglove.Log's levels (its LogLevel enum)
@@ -175,8 +176,13 @@ def event_line(ev: Event) -> str:
     return f"#{ev.seq} {ev.type} {body} (by {ev.causation or ev.source})".replace("  ", " ")
 
 
+# the events a log reader should see (foxglove.Log WARNING): something was refused, lapsed or ended early
+WARNING_TYPES = frozenset(f.TYPE for f in (EpisodeRejected, RequestExpired, ClaimExpired, UserDisabled,
+                                           RequestCancelled))
+
+
 def event_level(ev: Event) -> int:
-    return WARNING if ev.type.rsplit(".", 1)[-1] in ("rejected", "expired", "disabled", "cancelled") else INFO
+    return WARNING if ev.type in WARNING_TYPES else INFO
 
 
 def write_events(events: Iterable[Event], service: str, out: Path,

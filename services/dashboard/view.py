@@ -14,14 +14,35 @@ Like the services' folds, `apply` updates the view it is given and returns it.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from bus.envelope import Event
-from contracts.learner import change_of
+from contracts.event import Fact, MalformedEvent, Stream
+from contracts.gateway import (
+    GATEWAY,
+    ClaimExpired,
+    ClaimReleased,
+    ClaimRenewed,
+    EpisodeAccepted,
+    EpisodeRejected,
+    PasswordChanged,
+    RequestCancelled,
+    RequestClaimed,
+    RequestCreated,
+    RequestExpired,
+    Upload,
+    UserAdded,
+    UserDisabled,
+    UserEnabled,
+)
+from contracts.learner import LEARNER, EpisodeLearned, RequestOpened, VersionTrained
 from contracts.motors import MIN_EPISODES, OFF_FLEET, motors
+from contracts.registry import REGISTRY, VersionPromoted, VersionPublished, VersionRolledBack
 
-STREAMS = ("gateway", "registry", "learner")
+FOLLOWED: Mapping[str, Stream] = {s.name: s for s in (GATEWAY, REGISTRY, LEARNER)}
+STREAMS = tuple(FOLLOWED)
 WINDOW = 20  # uploads in each rolling rate of the episode curve
 MAX_POINTS = 500  # points kept of the episode curve (each snapshot carries them all)
 MAX_RECENT = 15  # recent episodes listed
@@ -99,13 +120,14 @@ def apply(v: View, ev: Event) -> View:
         return v
     if ev.seq != last + 1:
         raise ValueError(f"{ev.stream} event seq {ev.seq} arrived after {last}: reorder first (order.Reorder)")
-    handler = _HANDLERS[ev.stream].get(ev.type)
+    contract = FOLLOWED[ev.stream]
+    handler = _HANDLERS.get(contract.types.get(ev.type))  # type: ignore[arg-type]
     if handler is None:
         v.unknown += 1
     else:
         try:
-            handler(v, ev)
-        except (KeyError, TypeError, ValueError, AttributeError):
+            handler(v, contract.decode(ev), ev)
+        except (MalformedEvent, KeyError, TypeError, ValueError, AttributeError):
             # A body this view cannot read (or one that names what it never saw): the page shows it
             # counted rather than stopping at it; the writer's own fold is the authority.
             v.malformed += 1
@@ -126,23 +148,21 @@ def presence(v: View, kind: str, ident: str, alive: bool, now_ns: int) -> View:
     return v
 
 
-def _user_added(v: View, ev: Event) -> None:
-    v.workers.setdefault(ev.body["name"], Worker())
+def _user_added(v: View, f: UserAdded, ev: Event) -> None:
+    v.workers.setdefault(f.name, Worker())
 
 
-def _user_disabled(v: View, ev: Event) -> None:
-    v.workers.setdefault(ev.body["name"], Worker()).disabled = ev.type == "user.disabled"
+def _user_disabled(v: View, f: UserDisabled | UserEnabled, ev: Event) -> None:
+    v.workers.setdefault(f.name, Worker()).disabled = isinstance(f, UserDisabled)
 
 
-def _request_created(v: View, ev: Event) -> None:
-    b = ev.body
-    v.requests[b["request_id"]] = RequestView(b["request_id"], b["policy"], b["task"], list(b["users"]),
-                                              b["episodes"], ev.time_ns, b["expires_ns"])
+def _request_created(v: View, f: RequestCreated, ev: Event) -> None:
+    v.requests[f.request_id] = RequestView(f.request_id, f.policy, f.task, list(f.users), f.episodes, ev.time_ns,
+                                           f.expires_ns)
 
 
-def _request_ended(v: View, ev: Event) -> None:
-    req = v.requests[ev.body["request_id"]]
-    _end(v, req, ev.type.split(".", 1)[1], ev.time_ns)
+def _request_ended(v: View, f: RequestCancelled | RequestExpired, ev: Event) -> None:
+    _end(v, v.requests[f.request_id], "cancelled" if isinstance(f, RequestCancelled) else "expired", ev.time_ns)
 
 
 def _end(v: View, req: RequestView, status: str, now_ns: int) -> None:
@@ -153,14 +173,13 @@ def _end(v: View, req: RequestView, status: str, now_ns: int) -> None:
     req.claims.clear()
 
 
-def _claimed(v: View, ev: Event) -> None:
-    b = ev.body
-    v.requests[b["request_id"]].claims[b["claim_id"]] = {"user": b["user"], "robot": b["robot"]}
-    v.claims[b["claim_id"]] = b["request_id"]
+def _claimed(v: View, f: RequestClaimed, ev: Event) -> None:
+    v.requests[f.request_id].claims[f.claim_id] = {"user": f.user, "robot": f.robot}
+    v.claims[f.claim_id] = f.request_id
 
 
-def _claim_gone(v: View, ev: Event) -> None:
-    _release(v, ev.body["claim_id"])
+def _claim_gone(v: View, f: ClaimReleased | ClaimExpired, ev: Event) -> None:
+    _release(v, f.claim_id)
 
 
 def _release(v: View, claim_id: str) -> None:
@@ -169,16 +188,15 @@ def _release(v: View, claim_id: str) -> None:
         v.requests[rid].claims.pop(claim_id, None)
 
 
-def _episode(v: View, ev: Event) -> None:
-    b = ev.body
-    accepted = ev.type == "episode.accepted"
-    w = v.workers.setdefault(b["user"], Worker())
+def _episode(v: View, f: Upload, ev: Event) -> None:
+    accepted = isinstance(f, EpisodeAccepted)
+    w = v.workers.setdefault(f.user, Worker())
     w.last_ns = ev.time_ns
-    _release(v, b["claim_id"])
+    _release(v, f.claim_id)
     if accepted:
         w.recordings += 1
-        w.total_s += b["duration_s"]
-        req = v.requests.get(b["request_id"])
+        w.total_s += f.duration_s
+        req = v.requests.get(f.request_id)
         if req is not None:
             req.done += 1
             if req.done >= req.episodes:
@@ -186,10 +204,10 @@ def _episode(v: View, ev: Event) -> None:
     else:
         w.rejected += 1
     _bounded(v.recent, MAX_RECENT, {
-        "time_ns": ev.time_ns, "user": b["user"], "robot": b["robot"], "accepted": accepted, "reason": b["reason"],
-        "mode": b["mode"], "policy_version": b["policy_version"], "stop_reason": b["stop_reason"],
-        "duration_s": b["duration_s"]})
-    _bounded(v.uploads, WINDOW, (accepted, accepted and b["stop_reason"] == "goal_reached"))
+        "time_ns": ev.time_ns, "user": f.user, "robot": f.robot, "accepted": accepted, "reason": f.reason,
+        "mode": f.mode, "policy_version": f.policy_version, "stop_reason": f.stop_reason,
+        "duration_s": f.duration_s})
+    _bounded(v.uploads, WINDOW, (accepted, accepted and f.stop_reason == "goal_reached"))
     v.uploads_total += 1
     accepted_n = sum(a for a, _ in v.uploads)
     _bounded(v.curve, MAX_POINTS, {
@@ -205,42 +223,39 @@ def _bounded(items: list[Any], keep: int, item: Any) -> None:
     del items[:-keep]
 
 
-def _published(v: View, ev: Event) -> None:
-    b = ev.body
-    v.versions[b["version"]] = PolicyVersion(b["version"], b["kind"], b["parent"], b["episodes"], b["steps"],
-                                             dict(b["figures"]), b["note"], ev.time_ns)
+def _published(v: View, f: VersionPublished, ev: Event) -> None:
+    v.versions[f.version] = PolicyVersion(f.version, f.kind, f.parent, f.episodes, f.steps, dict(f.figures), f.note,
+                                          ev.time_ns)
 
 
-def _live(v: View, ev: Event) -> None:
-    v.live[ev.body["kind"]] = ev.body["version"]
+def _live(v: View, f: VersionPromoted | VersionRolledBack, ev: Event) -> None:
+    v.live[f.kind] = f.version
 
 
-_GATEWAY = {
-    "user.added": _user_added, "user.disabled": _user_disabled, "user.enabled": _user_disabled,
-    "user.password_changed": lambda v, ev: None,
-    "request.created": _request_created, "request.cancelled": _request_ended, "request.expired": _request_ended,
-    "request.claimed": _claimed, "claim.released": _claim_gone, "claim.expired": _claim_gone,
-    "claim.renewed": lambda v, ev: None,  # a lease renewal changes nothing the page shows
-    "episode.accepted": _episode, "episode.rejected": _episode,
+def _learned(v: View, f: EpisodeLearned, ev: Event) -> None:
+    ratios = v.motors.setdefault(f"{f.user}/{f.robot}", [])
+    if f.wheel_ratio is not None:  # none: the episode drove too little to measure (or predates it)
+        _bounded(ratios, MAX_RATIOS, f.wheel_ratio)
+
+
+def _trained(v: View, f: VersionTrained, ev: Event) -> None:
+    v.made[f.version] = {"change": f.made, "wheel_scale": f.wheel_scale}
+
+
+def _nothing(v: View, f: Fact, ev: Event) -> None:
+    """An event the page shows nothing of."""
+
+
+_HANDLERS: Mapping[type[Fact], Callable[[View, Any, Event], None]] = {
+    UserAdded: _user_added, UserDisabled: _user_disabled, UserEnabled: _user_disabled, PasswordChanged: _nothing,
+    RequestCreated: _request_created, RequestCancelled: _request_ended, RequestExpired: _request_ended,
+    RequestClaimed: _claimed, ClaimReleased: _claim_gone, ClaimExpired: _claim_gone,
+    ClaimRenewed: _nothing,  # a lease renewal changes nothing the page shows
+    EpisodeAccepted: _episode, EpisodeRejected: _episode,
+    VersionPublished: _published, VersionPromoted: _live, VersionRolledBack: _live,
+    EpisodeLearned: _learned, VersionTrained: _trained,
+    RequestOpened: _nothing,  # the gateway's request.created shows it
 }
-_REGISTRY = {"version.published": _published, "version.promoted": _live, "version.rolled_back": _live}
-
-
-def _learned(v: View, ev: Event) -> None:
-    b = ev.body
-    ratios = v.motors.setdefault(f"{b['user']}/{b['robot']}", [])
-    if b.get("wheel_ratio") is not None:  # none: the episode drove too little to measure (or predates it)
-        _bounded(ratios, MAX_RATIOS, float(b["wheel_ratio"]))
-
-
-def _trained(v: View, ev: Event) -> None:
-    b = ev.body
-    v.made[b["version"]] = {"change": change_of(b), "wheel_scale": b.get("wheel_scale")}
-
-
-_LEARNER = {"episode.learned": _learned, "version.trained": _trained,
-            "request.opened": lambda v, ev: None}  # the gateway's request.created shows it
-_HANDLERS = {"gateway": _GATEWAY, "registry": _REGISTRY, "learner": _LEARNER}
 
 
 # ---- what the page shows -----------------------------------------------------------------------

@@ -26,6 +26,8 @@ from bus.errors import FleetError
 from bus.journal import read_events
 from bus.progress import bar as progress_bar
 from contracts import motors as M
+from contracts.gateway import GATEWAY, EpisodeAccepted
+from contracts.learner import LEARNER, VersionTrained
 from contracts.policy.observations import ObsSpec
 from services.learner import PRETRAINED
 from services.learner import calibration as C
@@ -40,18 +42,18 @@ def wheel_scales(data: Path) -> dict[str, tuple[float, float]]:
     journal = data / "learner" / "journal"
     if not journal.is_dir():
         return {}
-    return {ev.body["version"]: tuple(ev.body.get("wheel_scale", (1.0, 1.0)))  # type: ignore[misc]
-            for ev in read_events(journal) if ev.type == "version.trained"}
+    trained = (LEARNER.read(ev, VersionTrained) for ev in read_events(journal))
+    return {v.version: v.scale for v in trained if v is not None}
 
 
-def accepted_recordings(data: Path) -> Iterator[tuple[dict[str, Any], bytes]]:
-    """(episode.accepted body, recording) of each accepted episode, in the gateway journal's order."""
+def accepted_recordings(data: Path) -> Iterator[tuple[EpisodeAccepted, bytes]]:
+    """(episode.accepted, recording) of each accepted episode, in the gateway journal's order."""
     journal, blobs = data / "gateway" / "journal", BlobStore(data / "gateway" / "blobs")
     if not journal.is_dir():
         raise FleetError("not_found", f"no gateway journal under {data}; name a site's data folder (--data)")
     for ev in read_events(journal):
-        if ev.type == "episode.accepted":
-            yield ev.body, blobs.get(ev.body["sha"])
+        if (ep := GATEWAY.read(ev, EpisodeAccepted)) is not None:
+            yield ep, blobs.get(ep.sha)
 
 
 def logged_episodes(data: Path, spec: ObsSpec, returns: Returns | None = None
@@ -60,8 +62,8 @@ def logged_episodes(data: Path, spec: ObsSpec, returns: Returns | None = None
     gateway journal's order."""
     scales = wheel_scales(data)
     for ep, blob in accepted_recordings(data):
-        scale = scales.get(ep["policy_version"], (1.0, 1.0))
-        yield ep["sha"], of_recording(blob, spec, returns, scale), C.recording_ratio(blob)
+        scale = scales.get(ep.policy_version, (1.0, 1.0))
+        yield ep.sha, of_recording(blob, spec, returns, scale), C.recording_ratio(blob)
 
 
 def motors(data: Path, at_least: int = M.MIN_EPISODES) -> dict[str, Any]:
@@ -69,7 +71,7 @@ def motors(data: Path, at_least: int = M.MIN_EPISODES) -> dict[str, Any]:
     each robot (median of its episodes'), and the fleet's wheel scale once `at_least` episodes measured it."""
     by_robot: dict[str, list[float | None]] = {}
     for ep, blob in accepted_recordings(data):
-        by_robot.setdefault(ep["robot"], []).append(C.recording_ratio(blob))
+        by_robot.setdefault(ep.robot, []).append(C.recording_ratio(blob))
     ratio, measured = M.motors({robot: [r for r in rs if r is not None] for robot, rs in by_robot.items()}, at_least)
     robots = {robot: {"episodes": len(by_robot[robot]), **m} for robot, m in measured.items()}
     return {"episodes": sum(len(rs) for rs in by_robot.values()),

@@ -116,11 +116,15 @@ def test_the_learners_motor_ratios_flag_the_robot_whose_motor_is_off_the_fleets(
         return ln("episode.learned", sha=f"{ln.seq:064x}", gateway_seq=ln.seq, user="alice", robot=robot,
                   policy_version="control-v1", stop_reason="goal_reached", steps=50, transitions=49, wheel_ratio=ratio)
 
-    story = [ln("version.trained", version="control-v1", parent="", change="trained", wheel_scale=[1.0, 1.0])]
+    def trained(version: str, parent: str, change: str, wheel_scale: list[float]) -> Event:
+        return ln("version.trained", version=version, parent=parent, episodes=0, transitions=0, updates=0,
+                  figures={"success_rate": 0.5}, promoted=True, change=change, wheel_scale=wheel_scale)
+
+    story = [trained("control-v1", "", "trained", [1.0, 1.0])]
     story += [learned(r, 0.8 + 0.001 * i) for i in range(MIN_EPISODES) for r in ("r1", "r2", "r3")]
     story += [learned("r4", 0.6) for _ in range(MIN_ROBOT_EPISODES)] + [learned("r5", 0.6), learned("r1", None)]
-    story += [ln("version.trained", version="control-v2", parent="control-v1", change="recalibrated",
-                 wheel_scale=[1.0, 0.8]), ln("request.opened", request_id="learner-control-v2")]
+    story += [trained("control-v2", "control-v1", "recalibrated", [1.0, 0.8]),
+              ln("request.opened", request_id="learner-control-v2", policy_version="control-v2")]
     v = fold(registry_story() + story)
     motors = snapshot(v)["motors"]
     fleet = statistics.median(ev.body["wheel_ratio"] for ev in story if ev.body.get("wheel_ratio"))
