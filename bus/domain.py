@@ -110,6 +110,15 @@ class ServiceDomain(Generic[S]):
 Domain = ServiceDomain
 
 
+def dispatch(handlers: Mapping[type, Callable[[S, Any, Event], None]]) -> Callable[[S, Any, Event], S]:
+    """An `apply` that hands each fact to the handler of its class; each updates the state in place."""
+    def apply(state: S, fact: Any, event: Event) -> S:
+        handlers[type(fact)](state, fact, event)
+        return state
+
+    return apply
+
+
 @dataclass
 class Folded(Generic[S]):
     """A state with the seq it has applied, and the answers of the commands that changed it."""

@@ -19,29 +19,13 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 from bus.envelope import Event
+from contracts import gateway as gw
 from contracts.event import Fact, MalformedEvent, Stream
-from contracts.gateway import (
-    GATEWAY,
-    ClaimExpired,
-    ClaimReleased,
-    ClaimRenewed,
-    EpisodeAccepted,
-    EpisodeRejected,
-    PasswordChanged,
-    RequestCancelled,
-    RequestClaimed,
-    RequestCreated,
-    RequestExpired,
-    Upload,
-    UserAdded,
-    UserDisabled,
-    UserEnabled,
-)
 from contracts.learner import LEARNER, EpisodeLearned, RequestOpened, VersionTrained
 from contracts.motors import MIN_EPISODES, OFF_FLEET, motors
 from contracts.registry import REGISTRY, VersionPromoted, VersionPublished, VersionRolledBack
 
-FOLLOWED: Mapping[str, Stream] = {s.name: s for s in (GATEWAY, REGISTRY, LEARNER)}
+FOLLOWED: Mapping[str, Stream] = {s.name: s for s in (gw.GATEWAY, REGISTRY, LEARNER)}
 STREAMS = tuple(FOLLOWED)
 WINDOW = 20  # uploads in each rolling rate of the episode curve
 MAX_POINTS = 500  # points kept of the episode curve (each snapshot carries them all)
@@ -148,21 +132,21 @@ def presence(v: View, kind: str, ident: str, alive: bool, now_ns: int) -> View:
     return v
 
 
-def _user_added(v: View, f: UserAdded, ev: Event) -> None:
+def _user_added(v: View, f: gw.UserAdded, ev: Event) -> None:
     v.workers.setdefault(f.name, Worker())
 
 
-def _user_disabled(v: View, f: UserDisabled | UserEnabled, ev: Event) -> None:
-    v.workers.setdefault(f.name, Worker()).disabled = isinstance(f, UserDisabled)
+def _user_disabled(v: View, f: gw.UserDisabled | gw.UserEnabled, ev: Event) -> None:
+    v.workers.setdefault(f.name, Worker()).disabled = isinstance(f, gw.UserDisabled)
 
 
-def _request_created(v: View, f: RequestCreated, ev: Event) -> None:
+def _request_created(v: View, f: gw.RequestCreated, ev: Event) -> None:
     v.requests[f.request_id] = RequestView(f.request_id, f.policy, f.task, list(f.users), f.episodes, ev.time_ns,
                                            f.expires_ns)
 
 
-def _request_ended(v: View, f: RequestCancelled | RequestExpired, ev: Event) -> None:
-    _end(v, v.requests[f.request_id], "cancelled" if isinstance(f, RequestCancelled) else "expired", ev.time_ns)
+def _request_ended(v: View, f: gw.RequestCancelled | gw.RequestExpired, ev: Event) -> None:
+    _end(v, v.requests[f.request_id], "cancelled" if isinstance(f, gw.RequestCancelled) else "expired", ev.time_ns)
 
 
 def _end(v: View, req: RequestView, status: str, now_ns: int) -> None:
@@ -173,12 +157,12 @@ def _end(v: View, req: RequestView, status: str, now_ns: int) -> None:
     req.claims.clear()
 
 
-def _claimed(v: View, f: RequestClaimed, ev: Event) -> None:
+def _claimed(v: View, f: gw.RequestClaimed, ev: Event) -> None:
     v.requests[f.request_id].claims[f.claim_id] = {"user": f.user, "robot": f.robot}
     v.claims[f.claim_id] = f.request_id
 
 
-def _claim_gone(v: View, f: ClaimReleased | ClaimExpired, ev: Event) -> None:
+def _claim_gone(v: View, f: gw.ClaimReleased | gw.ClaimExpired, ev: Event) -> None:
     _release(v, f.claim_id)
 
 
@@ -188,8 +172,8 @@ def _release(v: View, claim_id: str) -> None:
         v.requests[rid].claims.pop(claim_id, None)
 
 
-def _episode(v: View, f: Upload, ev: Event) -> None:
-    accepted = isinstance(f, EpisodeAccepted)
+def _episode(v: View, f: gw.Upload, ev: Event) -> None:
+    accepted = isinstance(f, gw.EpisodeAccepted)
     w = v.workers.setdefault(f.user, Worker())
     w.last_ns = ev.time_ns
     _release(v, f.claim_id)
@@ -247,11 +231,12 @@ def _nothing(v: View, f: Fact, ev: Event) -> None:
 
 
 _HANDLERS: Mapping[type[Fact], Callable[[View, Any, Event], None]] = {
-    UserAdded: _user_added, UserDisabled: _user_disabled, UserEnabled: _user_disabled, PasswordChanged: _nothing,
-    RequestCreated: _request_created, RequestCancelled: _request_ended, RequestExpired: _request_ended,
-    RequestClaimed: _claimed, ClaimReleased: _claim_gone, ClaimExpired: _claim_gone,
-    ClaimRenewed: _nothing,  # a lease renewal changes nothing the page shows
-    EpisodeAccepted: _episode, EpisodeRejected: _episode,
+    gw.UserAdded: _user_added, gw.UserDisabled: _user_disabled, gw.UserEnabled: _user_disabled,
+    gw.PasswordChanged: _nothing,
+    gw.RequestCreated: _request_created, gw.RequestCancelled: _request_ended, gw.RequestExpired: _request_ended,
+    gw.RequestClaimed: _claimed, gw.ClaimReleased: _claim_gone, gw.ClaimExpired: _claim_gone,
+    gw.ClaimRenewed: _nothing,  # a lease renewal changes nothing the page shows
+    gw.EpisodeAccepted: _episode, gw.EpisodeRejected: _episode,
     VersionPublished: _published, VersionPromoted: _live, VersionRolledBack: _live,
     EpisodeLearned: _learned, VersionTrained: _trained,
     RequestOpened: _nothing,  # the gateway's request.created shows it

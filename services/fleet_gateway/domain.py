@@ -11,7 +11,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, causation
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, causation, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.keys import NAME_RE
@@ -214,17 +214,12 @@ def _episode(s: GatewayState, f: Upload, ev: Event) -> None:
         st.rejected += 1
 
 
-_FOLD: Mapping[type[Fact], Callable[[GatewayState, Any, Event], None]] = {
+apply = dispatch({
     UserAdded: _user_added, UserDisabled: _user_disabled, UserEnabled: _user_disabled,
     PasswordChanged: _password_changed, RequestCreated: _request_created, RequestCancelled: _request_ended,
     RequestExpired: _request_ended, RequestClaimed: _claimed, ClaimRenewed: _renewed, ClaimReleased: _released,
     ClaimExpired: _claim_expired, EpisodeAccepted: _episode, EpisodeRejected: _episode,
-}
-
-
-def apply(s: GatewayState, fact: Fact, ev: Event) -> GatewayState:
-    _FOLD[type(fact)](s, fact, ev)
-    return s
+})
 
 
 def _release(s: GatewayState, claim_id: str) -> None:

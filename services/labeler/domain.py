@@ -12,15 +12,14 @@ restart re-reads the gateway's journal from there. An episode is labelled once: 
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range, list_of
-from contracts.event import Fact
 from contracts.gateway import GATEWAY
 from contracts.labeler import LABELER, DatasetCreated, EpisodeLabeled, EpisodeSkipped, Labelled
 
@@ -82,14 +81,9 @@ def _dataset(s: LabelerState, f: DatasetCreated, ev: Event) -> None:
     s.datasets[f.name] = Dataset(f.name, list(f.episodes), f.frames, f.note, ev.time_ns)
 
 
-_FOLD: Mapping[type[Fact], Callable[[LabelerState, Any, Event], None]] = {
+apply = dispatch({
     EpisodeLabeled: _labeled, EpisodeSkipped: _skipped, DatasetCreated: _dataset,
-}
-
-
-def apply(s: LabelerState, fact: Fact, ev: Event) -> LabelerState:
-    _FOLD[type(fact)](s, fact, ev)
-    return s
+})
 
 
 def episode_json(e: LabeledEpisode) -> dict[str, Any]:

@@ -12,11 +12,11 @@ answers `duplicate`).
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range
@@ -64,14 +64,9 @@ def _request_opened(s: LearnerState, f: RequestOpened, ev: Event) -> None:
     s.request = dict(ev.body)
 
 
-_FOLD: Mapping[type[Fact], Callable[[LearnerState, Any, Event], None]] = {
+apply = dispatch({
     EpisodeLearned: _episode_learned, VersionTrained: _version_trained, RequestOpened: _request_opened,
-}
-
-
-def apply(s: LearnerState, fact: Fact, ev: Event) -> LearnerState:
-    _FOLD[type(fact)](s, fact, ev)
-    return s
+})
 
 
 def status(s: LearnerState) -> dict[str, Any]:

@@ -2,15 +2,14 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.schema import Field, in_range, one_of
-from contracts.event import Fact
 from contracts.registry import KINDS, REGISTRY, VersionPromoted, VersionPublished, VersionRolledBack
 
 STREAM = REGISTRY.name
@@ -57,14 +56,9 @@ def _rolled_back(s: RegistryState, f: VersionRolledBack, ev: Event) -> None:
     s.promotions[f.kind] = s.promotions[f.kind][:-1]
 
 
-_FOLD: Mapping[type[Fact], Callable[[RegistryState, Any, Event], None]] = {
+apply = dispatch({
     VersionPublished: _published, VersionPromoted: _promoted, VersionRolledBack: _rolled_back,
-}
-
-
-def apply(s: RegistryState, fact: Fact, ev: Event) -> RegistryState:
-    _FOLD[type(fact)](s, fact, ev)
-    return s
+})
 
 
 def describe(s: RegistryState, v: Version) -> dict[str, Any]:
