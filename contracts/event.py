@@ -16,7 +16,7 @@ secret fields, which are journalled but never published (bus.service.redact_fiel
 from __future__ import annotations
 
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import MISSING, dataclass, field, fields
 from typing import Any, ClassVar, TypeVar
 
@@ -74,9 +74,11 @@ class _Codec:
     def decode(self, body: Any) -> Fact:
         if self.from_wire and isinstance(body, dict):
             body = {self.from_wire.get(k, k): v for k, v in body.items()}
-        return msgspec.convert(body, self.cls, strict=True)
+        # strict is msgspec's default; passing it as a keyword doubles the call's cost (msgspec 0.19)
+        return _convert(body, self.cls)
 
 
+_convert = msgspec.convert
 _DENSE = object()
 _CODECS: dict[type[Fact], _Codec] = {}
 
@@ -107,24 +109,25 @@ class Stream:
     facts: tuple[type[Fact], ...]
     doc: str = ""
     types: Mapping[str, type[Fact]] = field(init=False, repr=False)
+    _decoders: Mapping[str, Callable[[Any], Fact]] = field(init=False, repr=False)  # type -> its codec's decode
 
     def __post_init__(self) -> None:
         types = {cls.TYPE: cls for cls in self.facts}
         if len(types) != len(self.facts) or "" in types:
             raise ValueError(f"stream {self.name}: every fact needs its own TYPE")
         object.__setattr__(self, "types", types)
-        for cls in self.facts:
-            _codec(cls)
+        object.__setattr__(self, "_decoders", {t: _codec(cls).decode for t, cls in types.items()})
 
     def decode(self, ev: Event) -> Fact:
-        cls = self.types.get(ev.type)
-        if cls is None:
+        # the path of every event a fold reads: one lookup, one call into msgspec
+        decode = self._decoders.get(ev.type)
+        if decode is None:
             raise MalformedEvent("invalid", f"{self.name} event {ev.seq} has the unknown type {ev.type!r}; "
                                  f"this code knows {sorted(self.types)}", {"type": "unknown"})
         try:
-            return _CODECS[cls].decode(ev.body)
+            return decode(ev.body)
         except msgspec.ValidationError as e:
-            raise _malformed(f"{self.name} event {ev.seq} ({ev.type})", cls, str(e)) from None
+            raise _malformed(f"{self.name} event {ev.seq} ({ev.type})", self.types[ev.type], str(e)) from None
 
     def decode_as(self, ev: Event, cls: type[F]) -> F:
         """The fact of an event that must be of type `cls` (a follower asked for those alone)."""

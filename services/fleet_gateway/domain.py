@@ -18,8 +18,10 @@ from bus.keys import NAME_RE
 from bus.schema import Field, in_range, one_of
 from contracts.event import Fact
 from contracts.gateway import (
+    EPISODE_FACTS,
     GATEWAY,
     SECRET_FIELDS,
+    USER_FACTS,
     ClaimExpired,
     ClaimReleased,
     ClaimRenewed,
@@ -247,21 +249,38 @@ def _drop_claims(s: GatewayState, req: Request, now_ns: int) -> None:
         _lapse(s, req, cid, now_ns)
 
 
+def _user_answer(s: GatewayState, f: UserAdded | UserDisabled | UserEnabled | PasswordChanged) -> Any:
+    return {"name": f.name, "event": f.TYPE}
+
+
+def _request_answer(s: GatewayState, f: RequestCreated | RequestCancelled | RequestExpired) -> Any:
+    return s.requests[f.request_id].summary()
+
+
+def _lease_answer(s: GatewayState, f: RequestClaimed | ClaimRenewed) -> Any:
+    request_id = f.request_id if isinstance(f, RequestClaimed) else None
+    return {"claim_id": f.claim_id, "request_id": s.claims.get(f.claim_id, request_id),
+            "lease_until_ns": f.lease_until_ns}
+
+
+def _claim_answer(s: GatewayState, f: ClaimReleased | ClaimExpired) -> Any:
+    return {"claim_id": f.claim_id, "event": f.TYPE}
+
+
+def _upload_answer(s: GatewayState, f: Upload) -> Any:
+    return episode_answer(s.episodes[f.sha], s)
+
+
+_ANSWERS: Mapping[type[Fact], Callable[[GatewayState, Any], Any]] = {
+    **dict.fromkeys(USER_FACTS, _user_answer), **dict.fromkeys((RequestCreated, RequestCancelled, RequestExpired),
+                                                               _request_answer),
+    RequestClaimed: _lease_answer, ClaimRenewed: _lease_answer, ClaimReleased: _claim_answer,
+    ClaimExpired: _claim_answer, **dict.fromkeys(EPISODE_FACTS, _upload_answer),
+}
+
+
 def answer(s: GatewayState, f: Fact, ev: Event) -> Any:
-    match f:
-        case UserAdded() | UserDisabled() | UserEnabled() | PasswordChanged():
-            return {"name": f.name, "event": f.TYPE}
-        case RequestCreated() | RequestCancelled() | RequestExpired():
-            return s.requests[f.request_id].summary()
-        case RequestClaimed() | ClaimRenewed():
-            return {"claim_id": f.claim_id,
-                    "request_id": s.claims.get(f.claim_id, f.request_id if isinstance(f, RequestClaimed) else None),
-                    "lease_until_ns": f.lease_until_ns}
-        case ClaimReleased() | ClaimExpired():
-            return {"claim_id": f.claim_id, "event": f.TYPE}
-        case Upload():
-            return episode_answer(s.episodes[f.sha], s)
-    return None
+    return _ANSWERS[type(f)](s, f)
 
 
 def episode_answer(ep: Episode, s: GatewayState) -> dict[str, Any]:
