@@ -2,8 +2,8 @@
 
 Its events (stream `learner`) are contracts/learner.py's: episode.learned (an accepted fleet
 episode is in the replay buffer), version.trained (a policy it published to the registry, with its
-held-out figures), request.opened (the request it keeps open for the fleet). The state keeps their
-bodies as journalled, which `status` answers.
+held-out figures), request.opened (the request it keeps open for the fleet). The state keeps them
+as facts; `status` answers their bodies.
 
 The shell follows the gateway's journal from the last `gateway_seq`, so a restarted learner
 continues where its journal ends and never learns an episode twice (`learn` of a known sha
@@ -30,9 +30,9 @@ STREAM = LEARNER.name
 @dataclass
 class LearnerState:
     gateway_seq: int = 0
-    learned: dict[str, dict[str, Any]] = field(default_factory=dict)  # sha -> episode.learned body
-    versions: list[dict[str, Any]] = field(default_factory=list)  # version.trained bodies, in order
-    request: dict[str, Any] | None = None  # the last request.opened body
+    learned: dict[str, EpisodeLearned] = field(default_factory=dict)  # by recording sha
+    versions: list[VersionTrained] = field(default_factory=list)  # in order
+    request: RequestOpened | None = None  # the last one
     # Totals over `learned`, kept as each episode is applied: the shell's train thread reads them while
     # its worker applies events, and a sum over `learned` there could meet the dict changing size.
     transitions: int = 0
@@ -42,8 +42,8 @@ class LearnerState:
 
     def since_last_version(self) -> int:
         """Episodes with transitions learned since the last trained version."""
-        trained = [v for v in self.versions if v.get("change", "trained") == "trained"]
-        return self.episodes_with_transitions - (trained[-1]["episodes"] if trained else 0)
+        trained = [v for v in self.versions if v.change == "trained"]
+        return self.episodes_with_transitions - (trained[-1].episodes if trained else 0)
 
 
 def _episode_learned(s: LearnerState, f: EpisodeLearned, ev: Event) -> None:
@@ -52,16 +52,16 @@ def _episode_learned(s: LearnerState, f: EpisodeLearned, ev: Event) -> None:
         s.episodes_with_transitions += 1 if f.transitions else 0
         if f.wheel_ratio is not None:
             s.wheel_ratios.append(f.wheel_ratio)
-    s.learned[f.sha] = dict(ev.body)
+    s.learned[f.sha] = f
     s.gateway_seq = max(s.gateway_seq, f.gateway_seq)
 
 
 def _version_trained(s: LearnerState, f: VersionTrained, ev: Event) -> None:
-    s.versions.append(dict(ev.body))
+    s.versions.append(f)
 
 
 def _request_opened(s: LearnerState, f: RequestOpened, ev: Event) -> None:
-    s.request = dict(ev.body)
+    s.request = f
 
 
 apply = dispatch({
@@ -70,30 +70,34 @@ apply = dispatch({
 
 
 def status(s: LearnerState) -> dict[str, Any]:
-    live = next((v["version"] for v in reversed(s.versions) if v["promoted"]), None)
+    live = next((v.version for v in reversed(s.versions) if v.promoted), None)
     return {"episodes": len(s.learned),
             "episodes_with_transitions": s.episodes_with_transitions,
-            "transitions": s.transitions, "gateway_seq": s.gateway_seq, "versions": s.versions,
-            "live": live, "request": s.request,
+            "transitions": s.transitions, "gateway_seq": s.gateway_seq,
+            "versions": [v.to_body() for v in s.versions],
+            "live": live, "request": s.request.to_body() if s.request else None,
             "wheel_ratio": fleet_ratio(s.wheel_ratios), "wheel_ratio_episodes": len(s.wheel_ratios)}
 
 
 def _learn(s: LearnerState, c: Command) -> Decision:
-    if c.body["sha"] in s.learned:
-        return Answer({"duplicate": True, **s.learned[c.body["sha"]]})
-    return [Draft.of(EpisodeLearned(**c.body))]
+    learned = EpisodeLearned(**c.body)
+    if learned.sha in s.learned:
+        return Answer({"duplicate": True, **s.learned[learned.sha].to_body()})
+    return [Draft.of(learned)]
 
 
 def _trained(s: LearnerState, c: Command) -> Decision:
-    if any(v["version"] == c.body["version"] for v in s.versions):
-        raise FleetError("conflict", f"version {c.body['version']!r} is recorded already")
-    return [Draft.of(VersionTrained(**c.body))]
+    trained = VersionTrained(**c.body)
+    if any(v.version == trained.version for v in s.versions):
+        raise FleetError("conflict", f"version {trained.version!r} is recorded already")
+    return [Draft.of(trained)]
 
 
 def _opened(s: LearnerState, c: Command) -> Decision:
-    if s.request == c.body:
-        return Answer(s.request)
-    return [Draft.of(RequestOpened(**c.body))]
+    opened = RequestOpened(**c.body)
+    if s.request == opened:
+        return Answer(opened.to_body())
+    return [Draft.of(opened)]
 
 
 def _status(s: LearnerState, c: Command) -> Decision:

@@ -184,10 +184,10 @@ class LearnerShell(ServiceShell):
         # gateway seq, versions, the request) is read from the folded state, never copied beside it.
         self.lock = threading.Lock()
         s = self.state  # read before the worker thread runs
-        self.updates = s.versions[-1]["updates"] if s.versions else 0  # the train thread's, recorded per version
+        self.updates = s.versions[-1].updates if s.versions else 0  # the train thread's, recorded per version
         self.live: Live | None = None
         # the wheel scale of each version: the learner's own, and the live one's as fetched from the registry
-        self.scales = {v["version"]: tuple(v["wheel_scale"]) for v in s.versions if "wheel_scale" in v}
+        self.scales = {v.version: v.scale for v in s.versions if v.wheel_scale is not None}
         self.follower: Follower | None = None
         self._threads: list[threading.Thread] = []
 
@@ -256,9 +256,9 @@ class LearnerShell(ServiceShell):
                 self.buffer.add(tr)
 
     def _refill(self) -> None:
-        learned = [e for e in self.state.learned.values() if e["transitions"]]
+        learned = [e for e in self.state.learned.values() if e.transitions]
         for e in learned[-(self.cfg.buffer_size // 200):]:  # about what the ring can hold
-            tr = self._transitions_of(self._recording(e["sha"]), e["policy_version"])
+            tr = self._transitions_of(self._recording(e.sha), e.policy_version)
             if tr is not None:
                 with self.lock:
                     self.buffer.add(tr)
@@ -339,7 +339,7 @@ class LearnerShell(ServiceShell):
         scale = self._fleet_scale()
         if scale is None:
             return
-        recalibrated = [tuple(v["wheel_scale"]) for v in self.state.versions if v.get("change") == "recalibrated"]
+        recalibrated = [v.scale for v in self.state.versions if v.change == "recalibrated"]
         tried = [self.scales[self.live.version], *recalibrated]
         if any(max(abs(a - b) for a, b in zip(scale, t, strict=True)) < self.cfg.scale_tolerance for t in tried):
             return
@@ -396,7 +396,7 @@ class LearnerShell(ServiceShell):
         """One open request for the live version, for every user; the previous one is cancelled."""
         rid = f"learner-{version}"
         request = self.state.request
-        if request and request["request_id"] == rid:
+        if request and request.request_id == rid:
             return
         create = {"request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
                   "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}
@@ -407,12 +407,12 @@ class LearnerShell(ServiceShell):
                 raise
         if request:
             # drained: robots driving the old version still upload what they started
-            old = {"request_id": request["request_id"], "drain": True}
+            old = {"request_id": request.request_id, "drain": True}
             try:
                 persist(lambda: client.gateway(self.session, "request.cancel", old), self.stop,
                         f"cancelling {old['request_id']}")
             except FleetError as e:
-                log.info("previous request %s: %s", request["request_id"], e)
+                log.info("previous request %s: %s", request.request_id, e)
         self._answer(self.submit("opened", {"request_id": rid, "policy_version": version}))
 
     def close(self) -> None:

@@ -60,7 +60,7 @@ def test_versions_count_the_episodes_with_transitions_since_the_last_one():
 def test_request_opened_is_idempotent_and_unknown_events_are_refused():
     opened = {"request_id": "learner-control-v1", "policy_version": "control-v1"}
     s = apply(LearnerState(), event("request.opened", opened))
-    assert isinstance(decide(s, cmd("opened", dict(s.request))), Answer)
+    assert isinstance(decide(s, cmd("opened", opened)), Answer)
     with pytest.raises(ValueError):
         apply(s, event("version.deleted", {}))
 
