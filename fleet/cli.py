@@ -28,6 +28,7 @@ COMMAND_MODULES = [
     "sim.cli",
     "fleet.commands.learner",
     "fleet.commands.report",
+    "fleet.commands.imports",
     "fleet.keyspace",
 ]
 
