@@ -434,7 +434,7 @@ def read(src: Source, images: str = "auto", max_fps: float = 10.0, body: Body = 
 
     sensors = _Sensors(logs, body)
     steps, pose_source, notes = sensors.steps(kept)
-    first = min(int(frames.t[0]), int(ct[0]))
+    first = min(int(log.t[0]) for log in logs.values() if log is not None and len(log))  # logging's start
     offset, note = _epoch_offset(src, first, int(frames.t[-1]))
     notes = [*notes, *([note] if note else [])]
     if sensors.axes is None:  # what only the phone's frame would have made sense of

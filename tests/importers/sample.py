@@ -36,6 +36,7 @@ class Truth:
     speed: float  # m/s
     turn: float  # rad/s
     drive_from_ns: int
+    logging_from_ns: int  # the first line of any log: the time the folder's name says
 
     def pose_at(self, t_ns: int) -> tuple[float, float, float]:
         """The robot's pose at a time, in the frame it had at `drive_from_ns`."""
@@ -108,7 +109,7 @@ def modern(folder: Path, frames: int = 12, period_s: float = 0.3, ctrl: tuple[in
     _log(sd / "gyroscopeLog.txt", "timestamp[ns],x[rad/s],y[rad/s],z[rad/s]", [f"{t},0.0,0.0,0.0" for t in imu])
     _log(sd / "magneticLog.txt", "timestamp[ns],x[uT],y[uT],z[uT]", [f"{t},20.0,-5.0,40.0" for t in imu[::10]])
     _log(sd / "gpsLog.txt", "timestamp[ns],latitude,longitude,altitude[m],bearing,speed[m/s]", [])
-    return Truth(folder, times, ctrl, rpm / 60 * 2 * math.pi * WHEEL_RADIUS, 0.0, drive_ns)
+    return Truth(folder, times, ctrl, rpm / 60 * 2 * math.pi * WHEEL_RADIUS, 0.0, drive_ns, t0)
 
 
 def first_app(folder: Path, frames: int = 12, period_s: float = 0.3, speed: float = 0.8, turn: float = 0.2,
@@ -120,7 +121,7 @@ def first_app(folder: Path, frames: int = 12, period_s: float = 0.3, speed: floa
     drive_ns = t0 + S * 6 // 10
     times = [t0 + S * 2 // 10] + [t0 + S * 7 // 10 + int(i * period_s * S) for i in range(frames)]
     end = times[-1] + S // 10
-    truth = Truth(folder, times, ctrl, speed, turn, drive_ns)
+    truth = Truth(folder, times, ctrl, speed, turn, drive_ns, t0)
     _log(sd / "rgbFrames.txt", "timestamp[ns],frame", [f"{t},{i + 1}" for i, t in enumerate(times)])
     for i in range(len(times)):
         _jpeg(folder / "images" / f"{i + 1}_crop.jpeg", i + 1, (32, 12))

@@ -52,8 +52,8 @@ def check_recording(data: bytes, truth: sample.Truth, kind: str, user: str) -> N
     # one step per frame of rgbFrames.txt after the first control (the first frame precedes it)
     steps = truth.frame_times[1:]
     assert meta.steps == len(steps) == 12
-    # boot clock -> Unix time: the folder's name is when logging started (its first log line: a frame here)
-    offset = epoch_ns(truth.folder) - truth.frame_times[0]
+    # boot clock -> Unix time: the folder's name is when logging started, the first line of its logs
+    offset = epoch_ns(truth.folder) - truth.logging_from_ns
     assert meta.started_ns == steps[0] + offset and meta.ended_ns == steps[-1] + offset
     assert meta.duration_s == pytest.approx((steps[-1] - steps[0]) / 1e9)
 
