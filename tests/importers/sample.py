@@ -101,7 +101,7 @@ def modern(folder: Path, frames: int = 12, period_s: float = 0.3, ctrl: tuple[in
          [f"{t},{rpm if t >= drive_ns else 0.0},{rpm if t >= drive_ns else 0.0}" for t in ticks])
     _log(sd / "sonarLog.txt", "timestamp[ns],distance[cm]", [f"{t},{150 - i}" for i, t in enumerate(ticks)])
     _log(sd / "voltageLog.txt", "timestamp[ns],batteryVoltage", [f"{t},11.8" for t in ticks[::5]])
-    _log(sd / "bumperLog.txt", "timestamp[ns],bumper", [f"{times[5] - S // 20},lf"])
+    _log(sd / "bumperLog.txt", "timestamp[ns],bumper", [f"{times[min(5, frames)] - S // 20},lf"])
     imu = range(t0, end, S // 50)
     up = LANDSCAPE.T @ np.array([0.0, 0.0, 9.81])  # gravity's reaction, in the phone's frame
     _log(sd / "accelerometerLog.txt", "timestamp[ns],x[m/s^2],y[m/s^2],z[m/s^2]",

@@ -191,3 +191,14 @@ def test_filed_as_a_workers_teleop_episodes_on_a_site(tmp_path: Path, capsys: py
         code, _, err = run(capsys, root, "--data", site.data, "--user", "alice", "--password-file", pw)
         assert code == 2 and "did not let 'alice' in" in err
         assert len(site.gateway("request.list", {})) == 1
+
+
+def test_a_drive_shorter_than_the_gateways_2_m_is_written_and_said_to_be_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]):
+    short = sample.modern(tmp_path / "20240305_160000", frames=4)  # about 0.8 m
+    code, summary, _ = run(capsys, short.folder, "--out", tmp_path / "out")
+    (rec,) = summary["recordings"]
+    assert code == 0 and rec["status"] == "written" and rec["start_goal_m"] < 2.0
+    assert rec["gateway_would_refuse"] == "start and goal closer than 2.0 m"
+    cli.main(["import", "openbot", str(short.folder), "--out", str(tmp_path / "out")])
+    assert "the gateway would refuse it: start and goal closer than 2.0 m" in capsys.readouterr().out
