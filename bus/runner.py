@@ -60,8 +60,13 @@ def service_main(name: str, build: Callable[[Site, zenoh.Session, argparse.Names
         signal.signal(sig, lambda *_: stop.set())
     try:
         session = open_session(site.bus(name), persistent=True, stop=stop)
-    except FleetError:
-        return 0 if stop.is_set() else 1
+    except FleetError as e:
+        if stop.is_set():
+            return 0
+        # why it could not start, with what to do (no site in --data, refused credentials), in its log
+        # and on `fleet service NAME`'s stderr; 2 as for the command line's other user errors
+        logging.getLogger(name).error("%s", e)
+        return 2
     shell = build(site, session, args)
     shell.stop = stop
     shell.start()

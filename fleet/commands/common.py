@@ -1,4 +1,10 @@
-"""What the subcommands share: the data folder option, an admin session, output as text or JSON."""
+"""What the subcommands share: the data folder option, an admin session, output as text or JSON, and
+the argument types that turn a malformed value into argparse's exit 2 with what to give instead.
+
+A command body that finds a user error itself (a bad value argparse could not check, a file that is not
+what it should be) raises `SystemExit("what is wrong; what to do")` or a FleetError: `fleet.cli.main`
+prints either as `fleet <command>: error: ...` and exits 2.
+"""
 
 from __future__ import annotations
 
@@ -28,14 +34,79 @@ def add_json_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print JSON for scripts")
 
 
+def needs_site(p: argparse.ArgumentParser, *with_args: str) -> None:
+    """Marks a subcommand that talks to the running site (with `with_args` added, where it does only with
+    them, as `export recordings --bus`): with no site it fails at once with `admin_session`'s "not
+    running" error. tests/cli walks the parser for these marks."""
+    p.set_defaults(_needs_site=list(with_args))
+
+
 def operator_command(group: argparse._SubParsersAction, name: str, func: Callable[[argparse.Namespace], int],
                      help: str) -> argparse.ArgumentParser:
     """A subcommand that talks to the site as its operator: it takes --data and --json."""
     p = group.add_parser(name, help=help)
     add_data_arg(p)
     add_json_arg(p)
+    needs_site(p)
     p.set_defaults(func=func)
     return p
+
+
+def positive_int(text: str) -> int:
+    """An argparse type: a whole number, at least 1 (a count of episodes, worlds, updates)."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number, at least 1") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: give at least 1")
+    return n
+
+
+def existing_file(text: str) -> Path:
+    """An argparse type: a file that is there (refused at once, not after the work before reading it)."""
+    path = Path(text)
+    if not path.is_file():
+        what = "a folder, not a file" if path.is_dir() else "no such file"
+        raise argparse.ArgumentTypeError(f"{text}: {what}; give the path of an existing file")
+    return path
+
+
+def existing_dir(text: str) -> Path:
+    """An argparse type: a folder that is there."""
+    path = Path(text)
+    if not path.is_dir():
+        what = "a file, not a folder" if path.exists() else "no such folder"
+        raise argparse.ArgumentTypeError(f"{text}: {what}; give the path of an existing folder")
+    return path
+
+
+def json_object(text: str) -> dict[str, Any]:
+    """An argparse type: a JSON object given inline (`'{"a": 1}'`) or as the path of a JSON file.
+
+    Text that starts with `{` (or `[`, to say that it is not an object) is taken as inline JSON;
+    anything else as a path, so that a typo in either says which it was read as."""
+    if text.lstrip()[:1] in ("{", "["):
+        source, raw = "inline JSON", text
+    else:
+        path = Path(text)
+        if not path.is_file():
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: neither inline JSON (it does not start with '{{') nor an existing file; give a "
+                "JSON object such as '{\"name\": ...}' or the path of a .json file")
+        source = str(path)
+        try:
+            raw = path.read_text()
+        except (OSError, UnicodeDecodeError) as e:
+            raise argparse.ArgumentTypeError(f"{text}: cannot read it ({e})") from None
+    try:
+        value = json.loads(raw)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{source} is not valid JSON ({e}); give a JSON object") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"{source} is JSON but not an object ({type(value).__name__}); "
+                                         "give a JSON object {...}")
+    return value
 
 
 @contextmanager
