@@ -13,8 +13,8 @@ from pathlib import Path
 
 
 def _render(args: argparse.Namespace) -> int:
-    import cv2
-    import numpy as np
+    import cv2  # lazy: cv2 only where images are written
+    import numpy as np  # lazy: with cv2, for the images
 
     from sim.envspec import generate, plan_path  # lazy: mujoco and cv2; `fleet` starts without them
     from sim.render import CameraRenderer, top_view  # lazy: mujoco and cv2; `fleet` starts without them
@@ -54,6 +54,17 @@ def _spec(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scale(text: str) -> int:
+    """A whole upscale factor, at least 1 (0 made an empty image that cv2 refused with a traceback)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number, at least 1")
+    return n
+
+
 def register(subparsers: argparse._SubParsersAction) -> None:
     sim = subparsers.add_parser("sim", help="ProceduralSim: render and inspect procedural worlds")
     sub = sim.add_subparsers(dest="sim_command", required=True, metavar="SIM_COMMAND")
@@ -62,8 +73,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, required=True, help="world seed (>= 1e9: an evaluation seed)")
     p.add_argument("--out", default="sim_render", help="output folder (default: ./sim_render)")
-    p.add_argument("--scale", type=int, default=4, help="upscale the 160x90 camera images (default 4)")
+    p.add_argument("--scale", type=_scale, default=4, help="upscale the 160x90 camera images (default 4)")
     p.set_defaults(func=_render)
     p = sub.add_parser("spec", help="print a world's EnvSpec as JSON")
-    p.add_argument("--seed", type=int, required=True)
+    p.add_argument("--seed", type=int, required=True, help="world seed (>= 1e9: an evaluation seed)")
     p.set_defaults(func=_spec)

@@ -43,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                        ("service", "a service's client certificate, for a service on another machine")):
         leaf = s.add_parser(kind, help=what)
         _common(leaf, leaf=True)
-        leaf.add_argument("name")
+        leaf.add_argument("name", help=f"the {kind}'s name: the certificate's CN")
         leaf.set_defaults(func=lambda a, kind=kind: _issue(a, kind, a.name))
 
     lst = s.add_parser("list", help="the certificates, their expiry and whether the site CA signed them")

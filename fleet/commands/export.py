@@ -9,7 +9,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from bus.progress import bar as progress_bar
-from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit
+from fleet.commands.common import add_data_arg, add_json_arg, admin_session, emit, needs_site
 from fleet.export.foxglove import export_journal, recording_name, write_recording
 from fleet.export.lerobot import LeRobotWriter, SkipEpisode
 from fleet.export.source import BusSource, EpisodeSource, OfflineSource, recordings
@@ -24,9 +24,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--out", type=Path, required=True,
                      help="a folder: <user>/<robot>-<request>-<sha8>.mcap files, or the data set's root")
     rec.add_argument("--user", default="", help="only this worker's episodes")
-    rec.add_argument("--format", choices=("mcap", "lerobot"), default="mcap")
+    rec.add_argument("--format", choices=("mcap", "lerobot"), default="mcap",
+                     help="mcap: one Foxglove MCAP file per episode (the default); lerobot: a LeRobot v3.0 data set")
     rec.add_argument("--bus", action="store_true",
                      help="ask the running site over the bus instead of reading its data folder")
+    needs_site(rec, "--bus")
     rec.set_defaults(func=_recordings)
 
     jr = s.add_parser("journal", help="a service's journal as one Foxglove MCAP file (events and a log)")
@@ -42,7 +44,8 @@ def _recordings(args: argparse.Namespace) -> int:
         source: EpisodeSource = (BusSource(stack.enter_context(admin_session(args))) if args.bus
                                  else OfflineSource(args.data.resolve()))
         episodes = source.episodes(args.user)
-        bar = stack.enter_context(progress_bar(total=len(episodes), unit="ep", disable=None))
+        # on a terminal only (disable=None), and never under --json: the output is for a script then
+        bar = stack.enter_context(progress_bar(total=len(episodes), unit="ep", disable=True if args.json else None))
         summary = (_lerobot if args.format == "lerobot" else _mcap)(args.out, source, episodes, bar)
     summary = {"format": args.format, "out": str(args.out), **summary}
     text = f"exported {summary['episodes']} of {len(episodes)} accepted episodes to {args.out}"
@@ -75,7 +78,7 @@ def _lerobot(out: Path, source: EpisodeSource, episodes: list[dict], bar: tqdm) 
 
 
 def _journal(args: argparse.Namespace) -> int:
-    with progress_bar(unit="ev", disable=None) as bar:
+    with progress_bar(unit="ev", disable=True if args.json else None) as bar:
         n = export_journal(args.data.resolve(), args.service, args.out, on_event=lambda _: bar.update())
     emit(args, {"service": args.service, "out": str(args.out), "events": n},
          f"exported {n} events of {args.service} to {args.out}")

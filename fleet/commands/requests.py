@@ -6,6 +6,8 @@ import argparse
 
 from fleet.commands.common import admin_session, emit, gateway, operator_command, table
 
+STATUSES = ["open", "closed", "cancelled", "expired"]
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("requests", help="create, list or cancel recording requests")
@@ -13,15 +15,16 @@ def register(sub: argparse._SubParsersAction) -> None:
     c = operator_command(s, "create", _create, "ask workers for recordings")
     c.add_argument("--task", required=True, help="what the worker should do, in words")
     c.add_argument("--users", default="*", help="comma-separated permitted users, or * for all")
-    c.add_argument("--episodes", type=int, default=1)
+    c.add_argument("--episodes", type=int, default=1, help="recordings wanted in all (default %(default)s)")
     c.add_argument("--policy", default="teleop", help="teleop, or the policy version the robots run")
-    c.add_argument("--expires-s", type=float, default=24 * 3600.0)
+    c.add_argument("--expires-s", type=float, default=24 * 3600.0,
+                   help="seconds until the request expires (default %(default)s: a day)")
     c.add_argument("--lease-s", type=float, default=120.0, help="how long a claim holds without renewal")
     c.add_argument("--id", default="", help="the request id (default: generated)")
     lst = operator_command(s, "list", _list, "list the requests")
-    lst.add_argument("--status", default="", choices=["", "open", "closed", "cancelled", "expired"])
+    lst.add_argument("--status", default="", choices=STATUSES, help="only the requests in this state (default: all)")
     cancel = operator_command(s, "cancel", _cancel, "cancel a request and its claims")
-    cancel.add_argument("request_id")
+    cancel.add_argument("request_id", help="the request's id (`fleet requests list` shows them)")
     cancel.add_argument("--drain", action="store_true", help="keep the active claims: robots upload what they started")
 
 

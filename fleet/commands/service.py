@@ -14,7 +14,7 @@ SERVICES = {"router": "fleet.router", "gateway": "services.fleet_gateway.shell",
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("service", help="run one service in the foreground")
-    p.add_argument("name", choices=sorted(SERVICES))
+    p.add_argument("name", choices=sorted(SERVICES), help="the service to run")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="the service's own options (--data, ...)")
     # a service's process ends as its own `python -m` entry point does (bus.runner.exit_process)
     p.set_defaults(func=lambda a: exit_process(importlib.import_module(SERVICES[a.name]).main(a.rest)))
