@@ -10,7 +10,9 @@ fleet eval [--policy P ...] [--episodes N] [--seed S] [--json] [--plot PNG]
     worlds), with the fleet's robots unless --robot ideal.
 fleet learner pretrain --seed S --steps N --out DIR [--obs rays] [--bf16]
 fleet learner ship --checkpoint RUN/best.pt --out DIR   ONNX + sac.pt + meta.json with eval figures
-fleet learner offline --data DATA --out DIR [--updates N]  learn from a site's logged episodes, no bus
+fleet learner offline [--data DATA] --out DIR [--updates N]  learn from a site's logged episodes, no bus
+fleet learner motors [--data DATA] [--calibrate IN.onnx --out OUT.onnx]  the fleet's motors from its recordings
+    DATA: the site's data folder, as every fleet command: $FLEET_DATA or ./fleet-data unless given.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import argparse
 import json
 from pathlib import Path
 
+from bus.progress import bar as progress_bar
+from fleet.commands.common import add_data_arg, existing_file, positive_int
 from services.learner import SHIPPED
 from services.learner.arguments import add_pretrain_arguments
 
@@ -38,7 +42,7 @@ def _policy(name: str):  # -> a policy with .spec
         return UnicyclePolicy()
     path = SHIPPED.get(name, Path(name))
     if not path.is_file():
-        raise SystemExit(f"eval: --policy {name}: no such policy; give unicycle, ours, depthrays, all, "
+        raise SystemExit(f"--policy {name}: no such policy; give unicycle, ours, depthrays, all, "
                          "an .onnx file or a pretraining checkpoint (.pt)")
     checkpoint = path.suffix == ".pt"
     try:
@@ -46,7 +50,7 @@ def _policy(name: str):  # -> a policy with .spec
     except Exception as e:  # a broken or foreign file: onnxruntime, torch and our metadata all raise their own
         what = "a pretraining checkpoint" if checkpoint else "an exported policy"
         first = str(e).splitlines()[0] if str(e) else repr(e)
-        raise SystemExit(f"eval: --policy {name}: cannot load it as {what} ({type(e).__name__}: {first}); "
+        raise SystemExit(f"--policy {name}: cannot load it as {what} ({type(e).__name__}: {first}); "
                          "give a file that `fleet learner ship` or `fleet learner pretrain` wrote") from None
 
 
@@ -72,16 +76,6 @@ def _robot_gaps(robot: str):  # -> sim.gaps.Gaps
     return FIELD_GAPS if robot == "field" else Gaps()
 
 
-def _count(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: give a whole number, at least 1") from None
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"{n}: give at least 1")
-    return n
-
-
 def _eval(args: argparse.Namespace) -> int:
     from contracts.policy.waypoints import WaypointConfig  # lazy: torch and mujoco; `fleet` starts without them
     from services.learner import evaluate as E  # lazy: torch and mujoco; `fleet` starts without them
@@ -91,7 +85,7 @@ def _eval(args: argparse.Namespace) -> int:
     if names == ["all"]:
         names = ["unicycle", "depthrays", "ours"]
     if args.compare and len(names) < 2:
-        raise SystemExit("eval: --compare needs two or more --policy; the first is the baseline")
+        raise SystemExit("--compare needs two or more --policy; the first is the baseline")
     split, first, ranges, robot = _worlds(args.worlds, args.seed)
     robot = args.robot or robot
     gaps = _robot_gaps(robot)
@@ -99,11 +93,16 @@ def _eval(args: argparse.Namespace) -> int:
     episodes: dict[str, list[dict[str, float]]] = {}
     traces: dict[str, list[E.Trace]] = {name: [] for name in names}
     guided: dict[str, bool] = {}  # as each was trained, or as --(no-)waypoints says for those that see the boundary
-    for name in names:
-        policy = _policy(name)
-        guided[name] = policy.spec.guided_where_it_can(args.waypoints)
-        episodes[name] = E.episodes(policy, policy.spec, seeds, ranges, traces=traces[name] if args.failures else None,
-                                    waypoints=WaypointConfig() if guided[name] else None, gaps=gaps)
+    policies = {name: _policy(name) for name in names}  # all loaded first: a bad --policy is said at once
+    # one bar over every policy's episodes, on stderr; none under --json (a script reads the output)
+    with progress_bar(total=len(names) * len(seeds), unit="ep", desc=Path(names[0]).name, disable=args.json) as bar:
+        for name, policy in policies.items():
+            bar.set_description(Path(name).name, refresh=False)  # shown at the episode's update
+            guided[name] = policy.spec.guided_where_it_can(args.waypoints)
+            episodes[name] = E.episodes(policy, policy.spec, seeds, ranges,
+                                        traces=traces[name] if args.failures else None,
+                                        waypoints=WaypointConfig() if guided[name] else None,
+                                        on_episode=lambda _: bar.update(), gaps=gaps)
     results = {name: E.summary(eps) for name, eps in episodes.items()}
     if args.compare:
         base = [e["success"] for e in episodes[names[0]]]
@@ -171,17 +170,19 @@ def _motors(args: argparse.Namespace) -> int:
     from services.learner import calibration, offline  # lazy: torch and mujoco; `fleet` starts without them
 
     if (args.calibrate is None) != (args.out is None):
-        raise SystemExit("learner motors: --calibrate IN.onnx and --out OUT.onnx go together")
+        raise SystemExit("--calibrate IN.onnx and --out OUT.onnx go together; give both, or neither")
+    if args.calibrate is not None and not args.calibrate.is_file():  # said before the recordings are read
+        raise SystemExit(f"--calibrate {args.calibrate}: no such file; give a control policy's .onnx")
     at_least = MIN_EPISODES if args.at_least is None else args.at_least
     m = offline.motors(args.data.resolve(), at_least)
     if args.calibrate is not None:
         if m["wheel_scale"] is None:
-            raise SystemExit(f"learner motors: {m['measured']} episodes measured the motors, fewer than --at-least "
+            raise SystemExit(f"{m['measured']} episodes measured the motors, fewer than --at-least "
                              f"{at_least}; nothing to calibrate with yet")
         try:
             model = calibration.calibrated(args.calibrate.read_bytes(), tuple(m["wheel_scale"]))
         except Exception as e:  # unreadable, not ONNX, or not a control policy's graph
-            raise SystemExit(f"learner motors: cannot calibrate {args.calibrate} ({e}); give a control policy's "
+            raise SystemExit(f"cannot calibrate {args.calibrate} ({e}); give a control policy's "
                              ".onnx, as `fleet learner ship` or `fleet policy` gives it") from None
         args.out.write_bytes(model)
         m["calibrated"] = str(args.out)
@@ -206,7 +207,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser("eval", help="evaluate navigation policies on unseen simulated worlds")
     p.add_argument("--policy", action="append",
                    help="unicycle | ours | depthrays | all | PATH.onnx (repeatable; default: the shipped policy)")
-    p.add_argument("--episodes", type=_count, default=100, help="worlds, one episode each (default 100)")
+    p.add_argument("--episodes", type=positive_int, default=100, help="worlds, one episode each (default 100)")
     p.add_argument("--seed", type=int, default=0, help="first seed of the worlds (an offset into --worlds)")
     p.add_argument("--worlds", choices=("eval", "selection", "fleet-heldout", "fleet-test"), default="eval",
                    help="eval: the evaluation's worlds (the default); selection: train-split worlds kept for "
@@ -220,7 +221,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                    help="drive toward waypoints from the robot's own map of what it saw (contracts.policy.waypoints), "
                         "or (--no-waypoints) straight at the goal; default: as each policy was trained (its "
                         "metadata's obs_toward; the unicycle and DepthRays straight)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON for scripts (no progress bar)")
     p.add_argument("--plot", type=Path, help="write a PNG bar chart of the metrics")
     p.add_argument("--failures", type=Path,
                    help="write a PNG of the episodes that failed, seen from above (with several policies, "
@@ -232,25 +233,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     pt = add_pretrain_arguments(sub.add_parser("pretrain", help="pretrain in ProceduralSim (resumes from DIR)"))
     pt.set_defaults(func=_pretrain)
     sh = sub.add_parser("ship", help="export a checkpoint to ONNX, evaluate it, write meta.json")
-    sh.add_argument("--checkpoint", type=Path, required=True)
-    sh.add_argument("--out", type=Path, required=True)
-    sh.add_argument("--name", default="ours")
-    sh.add_argument("--episodes", type=int, default=100)
+    sh.add_argument("--checkpoint", type=existing_file, required=True,
+                    help="a pretraining run's checkpoint (RUN/best.pt), or a shipped sac.pt to ship again")
+    sh.add_argument("--out", type=Path, required=True, help="the folder for policy.onnx, sac.pt and meta.json")
+    sh.add_argument("--name", default="ours", help="the policy's name in its metadata (default %(default)s)")
+    sh.add_argument("--episodes", type=positive_int, default=100,
+                    help="eval-split worlds its figures are measured on (default %(default)s)")
     sh.add_argument("--reverse-to-turn", action=argparse.BooleanOptionalAction,
                     help="the output stage: turn where the policy would reverse (default: the checkpoint's)")
     sh.set_defaults(func=_ship)
     off = sub.add_parser("offline", help="learn from a site's logged episodes (gateway journal and recordings)")
-    off.add_argument("--data", type=Path, required=True, help="the site's data folder")
-    off.add_argument("--out", type=Path, required=True)
-    off.add_argument("--updates", type=int, default=5000)
-    off.add_argument("--seed", type=int, default=0)
-    off.add_argument("--no-progress", action="store_true")
+    add_data_arg(off)
+    off.add_argument("--out", type=Path, required=True,
+                     help="the folder for the learned policy.onnx, sac.pt and summary.json")
+    off.add_argument("--updates", type=positive_int, default=5000, help="gradient updates (default %(default)s)")
+    off.add_argument("--seed", type=int, default=0, help="torch's and the replay buffer's seed (default %(default)s)")
+    off.add_argument("--no-progress", action="store_true", help="no progress bar over the updates on stderr")
     off.set_defaults(func=_offline)
     mo = sub.add_parser("motors", help="the fleet's and each robot's wheel gain ratio, from a site's recordings")
-    mo.add_argument("--data", type=Path, required=True, help="the site's data folder")
+    add_data_arg(mo)
     mo.add_argument("--at-least", type=int,
                     help="episodes that measured the motors, for a fleet figure (default: as the online learner)")
-    mo.add_argument("--calibrate", type=Path, help="a control policy .onnx to write calibrated with the fleet's scale")
-    mo.add_argument("--out", type=Path, help="where the calibrated model goes")
-    mo.add_argument("--json", action="store_true")
+    mo.add_argument("--calibrate", type=Path,
+                    help="a control policy .onnx to write calibrated with the fleet's scale (with --out)")
+    mo.add_argument("--out", type=Path, help="where the calibrated model goes (with --calibrate)")
+    mo.add_argument("--json", action="store_true", help="print JSON for scripts")
     mo.set_defaults(func=_motors)

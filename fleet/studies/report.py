@@ -30,6 +30,8 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+from bus.progress import bar as progress_bar
+
 ROOT = Path(__file__).resolve().parents[2]
 LEARNER = ROOT / "services" / "learner" / "pretrained"
 PERCEPTION = ROOT / "services" / "perception" / "pretrained"
@@ -49,11 +51,12 @@ def _shown(p: Path) -> str:
 
 
 def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Path = LEARNER / "policy.onnx",
-                  say=print, fleet_robots: bool = False) -> dict[str, Any]:
+                  say=print, fleet_robots: bool = False, progress: bool = False) -> dict[str, Any]:
     """The navigation figures of `policy` on eval-split worlds, features from `backbone` on the
     camera (None: the simulator's boundary), driven by ideal robots or by the fleet's
     (`fleet_robots`: contracts.policy.worlds.WorldPlan's rooms and gaps); kept in `cache`, and reused
-    only for the same policy and backbone files (by hash: a newly shipped policy is measured again)."""
+    only for the same policy and backbone files (by hash: a newly shipped policy is measured again);
+    `progress`: a bar over the episodes on stderr while it measures."""
     models = {"policy_sha": hashlib.sha256(policy.read_bytes()).hexdigest(),
               "backbone_sha": hashlib.sha256(backbone.read_bytes()).hexdigest() if backbone else None}
     got = _json(cache)
@@ -72,21 +75,24 @@ def stack_figures(backbone: Path | None, episodes: int, cache: Path, policy: Pat
 
         plan = WorldPlan()
         where = {"ranges": plan.ranges, "gaps": plan.gaps}
-    res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes), **where)
+    with progress_bar(total=episodes, unit="ep", desc=policy.stem, leave=False, disable=not progress) as bar:
+        res = stack.evaluate_driver(stack.PolicyDriver(OnnxPolicy(policy), feats), stack.eval_seeds(episodes),
+                                    on_episode=lambda _: bar.update(), **where)
     res.update(models)
     cache.parent.mkdir(parents=True, exist_ok=True)
     cache.write_text(json.dumps(res, indent=2))
     return res
 
 
-def ablation(runs: list[Path], episodes: int, say=print) -> list[dict[str, Any]]:
+def ablation(runs: list[Path], episodes: int, say=print, progress: bool = False) -> list[dict[str, Any]]:
     rows = []
     for run in runs:
         meta = _json(run / "meta.json")
         if meta is None or not (run / "backbone.onnx").exists():
             rows.append({"run": str(run), "missing": "no meta.json / backbone.onnx (services.perception.train)"})
             continue
-        nav = stack_figures(run / "backbone.onnx", episodes, run / f"stack-{episodes}.json", say=say)
+        nav = stack_figures(run / "backbone.onnx", episodes, run / f"stack-{episodes}.json", say=say,
+                            progress=progress)
         d, f = meta["data"], meta["figures"]
         rows.append({"run": run.name, "envs": d["envs"], "train_frames": d["train_frames"], "labels": d["labels"],
                      "depth_noise": d.get("depth_noise", 0.0), "miou": f["test_miou"],
@@ -115,7 +121,8 @@ def finetuned_policy(path: Path) -> tuple[Path, str]:
     return onnx, f"{after['version']} ({after['change']}) after {after['episodes']} fleet episodes"
 
 
-def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: Path, say=print) -> list[dict]:
+def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: Path, say=print,
+               progress: bool = False) -> list[dict]:
     rows: list[dict[str, Any]] = []
     m = _json(cil / "meta.json") if cil else None
     if m is not None and m.get("eval", {}).get("episodes") == episodes:
@@ -129,9 +136,10 @@ def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: P
                      **{k: m["eval"][k] for k in NAV}})
     else:
         rows.append({"method": "DepthRays (zero-shot)", "missing": f"no shipped rays eval on {episodes}"})
-    rgb = stack_figures(PERCEPTION / "backbone.onnx", episodes, cache / f"ours-rgb-{episodes}.json", say=say)
+    rgb = stack_figures(PERCEPTION / "backbone.onnx", episodes, cache / f"ours-rgb-{episodes}.json", say=say,
+                        progress=progress)
     rows.append({"method": "Ours (zero-shot, RGB -> backbone)", "source": "measured", **{k: rgb[k] for k in NAV}})
-    gt = stack_figures(None, episodes, cache / f"ours-gt-{episodes}.json", say=say)
+    gt = stack_figures(None, episodes, cache / f"ours-gt-{episodes}.json", say=say, progress=progress)
     rows.append({"method": "Ours, ground-truth boundary", "source": "measured", **{k: gt[k] for k in NAV}})
     if finetuned is None or not finetuned.exists():
         rows.append({"method": "Ours (<= 200 fleet episodes)", "missing": "give --finetuned POLICY.onnx or a fleet "
@@ -140,13 +148,14 @@ def comparison(episodes: int, cil: Path | None, finetuned: Path | None, cache: P
     policy, what = finetuned_policy(finetuned)
     backbone = PERCEPTION / "backbone.onnx"
     tag = hashlib.sha256(policy.read_bytes()).hexdigest()[:12]  # its measurements are kept by its content
-    ft = stack_figures(backbone, episodes, cache / f"ours-finetuned-{tag}-{episodes}.json", policy=policy, say=say)
+    ft = stack_figures(backbone, episodes, cache / f"ours-finetuned-{tag}-{episodes}.json", policy=policy, say=say,
+                       progress=progress)
     rows.append({"method": f"Ours (fleet fine-tuned: {what}; RGB)", "source": str(policy), **{k: ft[k] for k in NAV}})
     for features, b, key in (("RGB", backbone, "rgb"), ("simulator's boundary", None, "gt")):
         for name, p, who in (("zero-shot", LEARNER / "policy.onnx", "ours"),
                              (f"fleet fine-tuned: {what}", policy, f"ours-finetuned-{tag}")):
             f = stack_figures(b, episodes, cache / f"{who}-{key}-fleet-{episodes}.json", policy=p, say=say,
-                              fleet_robots=True)
+                              fleet_robots=True, progress=progress)
             rows.append({"method": f"Ours ({name}; {features}), the fleet's robots", "source": _shown(p),
                          **{k: f[k] for k in NAV}})
     return rows
@@ -196,10 +205,11 @@ def plot(abl: list[dict], comp: list[dict], out: Path) -> Path:
 
 
 def write(runs: list[Path], out: Path, episodes: int = 100, cil: Path | None = None,
-          finetuned: Path | None = None, say=print) -> dict[str, Any]:
+          finetuned: Path | None = None, say=print, progress: bool = False) -> dict[str, Any]:
+    """The report in `out`; `progress`: a bar over each measurement's episodes on stderr."""
     out.mkdir(parents=True, exist_ok=True)
-    abl = ablation(runs, episodes, say)
-    comp = comparison(episodes, cil, finetuned, out / "cache", say)
+    abl = ablation(runs, episodes, say, progress)
+    comp = comparison(episodes, cil, finetuned, out / "cache", say, progress)
     md = [
         "# Perception report (ProceduralSim)", "",
         f"Navigation figures: one episode in each of the first {episodes} eval-split worlds, the shipped "

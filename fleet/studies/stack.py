@@ -107,14 +107,16 @@ def run_episode(env: ProceduralSimEnv, driver: Driver, world_seed: int) -> dict[
 
 
 def evaluate_driver(driver: Driver, seeds: list[int], ranges: Ranges = E.EVAL_RANGES,
-                    gaps: Gaps | None = None) -> dict[str, float]:
+                    gaps: Gaps | None = None,
+                    on_episode: Callable[[dict[str, float]], object] | None = None) -> dict[str, float]:
     """The learner's metrics over one episode per eval world, in the learner's eval env (its
     rooms, goals and observations for a 32-column boundary policy) with the camera on; `ranges` and
-    `gaps` for another distribution (the fleet's: contracts.policy.worlds.WorldPlan's)."""
+    `gaps` for another distribution (the fleet's: contracts.policy.worlds.WorldPlan's); `on_episode`
+    is called with each episode's metrics as it ends (a progress bar)."""
     extra = {"gaps": gaps} if gaps is not None else {}
     env = ProceduralSimEnv(E.sim_config(ObsSpec("boundary", 32), ranges, **extra), render_mode="rgb_array")
     try:
-        eps = [run_episode(env, driver, s) for s in seeds]
+        eps = [E.reported(run_episode(env, driver, s), on_episode) for s in seeds]
     finally:
         env.close()
     mean = {k: float(np.mean([e[k] for e in eps])) for k in eps[0]}

@@ -10,11 +10,11 @@ from pathlib import Path
 def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """Arguments of pretraining; unset ones keep services.learner.pretrain.PretrainConfig's defaults
     (kept here, torch-free, so that `fleet` starts fast)."""
-    p.add_argument("--seed", type=int)
+    p.add_argument("--seed", type=int, help="torch's, numpy's and the worlds' seed (default 0)")
     p.add_argument("--steps", type=int, help="env steps in all, all envs together")
     p.add_argument("--out", type=Path, required=True, help="run folder: checkpoints, progress.jsonl")
     p.add_argument("--obs", choices=("boundary", "rays"), help="boundary: ours (default); rays: DepthRays")
-    p.add_argument("--num-envs", type=int)
+    p.add_argument("--num-envs", type=int, help="simulated envs stepped together (default 8)")
     p.add_argument("--threads", type=int, help="torch threads")
     p.add_argument("--bf16", action="store_true", help="bf16 matmuls (CPU AMX)")
     p.add_argument("--gaps", choices=("none", "randomized"),
@@ -37,5 +37,5 @@ def add_pretrain_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParse
                         "default: the worlds' own, about a quarter)")
     p.add_argument("--eval-every", type=int, help="env steps between validations")
     p.add_argument("--eval-episodes", type=int, help="validation worlds per validation")
-    p.add_argument("--no-progress", action="store_true")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar over the steps on stderr")
     return p

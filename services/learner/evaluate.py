@@ -112,14 +112,25 @@ def outcome(env: ProceduralSimEnv, reason: str, goal_distance: float) -> dict[st
     }
 
 
+#: Called with each episode's metrics as it ends: a progress bar's update, for one.
+OnEpisode = Callable[[dict[str, float]], object]
+
+
+def reported(episode: dict[str, float], on_episode: OnEpisode | None) -> dict[str, float]:
+    """`episode`, told to `on_episode` first where there is one (the episode loops' progress hook)."""
+    if on_episode is not None:
+        on_episode(episode)
+    return episode
+
+
 def episodes(policy: Policy, spec: ObsSpec, seeds: list[int], ranges: Ranges = EVAL_RANGES,
              traces: list[Trace] | None = None, waypoints: WaypointConfig | None = None,
-             **overrides: object) -> list[dict[str, float]]:
+             on_episode: OnEpisode | None = None, **overrides: object) -> list[dict[str, float]]:
     """One episode per world seed, each as `run_episode` gives it (and its Trace appended to
-    `traces` when given); `overrides`: SimConfig fields (e.g. gaps)."""
+    `traces` when given, and told to `on_episode` as it ends); `overrides`: SimConfig fields (e.g. gaps)."""
     env = ProceduralSimEnv(sim_config(spec, ranges, **overrides))
     try:
-        return [run_episode(env, policy, spec, s, traces, waypoints) for s in seeds]
+        return [reported(run_episode(env, policy, spec, s, traces, waypoints), on_episode) for s in seeds]
     finally:
         env.close()
 
