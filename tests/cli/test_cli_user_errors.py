@@ -34,7 +34,7 @@ BOGUS = "--no-such-option"
 MALFORMED = "@malformed@"
 FILE = "<FILE>"  # replaced, when a case runs, by the path of an existing JSON file ({})
 DIR = "<DIR>"  # ... and of an existing folder
-TIMEOUT_S = 30  # each subprocess; they take about a second, more on a loaded 2-core machine
+TIMEOUT_S = 60  # each subprocess; they take about a second, far more on a loaded 2-core machine
 #: the error line: `fleet`, the command's words, `: error: ` and a message
 ERROR_LINE = re.compile(r"^fleet( [\w-]+)*: error: \S")
 
@@ -217,7 +217,10 @@ def ran(tmp_path_factory: pytest.TempPathFactory) -> dict[str, tuple[subprocess.
     def run(case: Case) -> tuple[subprocess.CompletedProcess[str], float]:
         argv = [x.replace(FILE, str(work / "file.json")).replace(DIR, str(work)) for x in case.argv]
         t = time.monotonic()
-        done = fleet(argv, work, data)
+        try:
+            done = fleet(argv, work, data)
+        except subprocess.TimeoutExpired as e:  # this case fails, saying so; the others still run
+            done = subprocess.CompletedProcess(argv, -9, str(e.stdout or ""), f"timed out after {TIMEOUT_S} s")
         return done, time.monotonic() - t
 
     with ThreadPoolExecutor(max_workers=min(4, (os.cpu_count() or 2) + 1)) as pool:
