@@ -13,8 +13,9 @@ SECRET_FIELDS = ("salt", "password_hash", "bus_key")
 
 
 @dataclass(frozen=True, slots=True)
-class UserAdded(Fact):
-    TYPE: ClassVar[str] = "user.added"
+class Credentials(Fact):
+    """A user's password as the gateway keeps it: a salted scrypt hash, and the bus key."""
+
     name: str
     salt: str = ""
     password_hash: str = ""
@@ -22,24 +23,28 @@ class UserAdded(Fact):
 
 
 @dataclass(frozen=True, slots=True)
-class UserDisabled(Fact):
-    TYPE: ClassVar[str] = "user.disabled"
-    name: str
+class UserAdded(Credentials):
+    TYPE: ClassVar[str] = "user.added"
 
 
 @dataclass(frozen=True, slots=True)
-class UserEnabled(Fact):
-    TYPE: ClassVar[str] = "user.enabled"
-    name: str
-
-
-@dataclass(frozen=True, slots=True)
-class PasswordChanged(Fact):
+class PasswordChanged(Credentials):
     TYPE: ClassVar[str] = "user.password_changed"
+
+
+@dataclass(frozen=True, slots=True)
+class UserSwitched(Fact):
     name: str
-    salt: str = ""
-    password_hash: str = ""
-    bus_key: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class UserDisabled(UserSwitched):
+    TYPE: ClassVar[str] = "user.disabled"
+
+
+@dataclass(frozen=True, slots=True)
+class UserEnabled(UserSwitched):
+    TYPE: ClassVar[str] = "user.enabled"
 
 
 @dataclass(frozen=True, slots=True)
@@ -86,17 +91,21 @@ class ClaimRenewed(Fact):
 
 
 @dataclass(frozen=True, slots=True)
-class ClaimReleased(Fact):
-    TYPE: ClassVar[str] = "claim.released"
+class ClaimEnded(Fact):
+    """A claim that ended without an upload."""
+
     claim_id: str
     request_id: str
 
 
 @dataclass(frozen=True, slots=True)
-class ClaimExpired(Fact):
+class ClaimReleased(ClaimEnded):
+    TYPE: ClassVar[str] = "claim.released"
+
+
+@dataclass(frozen=True, slots=True)
+class ClaimExpired(ClaimEnded):
     TYPE: ClassVar[str] = "claim.expired"
-    claim_id: str
-    request_id: str
 
 
 @dataclass(frozen=True, slots=True)
