@@ -3,7 +3,8 @@
 Messages are JSON with JSON Schemas; the channels that Foxglove knows use its well-known schema
 names (foxglove.CompressedImage, foxglove.RawImage, foxglove.PoseInFrame); the rest are
 `openbot.*`. The episode's facts are one MCAP metadata record named `episode` (all values are
-strings there, by MCAP's rule) and one `/episode/end` message with the stop reason.
+strings there, by MCAP's rule: see `EpisodeMeta.to_strings` for how each is written) and one
+`/episode/end` message with the stop reason.
 
 The robot writes it (`RecordingWriter`), the gateway checks it (`inspect`), the learner reads it.
 """
@@ -14,6 +15,7 @@ import base64
 import io
 import json
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass, fields
 from typing import TYPE_CHECKING, Any
@@ -90,24 +92,61 @@ class EpisodeMeta:
     ended_ns: int
 
     def to_strings(self) -> dict[str, str]:
-        return {k: json.dumps(v) for k, v in asdict(self).items()}
+        """The `episode` record's values as plain text, as a person reads them in Foxglove or `mcap info`:
+        a string as it is, an integer in decimal, a float as Python's shortest round-trip repr, a boolean
+        `true` or `false`. (Older recordings JSON-encoded every value, which quoted the strings:
+        `"alice"`; numbers and booleans were the same text then. `from_strings` reads both forms.)"""
+        return {k: _plain(v) for k, v in asdict(self).items()}
 
     @classmethod
     def from_strings(cls, d: dict[str, str]) -> EpisodeMeta:
-        names = {f.name: f.type for f in fields(cls)}
+        """Reads an `episode` record in the plain form, or in the old one where every value was JSON
+        (`"alice"`, `12`, `true`): a record is the old form when every string field is a JSON string
+        literal. Decided per record, not per field, so that a plain task that happens to be quoted
+        (`"dock"`) stays as it is."""
+        names = {f.name: str(f.type) for f in fields(cls)}
         missing = sorted(set(names) - set(d))
         if missing:
             raise ValueError(f"episode metadata lacks {', '.join(missing)}")
-        values = {k: json.loads(d[k]) for k in names}
-        for k, t in (("steps", int), ("started_ns", int), ("ended_ns", int), ("picked_up", bool)):
-            if not isinstance(values[k], t):
-                raise ValueError(f"episode metadata {k} must be {t.__name__}")
-        values["start_goal_m"] = float(values["start_goal_m"])
+        texts = [d[k] for k, t in names.items() if t == "str"]
+        quoted = all(len(v) >= 2 and v[0] == v[-1] == '"' for v in texts)
+        values: dict[str, Any] = {}
+        for k, t in names.items():
+            v = d[k]
+            if t == "str":
+                values[k] = json.loads(v) if quoted else v
+                if not isinstance(values[k], str):
+                    raise ValueError(f"episode metadata {k} must be a string")
+            elif t == "bool":
+                if v not in ("true", "false"):
+                    raise ValueError(f"episode metadata {k} must be true or false, not {v!r}")
+                values[k] = v == "true"
+            elif t == "int":
+                if not _INT.fullmatch(v):
+                    raise ValueError(f"episode metadata {k} must be int, not {v!r}")
+                values[k] = int(v)
+            else:  # float: JSON's numbers and Python's repr both read with float()
+                try:
+                    values[k] = float(v)
+                except ValueError:
+                    raise ValueError(f"episode metadata {k} must be a number, not {v!r}") from None
         return cls(**values)
 
     @property
     def duration_s(self) -> float:
         return max(0.0, (self.ended_ns - self.started_ns) / 1e9)
+
+
+_INT = re.compile(r"-?[0-9]+")
+
+
+def _plain(v: str | float | bool) -> str:
+    # bool before int: True is an int in Python, and must read `true`, not `1`
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
 
 
 def stamp(t_ns: int) -> dict[str, int]:

@@ -2,7 +2,9 @@
 
 A recording is already Foxglove MCAP (bus/recording.py); its export is the same messages under a
 readable name, plus `foxglove.Log` lines for the episode's facts (who, what, how it ended, where
-tracking was lost or the bumper hit), and an `export` metadata record naming the source blob.
+tracking was lost or the bumper hit), `foxglove.FrameTransform`s on `/tf` that place the robot, its
+camera and the goal in the 3D panel (fleet/export/transforms.py), the `episode` metadata record in
+its plain form (whichever form the recording has), and an `export` record naming the source blob.
 A journal becomes one file: each event JSON-encoded on `/<stream>` with fleet.replay's `fleet.Event`
 JSON Schema, plus one human-readable `foxglove.Log` line per event. Secret fields never leave.
 """
@@ -27,6 +29,7 @@ from bus.recording import CHANNELS, EpisodeMeta, stamp
 from bus.service import redact_fields
 from contracts.gateway import SECRET_FIELDS as GATEWAY_SECRETS
 from contracts.gateway import ClaimExpired, EpisodeRejected, RequestCancelled, RequestExpired, UserDisabled
+from fleet.export.transforms import FRAME_TRANSFORM_SCHEMA, TF_TOPIC, transforms
 from fleet.replay import DOMAINS, EVENT_SCHEMA, domain_of, jsonable
 
 LOG_TOPIC = "/log"
@@ -91,10 +94,11 @@ def _meta_of(data: bytes) -> EpisodeMeta:
 
 
 def write_recording(data: bytes, sha: str, out: Path) -> dict[str, int]:
-    """Writes the recording's messages plus `/log` to `out` (zstd chunks), checks what it wrote reads
-    back the same, and returns the message count per channel."""
+    """Writes the recording's messages plus `/log` and `/tf` to `out` (zstd chunks), checks what it
+    wrote reads back the same, and returns the message count per channel."""
     meta = _meta_of(data)
     logs = sorted(episode_logs(meta, data), key=lambda x: x[0])
+    tf = transforms(data)
     reader = make_reader(io.BytesIO(data))
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
@@ -105,13 +109,18 @@ def write_recording(data: bytes, sha: str, out: Path) -> dict[str, int]:
         channels: dict[int, int] = {}
         log_channel = w.register_channel(LOG_TOPIC, "json", w.register_schema("foxglove.Log", "jsonschema",
                                                                                LOG_SCHEMA))
-        pending = iter(logs)
+        tf_channel = w.register_channel(TF_TOPIC, "json", w.register_schema(
+            "foxglove.FrameTransform", "jsonschema", json.dumps(FRAME_TRANSFORM_SCHEMA).encode()))
+        # sorted is stable: at one time a transform comes before the log line, both before the message
+        added = sorted([(t, tf_channel, m) for t, m in tf] + [(t, log_channel, m) for t, m in logs],
+                       key=lambda x: x[0])
+        pending = iter(added)
         nxt = next(pending, None)
 
-        def flush_logs(until_ns: float) -> None:
+        def flush_added(until_ns: float) -> None:
             nonlocal nxt
             while nxt is not None and nxt[0] <= until_ns:
-                w.add_message(log_channel, nxt[0], json.dumps(nxt[1]).encode(), nxt[0])
+                w.add_message(nxt[1], nxt[0], json.dumps(nxt[2]).encode(), nxt[0])
                 nxt = next(pending, None)
 
         for schema, ch, m in reader.iter_messages(log_time_order=True):
@@ -122,16 +131,17 @@ def write_recording(data: bytes, sha: str, out: Path) -> dict[str, int]:
                         schemas[schema.id] = w.register_schema(schema.name, schema.encoding, schema.data)
                     sid = schemas[schema.id]
                 channels[ch.id] = w.register_channel(ch.topic, ch.message_encoding, sid, dict(ch.metadata))
-            flush_logs(m.log_time)  # log lines stay in time order among the messages
+            flush_added(m.log_time)  # log lines and transforms stay in time order among the messages
             w.add_message(channels[ch.id], m.log_time, m.data, m.publish_time, m.sequence)
-        flush_logs(math.inf)
+        flush_added(math.inf)
         for rec in reader.iter_metadata():
-            w.add_metadata(rec.name, dict(rec.metadata))
+            # an older recording's `episode` record has JSON-quoted strings: the export writes the plain form
+            w.add_metadata(rec.name, meta.to_strings() if rec.name == "episode" else dict(rec.metadata))
         for a in reader.iter_attachments():
             w.add_attachment(a.create_time, a.log_time, a.name, a.media_type, a.data)
         w.add_metadata("export", {"source_sha256": sha, "source_bytes": str(len(data))})
         w.finish()
-    counts = _verify(tmp, _counts(data), len(logs))
+    counts = _verify(tmp, _counts(data), {LOG_TOPIC: len(logs), TF_TOPIC: len(tf)})
     tmp.replace(out)
     return counts
 
@@ -146,13 +156,13 @@ def _counts(data: bytes | Path) -> dict[str, int]:
     return {topics[cid]: n for cid, n in summary.statistics.channel_message_counts.items()}
 
 
-def _verify(path: Path, source: dict[str, int], logs: int) -> dict[str, int]:
+def _verify(path: Path, source: dict[str, int], added: dict[str, int]) -> dict[str, int]:
     got = _counts(path)
-    want = {**source, LOG_TOPIC: logs}
+    want = {**source, **{k: n for k, n in added.items() if n}}
     if got != want:
         raise FleetError("internal", f"{path} reads back with {got} messages per channel, expected {want}; "
                          "the disk may be full")
-    unknown = sorted(set(got) - set(CHANNELS) - {LOG_TOPIC})
+    unknown = sorted(set(got) - set(CHANNELS) - {LOG_TOPIC, TF_TOPIC})
     if unknown:
         raise FleetError("not_a_recording", f"the recording has channels {unknown} that bus/recording.py "
                          "does not define")

@@ -15,7 +15,10 @@ FOXGLOVE_FIELDS = {
     "foxglove.RawImage": {"timestamp", "frame_id", "width", "height", "encoding", "step", "data"},
     "foxglove.PoseInFrame": {"timestamp", "frame_id", "pose"},
     "foxglove.Log": {"timestamp", "level", "message", "name", "file", "line"},
+    "foxglove.FrameTransform": {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"},
 }
+# Foxglove's published JSON Schemas, copied from foxglove/schemas (schemas/jsonschema/, commit dd8b4f38)
+PUBLISHED = Path(__file__).with_name("foxglove_schemas")
 
 
 def read_checked(path: Path) -> dict[str, list[dict[str, Any]]]:
@@ -38,6 +41,9 @@ def read_checked(path: Path) -> dict[str, list[dict[str, Any]]]:
                 assert ts["sec"] * 10**9 + ts["nsec"] == m.log_time
             if schema.name == "foxglove.PoseInFrame":
                 assert set(msg["pose"]) == {"position", "orientation"}
+            if schema.name == "foxglove.FrameTransform":
+                assert set(msg["translation"]) == set("xyz") and set(msg["rotation"]) == set("xyzw")
+                assert abs(sum(v * v for v in msg["rotation"].values()) - 1) < 1e-9  # a unit quaternion
             out.setdefault(ch.topic, []).append(msg)
     return out
 
@@ -47,3 +53,21 @@ def schemas_of(path: Path) -> dict[str, str]:
         summary = make_reader(f).get_summary()
     assert summary is not None
     return {ch.topic: summary.schemas[ch.schema_id].name for ch in summary.channels.values()}
+
+
+def assert_foxglove_opens(path: Path) -> dict[str, list[dict[str, Any]]]:
+    """What Foxglove needs to open a JSON MCAP file and seek in it: a summary with chunk indexes,
+    every channel with a `jsonschema` schema and the `json` message encoding, every message valid
+    against its channel's schema, and Foxglove's own schemas exactly as it publishes them where a
+    copy is here. Returns the messages by topic (read_checked)."""
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None and summary.chunk_indexes
+    for ch in summary.channels.values():
+        assert ch.message_encoding == "json" and ch.schema_id in summary.schemas, ch.topic
+        schema = summary.schemas[ch.schema_id]
+        assert schema.encoding == "jsonschema" and schema.name, ch.topic
+        published = PUBLISHED / f"{schema.name.removeprefix('foxglove.')}.json"
+        if schema.name.startswith("foxglove.") and published.exists():
+            assert json.loads(schema.data) == json.loads(published.read_text()), schema.name
+    return read_checked(path)

@@ -6,16 +6,72 @@ import json
 from mcap.reader import make_reader
 
 from bus.journal import read_events
-from bus.recording import CHANNELS
+from bus.recording import CHANNELS, EpisodeMeta
 from fleet.cli import main
 from fleet.export.foxglove import INFO, WARNING
-from tests.export.checks import read_checked, schemas_of
+from sim.robot.openbot import BODY
+from tests.export.checks import assert_foxglove_opens, read_checked, schemas_of
 
 
 def run(capsys, *argv: str) -> tuple[int, dict]:
     rc = main([*argv, "--json"])
     out = capsys.readouterr().out
     return rc, json.loads(out) if rc == 0 else {}
+
+
+def frame_tree(tf: list[dict]) -> dict[str, str]:
+    """child -> parent over a file's transforms; a frame has one parent (as Foxglove requires)."""
+    tree: dict[str, str] = {}
+    for t in tf:
+        assert tree.setdefault(t["child_frame_id"], t["parent_frame_id"]) == t["parent_frame_id"]
+    return tree
+
+
+def root_of(frame: str, tree: dict[str, str]) -> str:
+    seen = {frame}
+    while frame in tree:
+        frame = tree[frame]
+        assert frame not in seen, f"a cycle through {frame}"
+        seen.add(frame)
+    return frame
+
+
+def ns(m: dict) -> int:
+    return m["timestamp"]["sec"] * 10**9 + m["timestamp"]["nsec"]
+
+
+def check_transforms(got: dict[str, list[dict]], tf: list[dict]) -> None:
+    """The `/tf` of an exported recording against its `/pose`, `/goal` and camera frames."""
+    def as_pose(t: dict) -> dict:
+        return {"timestamp": t["timestamp"], "frame_id": t["parent_frame_id"],
+                "pose": {"position": t["translation"], "orientation": t["rotation"]}}
+    by_child: dict[str, list[dict]] = {}
+    for t in tf:
+        by_child.setdefault(t["child_frame_id"], []).append(t)
+    assert set(by_child) == {"base_link", "goal", "camera"}
+    poses, goals = got["/pose"], got["/goal"]
+    assert [as_pose(t) for t in by_child["base_link"]] == poses  # one per pose, the same numbers
+    # the goal: each /goal message, then the latest one again with every pose (it survives a seek)
+    assert all(any(as_pose(t) == g for t in by_child["goal"]) for g in goals)
+    for t in by_child["goal"]:
+        latest = [g for g in goals if ns(g) <= ns(t)][-1]
+        assert as_pose(t)["pose"] == latest["pose"] and t["parent_frame_id"] == latest["frame_id"]
+    assert len(by_child["goal"]) == len(goals) + sum(ns(p) >= ns(goals[0]) for p in poses)
+    # the camera: fixed, from the robot model; at the first message time, then with every pose
+    first = min(ns(m) for ms in got.values() for m in ms)
+    mounts = by_child["camera"]
+    assert [ns(t) for t in mounts] == [first] + [ns(p) for p in poses]
+    for mount in mounts:
+        assert mount["parent_frame_id"] == "base_link"
+        assert tuple(mount["translation"].values()) == BODY.camera_pos
+        # the optical frame of a level camera (BODY's pitch is 0): +z forward, +x right (-y), +y down (-z)
+        assert BODY.camera_pitch == 0 and mount["rotation"] == {"x": -0.5, "y": 0.5, "z": -0.5, "w": 0.5}
+    tree = frame_tree(tf)
+    images = got["/camera/image"] + got.get("/camera/depth", [])
+    assert images and {m["frame_id"] for m in images} == {"camera"}
+    assert min(ns(m) for m in images) >= first  # the camera is placed before its first image
+    assert {root_of(f, tree) for f in ("camera", "base_link", "goal")} == {"start"}
+    assert {m["frame_id"] for m in poses + goals} == {"start"}
 
 
 def test_recordings_as_foxglove_mcap(uploaded, tmp_path, capsys):
@@ -27,19 +83,25 @@ def test_recordings_as_foxglove_mcap(uploaded, tmp_path, capsys):
         user, name = path.relative_to(tmp_path).parts
         assert name.startswith("r1-") and name.endswith(f"-{sha[:8]}.mcap") and user in ("alice", "bob")
         schemas = schemas_of(path)
-        assert schemas.pop("/log") == "foxglove.Log"
+        assert schemas.pop("/log") == "foxglove.Log" and schemas.pop("/tf") == "foxglove.FrameTransform"
         assert schemas == {topic: CHANNELS[topic][0] for topic in schemas}
         assert schemas["/camera/image"] == "foxglove.CompressedImage" and schemas["/pose"] == "foxglove.PoseInFrame"
-        got = read_checked(path)
+        got = assert_foxglove_opens(path)
         source = {}
         for _, ch, m in make_reader(io.BytesIO(uploaded.accepted[sha])).iter_messages():
             source.setdefault(ch.topic, []).append(json.loads(m.data))
-        logs = got.pop("/log")
+        logs, tf = got.pop("/log"), got.pop("/tf")
         assert got == source  # every message of the recording, unchanged
+        check_transforms(got, tf)
         assert logs[0]["message"].startswith("episode of request") and logs[-1]["message"].startswith("stopped: ")
         with open(path, "rb") as f:
             meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
-        assert meta["export"]["source_sha256"] == sha and "episode" in meta
+        assert meta["export"]["source_sha256"] == sha
+        episode = meta["episode"]  # plain text, as Foxglove's metadata view shows it
+        assert episode["user"] == user and episode["mode"] == "teleop" and episode["policy_version"] == ""
+        assert episode["picked_up"] == "false" and episode["steps"] == str(uploaded.steps[sha])
+        assert not any(v.startswith('"') for v in episode.values())
+        assert EpisodeMeta.from_strings(episode).start_goal_m == float(episode["start_goal_m"]) > 2
 
     story = [m for sha in files for m in read_checked(files[sha])["/log"]]
     lines = [(m["level"], m["message"]) for m in story]
@@ -62,7 +124,7 @@ def test_journal_as_foxglove_mcap(uploaded, tmp_path, capsys):
     events = list(read_events(uploaded.site.data / "gateway" / "journal"))
     assert rc == 0 and summary["events"] == len(events) > 10
     assert schemas_of(out) == {"/gateway": "fleet.Event", "/log": "foxglove.Log"}
-    got = read_checked(out)
+    got = assert_foxglove_opens(out)  # every event and log line valid against its channel's schema
     assert [e["seq"] for e in got["/gateway"]] == [e.seq for e in events]
     assert [e["type"] for e in got["/gateway"]] == [e.type for e in events]
     assert len(got["/log"]) == len(events)
