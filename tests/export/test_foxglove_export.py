@@ -2,7 +2,10 @@
 
 import io
 import json
+import shutil
+from pathlib import Path
 
+import pytest
 from mcap.reader import make_reader
 
 from bus.journal import read_events
@@ -11,6 +14,9 @@ from fleet.cli import main
 from fleet.export.foxglove import INFO, WARNING
 from sim.robot.openbot import BODY
 from tests.export.checks import assert_foxglove_opens, read_checked, schemas_of
+
+# journals every service wrote (tests/fixtures/journals/make_old_journals.py), the events of each stream
+FIXTURE_JOURNALS = Path(__file__).parents[1] / "fixtures" / "journals"
 
 
 def run(capsys, *argv: str) -> tuple[int, dict]:
@@ -134,6 +140,20 @@ def test_journal_as_foxglove_mcap(uploaded, tmp_path, capsys):
     users = [e for e in got["/gateway"] if e["type"] == "user.added"]
     assert len(users) == 2 and all(set(u["body"]) == {"name"} for u in users)  # no salt, hash or bus key
     assert not any(k in e["body"] for e in got["/gateway"] for k in ("salt", "password_hash", "bus_key"))
+
+
+@pytest.mark.parametrize("service", ["gateway", "labeler", "learner", "registry"])
+def test_every_services_journal_opens_in_foxglove(service, tmp_path, capsys):
+    """The one command docs/export.md gives, on each service's journal: a file Foxglove opens."""
+    data = tmp_path / "data"
+    shutil.copytree(FIXTURE_JOURNALS / service, data / service / "journal")
+    out = tmp_path / f"{service}.mcap"
+    rc, summary = run(capsys, "export", "journal", service, "--data", str(data), "--out", str(out))
+    events = list(read_events(data / service / "journal"))
+    assert rc == 0 and summary["events"] == len(events) > 0
+    assert schemas_of(out) == {f"/{service}": "fleet.Event", "/log": "foxglove.Log"}
+    got = assert_foxglove_opens(out)
+    assert [e["seq"] for e in got[f"/{service}"]] == [e.seq for e in events] and len(got["/log"]) == len(events)
 
 
 def test_journal_of_a_service_without_one(uploaded, tmp_path, capsys):
