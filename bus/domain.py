@@ -18,18 +18,28 @@ from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar, Generic, Protocol, TypeVar
 
 from bus.envelope import Event
-from bus.schema import Schema
+from bus.schema import CommandBody, Schema
 
 S = TypeVar("S")
 
 
+B = TypeVar("B", bound=CommandBody)
+
+
 @dataclass(frozen=True)
-class Command:
+class Command(Generic[B]):
     name: str
     command_id: str
-    body: dict[str, Any]
+    body: B  # its contract's typed body (a CommandBody of contracts/), validated
     user: str | None  # the authenticated worker for `<prefix>/user/<u>/cmd/...`; None for services
     now_ns: int
+
+
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Tick(CommandBody):
+    """The clock's command, which the shell gives itself every `tick_s` (it has no body)."""
+
+    NAME: ClassVar[str] = "tick"
 
 
 class Body(Protocol):
@@ -64,13 +74,29 @@ Decision = list[Draft] | Answer
 
 @dataclass(frozen=True)
 class CommandSpec:
-    schema: Schema
+    body: type[CommandBody]  # the command's contract: its NAME, its fields and their checks
     max_bytes: int = 1 << 16
     # Bulk bytes (an upload) travel as the query payload itself, the {command_id, body} envelope as
     # its attachment, and reach decide as body[bulk_field]: no msgpack copy of many megabytes.
     bulk_field: str | None = None
     # I/O a command needs before decide (e.g. storing an upload's blob); returns the command to decide.
-    prepare: Callable[[Command], Command] | None = None
+    # Adds the body's prepared fields (dataclasses.replace), which the wire never carries.
+    prepare: Callable[[Command[Any]], Command[Any]] | None = None
+
+    @property
+    def name(self) -> str:
+        return self.body.NAME
+
+    @property
+    def schema(self) -> Schema:
+        """The wire body's schema, derived from the body's fields (bus.schema.CommandBody)."""
+        return self.body.schema()
+
+
+def commands(*specs: CommandSpec | type[CommandBody]) -> dict[str, CommandSpec]:
+    """A service's commands by name; a bare body class is a CommandSpec with the defaults."""
+    out = [s if isinstance(s, CommandSpec) else CommandSpec(s) for s in specs]
+    return {s.name: s for s in out}
 
 
 @dataclass
@@ -89,7 +115,7 @@ class ServiceDomain(Generic[S]):
     initial: Callable[[], S]
     decode: Callable[[Event], Any]  # the stream's contract: an event's typed body, or a FleetError("invalid")
     apply: Callable[[S, Any, Event], S]
-    decide: Callable[[S, Command], Decision]
+    decide: Callable[[S, Command[Any]], Decision]
     answer: Callable[[S, Any, Event], Any]
     service_commands: Mapping[str, CommandSpec] = field(default_factory=dict)  # `<prefix>/cmd/<service>/...`
     user_commands: Mapping[str, CommandSpec] = field(default_factory=dict)  # `<prefix>/user/<u>/cmd/...`
@@ -99,7 +125,7 @@ class ServiceDomain(Generic[S]):
         """Applies one event (decoded here): the fold of one."""
         return self.apply(state, self.decode(event), event)
 
-    def prepared(self, prepare: Mapping[str, Callable[[Command], Command]]) -> ServiceDomain[S]:
+    def prepared(self, prepare: Mapping[str, Callable[[Command[Any]], Command[Any]]]) -> ServiceDomain[S]:
         """This domain with the shell's I/O step before decide for the commands it names (CommandSpec.prepare)."""
         def specs(commands: Mapping[str, CommandSpec]) -> dict[str, CommandSpec]:
             return {n: replace(c, prepare=prepare.get(n, c.prepare)) for n, c in commands.items()}
@@ -128,7 +154,7 @@ class Folded(Generic[S]):
     answers: dict[str, Any] = field(default_factory=dict)  # causation -> answer
 
 
-def causation(command: Command) -> str:
+def causation(command: Command[Any]) -> str:
     """Names the command in its events: `<user>/<command_id>` for a worker's, so that one user's
     command id can never fetch another's answer (command ids have no `/`)."""
     return f"{command.user}/{command.command_id}" if command.user else command.command_id

@@ -24,11 +24,11 @@ import zenoh
 
 from bus import codec, keys
 from bus.blobs import SHA_RE, BlobStore
-from bus.domain import Answer, Command, CommandSpec, Domain, Draft, Folded, Notice, causation, fold
+from bus.domain import Answer, Command, CommandSpec, Domain, Draft, Folded, Notice, Tick, causation, fold
 from bus.envelope import Event
 from bus.errors import FleetError, invalid
 from bus.journal import Journal
-from bus.schema import Field, validate
+from bus.schema import CommandBody, Field, validate
 
 log = logging.getLogger(__name__)
 
@@ -67,8 +67,8 @@ class _LocalQuery:
 @dataclass
 class _Pending:
     query: zenoh.Query
-    command: Command
-    prepared: Future[Command] | None  # the command after its prepare step, once that I/O is done
+    command: Command[Any]
+    prepared: Future[Command[Any]] | None  # the command after its prepare step, once that I/O is done
 
 
 @dataclass
@@ -117,11 +117,12 @@ class ServiceShell:
         self.extra[kind] = handler
         self._declare(key, kind)
 
-    def submit(self, command: str, body: dict[str, Any], command_id: str | None = None) -> Future[Any]:
-        """Queues one of this service's own commands, as if it came over the bus; the Future
-        resolves to its answer once its events are durable (or raises its FleetError)."""
-        q = _LocalQuery(keys.command(self.name, command),
-                        codec.pack({"command_id": command_id or new_command_id(), "body": body}))
+    def submit(self, body: CommandBody, command_id: str | None = None) -> Future[Any]:
+        """Queues one of this service's own commands, as if it came over the bus (its wire body,
+        validated again like any other); the Future resolves to its answer once its events are
+        durable (or raises its FleetError)."""
+        q = _LocalQuery(keys.command(self.name, body.NAME),
+                        codec.pack({"command_id": command_id or new_command_id(), "body": body.to_body()}))
         self.inbox.put(Inbound("service", q))  # type: ignore[arg-type]
         return q.answer
 
@@ -173,7 +174,7 @@ class ServiceShell:
         replies = [s if callable(s) else self._guarded(item, lambda s=s: self._finish(s, events))
                    for item, s in zip(batch, started, strict=True)]
         if tick:
-            cmd = Command("tick", f"tick-{now}", {}, None, now)
+            cmd = Command(Tick.NAME, f"tick-{now}", Tick(), None, now)
             decision = self.domain.decide(self.state, cmd)
             if not isinstance(decision, Answer):
                 self._stage(cmd, decision, events)
@@ -232,7 +233,7 @@ class ServiceShell:
         result = decision.result if isinstance(decision, Answer) else self._stage(cmd, decision, events)
         return lambda: reply_ok(p.query, result)
 
-    def _parse(self, item: Inbound, now: int) -> tuple[Command, CommandSpec]:
+    def _parse(self, item: Inbound, now: int) -> tuple[Command[Any], CommandSpec]:
         key = str(item.query.key_expr)
         name = key.rsplit("/", 1)[-1]
         user = keys.user_of(key) if item.kind == "user" else None
@@ -262,10 +263,9 @@ class ServiceShell:
                 raise invalid(f"{spec.bulk_field} goes in the payload, not in the body",
                               {spec.bulk_field: "not allowed in the body"})
             body = {**body, spec.bulk_field: bulk}
-        body = validate(spec.schema, body, f"{name} body")
-        return Command(name, env["command_id"], body, user, now), spec
+        return Command(name, env["command_id"], spec.body.parse(body, f"{name} body"), user, now), spec
 
-    def _stage(self, cmd: Command, drafts: list[Draft], events: list[Event]) -> Any:
+    def _stage(self, cmd: Command[Any], drafts: list[Draft], events: list[Event]) -> Any:
         """Applies the drafts as events (durable once the batch is appended); returns the answer."""
         if not drafts:
             return None

@@ -11,52 +11,71 @@ from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, causation, dispatch
+from bus.domain import (
+    Answer,
+    Command,
+    CommandSpec,
+    Decision,
+    Draft,
+    ServiceDomain,
+    Tick,
+    causation,
+    commands,
+    dispatch,
+)
 from bus.envelope import Event
 from bus.errors import FleetError
-from bus.keys import NAME_RE
-from bus.schema import Field, in_range, one_of
 from contracts.event import Fact
 from contracts.gateway import (
+    ALL_USERS,
     EPISODE_FACTS,
     GATEWAY,
     SECRET_FIELDS,
     USER_FACTS,
+    AddUser,
+    CancelRequest,
+    ChangePassword,
     ClaimExpired,
     ClaimReleased,
     ClaimRenewed,
+    ClaimRequest,
+    CreateRequest,
+    DisableUser,
+    EnableUser,
     EpisodeAccepted,
     EpisodeRejected,
+    GetStats,
+    GetStatus,
+    ListEpisodes,
+    ListRequests,
+    ListUsers,
+    MyEpisodes,
+    MyStats,
+    NamedClaim,
+    NamedUser,
+    NewPassword,
+    OpenRequests,
     PasswordChanged,
+    ReleaseClaim,
+    RenewClaim,
     RequestCancelled,
     RequestClaimed,
     RequestCreated,
     RequestExpired,
     Upload,
+    UploadRecording,
     UserAdded,
     UserDisabled,
     UserEnabled,
+    UserFilter,
 )
 
 STREAM = GATEWAY.name
-ALL_USERS = "*"
-DEFAULT_LEASE_S = 120.0
 # A recording on a lapsed claim is still taken this long after its lease's end; after it the claim
 # is forgotten (and the upload refused as `no_claim`), so that the state does not keep every claim
 # of every robot that never came back.
 LAPSED_KEEP_S = 7 * 24 * 3600.0
 MAX_UPLOAD_BYTES = 64 << 20
-
-
-def _name(v: str) -> str | None:
-    return None if NAME_RE.match(v) else "must be 1-64 of a-z 0-9 _ . - starting with a letter or digit"
-
-
-def _users(v: list) -> str | None:
-    bad = [u for u in v if not isinstance(u, str) or (u != ALL_USERS and not NAME_RE.match(u))]
-    if not v:
-        return "name at least one user, or '*'"
-    return f"not user names: {bad[:5]}" if bad else None
 
 
 @dataclass
@@ -294,72 +313,72 @@ def _refuse(code: str, message: str) -> FleetError:
     return FleetError(code, message)
 
 
-def decide(s: GatewayState, cmd: Command) -> Decision:
+def decide(s: GatewayState, cmd: Command[Any]) -> Decision:
     handler = _HANDLERS.get(cmd.name)
     if handler is None:
         raise _refuse("unknown_command", f"the gateway has no command {cmd.name!r}")
     return handler(s, cmd)
 
 
-def _user_add(s: GatewayState, c: Command) -> Decision:
+def _user_add(s: GatewayState, c: Command[AddUser]) -> Decision:
     b = c.body
-    if b["name"] in s.users:
-        raise _refuse("exists", f"user {b['name']!r} exists; pick another name")
-    return [Draft.of(UserAdded(b["name"], b["salt"], b["password_hash"], b["bus_key"]))]
+    if b.name in s.users:
+        raise _refuse("exists", f"user {b.name!r} exists; pick another name")
+    return [Draft.of(UserAdded(b.name, b.salt, b.password_hash, b.bus_key))]
 
 
-def _known_user(s: GatewayState, c: Command) -> User:
-    u = s.users.get(c.body["name"])
+def _known_user(s: GatewayState, c: Command[NamedUser] | Command[NewPassword]) -> User:
+    u = s.users.get(c.body.name)
     if u is None:
-        raise _refuse("not_found", f"no user {c.body['name']!r}; `fleet users list` shows them")
+        raise _refuse("not_found", f"no user {c.body.name!r}; `fleet users list` shows them")
     return u
 
 
-def _user_disable(s: GatewayState, c: Command) -> Decision:
+def _user_disable(s: GatewayState, c: Command[DisableUser]) -> Decision:
     u = _known_user(s, c)
     if u.disabled:
         return Answer({"name": u.name, "event": UserDisabled.TYPE})
     return [Draft.of(UserDisabled(u.name))]
 
 
-def _user_enable(s: GatewayState, c: Command) -> Decision:
+def _user_enable(s: GatewayState, c: Command[EnableUser]) -> Decision:
     u = _known_user(s, c)
     if not u.disabled:
         return Answer({"name": u.name, "event": UserEnabled.TYPE})
     return [Draft.of(UserEnabled(u.name))]
 
 
-def _user_password(s: GatewayState, c: Command) -> Decision:
+def _user_password(s: GatewayState, c: Command[ChangePassword]) -> Decision:
     u = _known_user(s, c)
     b = c.body
-    return [Draft.of(PasswordChanged(u.name, b["salt"], b["password_hash"], b["bus_key"]))]
+    return [Draft.of(PasswordChanged(u.name, b.salt, b.password_hash, b.bus_key))]
 
 
-def _user_list(s: GatewayState, c: Command) -> Decision:
+def _user_list(s: GatewayState, c: Command[ListUsers]) -> Decision:
     return Answer([{"name": u.name, "disabled": u.disabled, "created_ns": u.created_ns,
                     **asdict(s.stats.get(u.name, WorkerStats()))} for u in s.users.values()])
 
 
-def _request_create(s: GatewayState, c: Command) -> Decision:
+def _request_create(s: GatewayState, c: Command[CreateRequest]) -> Decision:
     b = c.body
-    rid = b["request_id"] or c.command_id
+    rid = b.request_id or c.command_id
     if rid in s.requests:
         raise _refuse("exists", f"request {rid!r} exists; use another request_id")
-    unknown = [u for u in b["users"] if u != ALL_USERS and u not in s.users]
+    unknown = [u for u in b.users if u != ALL_USERS and u not in s.users]
     if unknown:
         raise FleetError("invalid", "the request names unknown users; add them first",
                          {"users": f"unknown: {unknown[:5]}"})
-    return [Draft.of(RequestCreated(rid, b["policy"], b["task"], b["users"], b["episodes"], b["lease_s"],
-                                    c.now_ns + int(b["expires_s"] * 1e9)))]
+    return [Draft.of(RequestCreated(rid, b.policy, b.task, b.users, b.episodes, b.lease_s,
+                                    c.now_ns + int(b.expires_s * 1e9)))]
 
 
-def _request_cancel(s: GatewayState, c: Command) -> Decision:
-    req = _open_request(s, c.body["request_id"])
-    return [Draft.of(RequestCancelled(req.request_id, drain=bool(c.body.get("drain"))))]
+def _request_cancel(s: GatewayState, c: Command[CancelRequest]) -> Decision:
+    req = _open_request(s, c.body.request_id)
+    return [Draft.of(RequestCancelled(req.request_id, drain=c.body.drain))]
 
 
-def _request_list(s: GatewayState, c: Command) -> Decision:
-    status = c.body["status"]
+def _request_list(s: GatewayState, c: Command[ListRequests]) -> Decision:
+    status = c.body.status
     return Answer([r.summary() for r in s.requests.values() if status in ("", r.status)])
 
 
@@ -372,12 +391,21 @@ def _open_request(s: GatewayState, rid: str) -> Request:
     return req
 
 
-def _stats(s: GatewayState, c: Command) -> Decision:
-    user = c.user or c.body.get("user", "")  # a worker sees only their own
+def _whose(c: Command[UserFilter] | Command[MyStats] | Command[MyEpisodes]) -> str:
+    """Whose to answer: a worker sees only their own (their command names no user); the admin the
+    user the body names, or everyone's ("")."""
+    if c.user:
+        return c.user
+    assert isinstance(c.body, UserFilter)
+    return c.body.user
+
+
+def _stats(s: GatewayState, c: Command[GetStats] | Command[MyStats]) -> Decision:
+    user = _whose(c)
     return Answer({u: asdict(st) for u, st in s.stats.items() if user in ("", u)})
 
 
-def _status(s: GatewayState, c: Command) -> Decision:
+def _status(s: GatewayState, c: Command[GetStatus]) -> Decision:
     reqs = list(s.requests.values())
     return Answer({
         "users": len(s.users),
@@ -389,87 +417,88 @@ def _status(s: GatewayState, c: Command) -> Decision:
     })
 
 
-def _episode_list(s: GatewayState, c: Command) -> Decision:
-    user = c.user or c.body.get("user", "")
+def _episode_list(s: GatewayState, c: Command[ListEpisodes] | Command[MyEpisodes]) -> Decision:
+    user = _whose(c)
     return Answer([asdict(e) for e in s.episodes.values() if user in ("", e.user)])
 
 
-def _requests_for_user(s: GatewayState, c: Command) -> Decision:
+def _requests_for_user(s: GatewayState, c: Command[OpenRequests]) -> Decision:
     assert c.user
     return Answer([r.summary() for r in s.requests.values() if r.permits(c.user) and r.free() > 0])
 
 
-def _active_user(s: GatewayState, c: Command) -> User:
+def _active_user(s: GatewayState, c: Command[Any]) -> User:
     u = s.users.get(c.user or "")
     if u is None or u.disabled:
         raise _refuse("forbidden", f"user {c.user!r} is unknown or disabled")
     return u
 
 
-def _claim(s: GatewayState, c: Command) -> Decision:
+def _claim(s: GatewayState, c: Command[ClaimRequest]) -> Decision:
     _active_user(s, c)
-    req = _open_request(s, c.body["request_id"])
+    req = _open_request(s, c.body.request_id)
     if not req.permits(c.user or ""):
         raise _refuse("forbidden", f"request {req.request_id!r} is not for user {c.user!r}")
     if req.free() <= 0:
         raise _refuse("taken", f"request {req.request_id!r} has no free episode; another worker claimed it")
-    return [Draft.of(RequestClaimed(causation(c), req.request_id, c.user or "", c.body["robot"],
+    return [Draft.of(RequestClaimed(causation(c), req.request_id, c.user or "", c.body.robot,
                                     c.now_ns + int(req.lease_s * 1e9)))]
 
 
-def _own_claim(s: GatewayState, c: Command) -> Claim:
-    rid = s.claims.get(c.body["claim_id"])
-    claim = s.requests[rid].claims[c.body["claim_id"]] if rid else None
+def _own_claim(s: GatewayState, c: Command[NamedClaim]) -> Claim:
+    claim_id = c.body.claim_id
+    rid = s.claims.get(claim_id)
+    claim = s.requests[rid].claims[claim_id] if rid else None
     if claim is None or claim.user != c.user:
-        raise _refuse("no_claim", f"claim {c.body['claim_id']!r} is not an active claim of {c.user!r}; "
+        raise _refuse("no_claim", f"claim {claim_id!r} is not an active claim of {c.user!r}; "
                       f"it was released, lapsed over {LAPSED_KEEP_S / 86400:g} days ago, or was never yours: "
                       "claim the request again")
     return claim
 
 
-def _renew(s: GatewayState, c: Command) -> Decision:
+def _renew(s: GatewayState, c: Command[RenewClaim]) -> Decision:
     claim = _own_claim(s, c)
     lease = s.requests[claim.request_id].lease_s
     return [Draft.of(ClaimRenewed(claim.claim_id, c.now_ns + int(lease * 1e9)))]
 
 
-def _release_cmd(s: GatewayState, c: Command) -> Decision:
+def _release_cmd(s: GatewayState, c: Command[ReleaseClaim]) -> Decision:
     claim = _own_claim(s, c)
     return [Draft.of(ClaimReleased(claim.claim_id, claim.request_id))]
 
 
-def _upload(s: GatewayState, c: Command) -> Decision:
-    """Decides on a recording the shell has stored and inspected (body from `prepare_upload`)."""
+def _upload(s: GatewayState, c: Command[UploadRecording]) -> Decision:
+    """Decides on a recording the shell has stored and inspected (its prepared fields, `prepare_upload`)."""
     b = c.body
-    known = s.episodes.get(b["sha"])
+    meta = b.meta
+    assert meta is not None, "upload needs its prepare step (the shell's prepare_upload)"
+    known = s.episodes.get(b.sha)
     if known is not None and known.user == c.user:
         return Answer({**episode_answer(known, s), "duplicate": True})
     _active_user(s, c)
-    lapsed = s.lapsed.get(b["claim_id"])
+    lapsed = s.lapsed.get(b.claim_id)
     claim = lapsed if lapsed is not None and lapsed.user == c.user else _own_claim(s, c)
     if known is not None:
         raise _refuse("duplicate", "another worker uploaded this very recording; record your own episode")
-    meta = b["meta"]
-    reason = b["rejection"] or ""
-    if not reason and meta["user"] != c.user:
-        reason = f"the recording names user {meta['user']!r}, not the uploader {c.user!r}"
-    if not reason and meta["claim_id"] != claim.claim_id:
-        reason = f"the recording is for claim {meta['claim_id']!r}, not {claim.claim_id!r}"
+    reason = b.rejection
+    if not reason and meta.user != c.user:
+        reason = f"the recording names user {meta.user!r}, not the uploader {c.user!r}"
+    if not reason and meta.claim_id != claim.claim_id:
+        reason = f"the recording is for claim {meta.claim_id!r}, not {claim.claim_id!r}"
     req = s.requests[claim.request_id]
-    if not reason and req.policy != "teleop" and meta["policy_version"] != req.policy:
-        reason = f"the request asks for policy {req.policy!r}, the recording ran {meta['policy_version']!r}"
+    if not reason and req.policy != "teleop" and meta.policy_version != req.policy:
+        reason = f"the request asks for policy {req.policy!r}, the recording ran {meta.policy_version!r}"
     if not reason and claim is lapsed and req.free() <= 0:
         # Kept (it is stored), not counted: the request went on without this claim.
         reason = (f"late: claim {claim.claim_id!r} had lapsed (its lease ran out, or the request ended) and request "
                   f"{req.request_id!r} ({req.status}) has no free episode left for it")
     upload = EpisodeRejected if reason else EpisodeAccepted
     return [Draft.of(upload(
-        b["sha"], c.user or "", claim.robot, claim.request_id, claim.claim_id, reason, meta["mode"],
-        meta["policy_version"], meta["stop_reason"], (meta["ended_ns"] - meta["started_ns"]) / 1e9, meta["steps"],
-        b["size"]))]
+        b.sha, c.user or "", claim.robot, claim.request_id, claim.claim_id, reason, meta.mode,
+        meta.policy_version, meta.stop_reason, (meta.ended_ns - meta.started_ns) / 1e9, meta.steps, b.size))]
 
 
-def _tick(s: GatewayState, c: Command) -> Decision:
+def _tick(s: GatewayState, c: Command[Tick]) -> Decision:
     drafts: list[Draft] = []
     for req in s.requests.values():
         if req.status == "open" and req.expires_ns <= c.now_ns:
@@ -489,53 +518,19 @@ _HANDLERS = {
     "upload": _upload, "tick": _tick,
 }
 
-_EMPTY: dict[str, Field] = {}
-_NAME_AND_PASSWORD = {"name": Field(str, check=_name), "password": Field(
-    str, max_len=256, check=lambda v: None if len(v) >= 8 else "must have at least 8 characters")}
-SERVICE_COMMANDS: dict[str, CommandSpec] = {
-    # user.add arrives with a password; the shell's prepare step turns it into salt, hash and bus key.
-    "user.add": CommandSpec(_NAME_AND_PASSWORD),
-    "user.password": CommandSpec(_NAME_AND_PASSWORD),  # prepared the same way
-    "user.disable": CommandSpec({"name": Field(str, check=_name)}),
-    "user.enable": CommandSpec({"name": Field(str, check=_name)}),
-    "user.list": CommandSpec(_EMPTY),
-    "request.create": CommandSpec({
-        "request_id": Field(str, required=False, default="", check=lambda v: _name(v) if v else None),
-        "policy": Field(str, max_len=128),
-        "task": Field(str, max_len=1024),
-        "users": Field(list, check=_users),
-        "episodes": Field(int, check=in_range(1, 100_000)),
-        "expires_s": Field(float, required=False, default=24 * 3600.0, check=in_range(1, 365 * 24 * 3600)),
-        "lease_s": Field(float, required=False, default=DEFAULT_LEASE_S, check=in_range(0.1, 24 * 3600)),
-    }),
-    # drain: no new claims, but the active ones may still upload (a policy's request replaced by its successor's)
-    "request.cancel": CommandSpec({"request_id": Field(str, max_len=64),
-                                   "drain": Field(bool, required=False, default=False)}),
-    "request.list": CommandSpec({"status": Field(str, required=False, default="",
-                                                 check=lambda v: one_of("", "open", "closed", "cancelled",
-                                                                        "expired")(v))}),
-    "stats": CommandSpec({"user": Field(str, required=False, default="", max_len=64)}),
-    "status": CommandSpec(_EMPTY),
-    "episodes": CommandSpec({"user": Field(str, required=False, default="", max_len=64)}),
-}
-USER_COMMANDS: dict[str, CommandSpec] = {
-    "requests": CommandSpec(_EMPTY),
-    "claim": CommandSpec({"request_id": Field(str, max_len=64), "robot": Field(str, check=_name)}),
-    "renew": CommandSpec({"claim_id": Field(str, max_len=160)}),
-    "release": CommandSpec({"claim_id": Field(str, max_len=160)}),
-    # The shell's prepare step stores the recording and replaces it by {sha, size, meta, rejection}.
-    "upload": CommandSpec({"claim_id": Field(str, max_len=160), "recording": Field(bytes)},
-                          max_bytes=MAX_UPLOAD_BYTES, bulk_field="recording"),
-    "episodes": CommandSpec(_EMPTY),
-    "stats": CommandSpec(_EMPTY),
-}
+SERVICE_COMMANDS: dict[str, CommandSpec] = commands(
+    AddUser, ChangePassword, DisableUser, EnableUser, ListUsers, CreateRequest, CancelRequest, ListRequests,
+    GetStats, GetStatus, ListEpisodes)
+USER_COMMANDS: dict[str, CommandSpec] = commands(
+    OpenRequests, ClaimRequest, RenewClaim, ReleaseClaim,
+    CommandSpec(UploadRecording, max_bytes=MAX_UPLOAD_BYTES, bulk_field="recording"), MyEpisodes, MyStats)
 
 DOMAIN = ServiceDomain(STREAM, GatewayState, GATEWAY.decode, apply, decide, answer, SERVICE_COMMANDS,
                        USER_COMMANDS, SECRET_FIELDS)
 
 
 def gateway_domain(max_upload_bytes: int = MAX_UPLOAD_BYTES,
-           prepare: Mapping[str, Callable[[Command], Command]] | None = None) -> ServiceDomain[GatewayState]:
+           prepare: Mapping[str, Callable[[Command[Any]], Command[Any]]] | None = None) -> ServiceDomain[GatewayState]:
     """The Domain the shell runs: with its I/O step per command name (see CommandSpec.prepare), and
     its limit on uploads."""
     d = DOMAIN.prepared(prepare or {})

@@ -6,7 +6,7 @@ import argparse
 import hashlib
 import json
 import secrets
-from dataclasses import asdict, replace
+from dataclasses import replace
 from typing import Any
 
 import zenoh
@@ -22,7 +22,7 @@ from bus.runner import service_main
 from bus.service import ServiceShell, reply_error
 from bus.session import bus_key
 from bus.site import Site, write_private
-from contracts.gateway import GATEWAY, REQUEST_FACTS, USER_FACTS, Upload
+from contracts.gateway import GATEWAY, REQUEST_FACTS, USER_FACTS, NewPassword, Upload, UploadRecording
 from services.fleet_gateway.domain import MAX_UPLOAD_BYTES, GatewayState, gateway_domain
 
 NAME = "gateway"
@@ -68,20 +68,20 @@ class GatewayShell(ServiceShell):
         self.serve_blobs(self.blobs)
 
     # -- I/O steps before decide --
-    def prepare_user_add(self, cmd: Command) -> Command:
+    def prepare_user_add(self, cmd: Command[NewPassword]) -> Command[NewPassword]:
         """user.add and user.password: the password becomes a fresh salt, its hash and the bus key."""
         salt = secrets.token_hex(16)
-        name, password = cmd.body["name"], cmd.body["password"]
-        return replace(cmd, body={"name": name, "salt": salt, "password_hash": password_hash(password, salt),
-                                  "bus_key": bus_key(self.site.site_id, name, password)})
+        name, password = cmd.body.name, cmd.body.password
+        return replace(cmd, body=replace(cmd.body, password="", salt=salt, password_hash=password_hash(password, salt),
+                                         bus_key=bus_key(self.site.site_id, name, password)))
 
-    def prepare_upload(self, cmd: Command) -> Command:
-        data: bytes = cmd.body["recording"]
+    def prepare_upload(self, cmd: Command[UploadRecording]) -> Command[UploadRecording]:
+        data = cmd.body.recording
         sha = sha256(data)
         insp = inspect(data)
         self.blobs.put(data, sha)  # durable before the event that names it
-        return replace(cmd, body={"claim_id": cmd.body["claim_id"], "sha": sha, "size": len(data),
-                                  "meta": asdict(insp.meta), "rejection": insp.rejection})
+        return replace(cmd, body=replace(cmd.body, recording=b"", sha=sha, size=len(data), meta=insp.meta,
+                                         rejection=insp.rejection or ""))
 
     # -- extra queryables --
     def serve_recording(self, q: zenoh.Query, s: GatewayState) -> None:

@@ -16,17 +16,27 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, commands, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
-from bus.schema import Field, in_range, list_of
 from contracts.gateway import GATEWAY
-from contracts.labeler import LABELER, DatasetCreated, EpisodeLabeled, EpisodeSkipped, Labelled
+from contracts.labeler import (
+    LABELER,
+    CreateDataset,
+    DatasetCreated,
+    EpisodeLabeled,
+    EpisodeSkipped,
+    LabelerStatus,
+    Labelled,
+    ListDatasets,
+    ListLabelled,
+    RecordLabels,
+    ShowDataset,
+    SkipLabels,
+)
 
 STREAM = LABELER.name
 FOLLOWS = GATEWAY.name
-SHA = Field(str, check=lambda v: None if len(v) == 64 and all(c in "0123456789abcdef" for c in v) else
-            "must be a sha256 (64 lowercase hex digits)")
 
 
 @dataclass
@@ -113,81 +123,64 @@ def answer(s: LabelerState, f: Labelled | DatasetCreated, ev: Event) -> Any:
     return episode_json(s.episodes[f.sha])
 
 
-def _record(s: LabelerState, c: Command) -> Decision:
+def _record(s: LabelerState, c: Command[RecordLabels] | Command[SkipLabels]) -> Decision:
     b = c.body
-    known = s.episodes.get(b["sha"])
+    known = s.episodes.get(b.sha)
     if known is not None:
         return Answer(episode_json(known))
-    if c.name == "label.record":
-        return [Draft.of(EpisodeLabeled(b["sha"], b["user"], b["robot"], b["request_id"], b["gateway_seq"],
-                                        b["labels"], b["frames"], b["depth"], b["floor_fraction"],
-                                        b["boundary_mean"]))]
-    return [Draft.of(EpisodeSkipped(b["sha"], b["user"], b["robot"], b["request_id"], b["gateway_seq"],
-                                    b["reason"]))]
+    if isinstance(b, RecordLabels):
+        return [Draft.of(EpisodeLabeled(b.sha, b.user, b.robot, b.request_id, b.gateway_seq, b.labels, b.frames,
+                                        b.depth, b.floor_fraction, b.boundary_mean))]
+    return [Draft.of(EpisodeSkipped(b.sha, b.user, b.robot, b.request_id, b.gateway_seq, b.reason))]
 
 
-def _dataset_create(s: LabelerState, c: Command) -> Decision:
+def _dataset_create(s: LabelerState, c: Command[CreateDataset]) -> Decision:
     b = c.body
-    name = b["name"] or f"labels-v{len(s.datasets) + 1}"
+    name = b.name or f"labels-v{len(s.datasets) + 1}"
     if name in s.datasets or name == "all":
         raise FleetError("exists", f"a data set {name!r} exists; pick another name")
-    eps = [e for e in s.labeled() if not b["users"] or e.user in b["users"]]
+    eps = [e for e in s.labeled() if not b.users or e.user in b.users]
     if not eps:
         raise FleetError("empty", "no labelled episodes to put in a data set yet"
-                         + (f" from users {b['users']}" if b["users"] else ""))
-    return [Draft.of(DatasetCreated(name, [e.sha for e in eps], sum(e.frames for e in eps), b["note"]))]
+                         + (f" from users {b.users}" if b.users else ""))
+    return [Draft.of(DatasetCreated(name, [e.sha for e in eps], sum(e.frames for e in eps), b.note))]
 
 
-def _datasets(s: LabelerState, c: Command) -> Decision:
+def _datasets(s: LabelerState, c: Command[ListDatasets]) -> Decision:
     return Answer([dataset_json(s, d) for d in [_all(s), *s.datasets.values()]])
 
 
-def _dataset_show(s: LabelerState, c: Command) -> Decision:
-    name = c.body["name"]
+def _dataset_show(s: LabelerState, c: Command[ShowDataset]) -> Decision:
+    name = c.body.name
     d = _all(s) if name == "all" else s.datasets.get(name)
     if d is None:
         raise FleetError("not_found", f"no data set {name!r}; `datasets` lists them")
     return Answer(dataset_json(s, d, with_episodes=True))
 
 
-def _episodes(s: LabelerState, c: Command) -> Decision:
-    u = c.body["user"]
+def _episodes(s: LabelerState, c: Command[ListLabelled]) -> Decision:
+    u = c.body.user
     return Answer([episode_json(e) for e in s.episodes.values() if u in ("", e.user)])
 
 
-def _status(s: LabelerState, c: Command) -> Decision:
+def _status(s: LabelerState, c: Command[LabelerStatus]) -> Decision:
     eps = s.labeled()
     return Answer({"gateway_seq": s.gateway_seq, "labeled": len(eps), "skipped": len(s.episodes) - len(eps),
                    "frames": sum(e.frames for e in eps), "datasets": len(s.datasets)})
 
 
-_HANDLERS: dict[str, Callable[[LabelerState, Command], Decision]] = {
+_HANDLERS: dict[str, Callable[[LabelerState, Command[Any]], Decision]] = {
     "label.record": _record, "label.skip": _record, "dataset.create": _dataset_create, "datasets": _datasets,
     "dataset.show": _dataset_show, "episodes": _episodes, "status": _status,
 }
 
 
-def decide(s: LabelerState, c: Command) -> Decision:
+def decide(s: LabelerState, c: Command[Any]) -> Decision:
     return _HANDLERS[c.name](s, c)
 
 
-_EPISODE = {"sha": SHA, "user": Field(str, max_len=64), "robot": Field(str, max_len=64),
-            "request_id": Field(str, max_len=64), "gateway_seq": Field(int, check=in_range(1, 2**62))}
-COMMANDS: dict[str, CommandSpec] = {
-    # The labeler's own commands (its follower thread submits them once a label blob is durable).
-    "label.record": CommandSpec({**_EPISODE, "labels": SHA, "frames": Field(int, check=in_range(1, 10**7)),
-                                 "depth": Field(str, max_len=32), "floor_fraction": Field(float),
-                                 "boundary_mean": Field(float)}),
-    "label.skip": CommandSpec({**_EPISODE, "reason": Field(str, max_len=2000)}),
-    "dataset.create": CommandSpec({
-        "name": Field(str, required=False, default="", max_len=64),
-        "users": Field(list, required=False, default=[], check=list_of(str, 10_000)),
-        "note": Field(str, required=False, default="", max_len=2000)}),
-    "datasets": CommandSpec({}),
-    "dataset.show": CommandSpec({"name": Field(str, max_len=64)}),
-    "episodes": CommandSpec({"user": Field(str, required=False, default="", max_len=64)}),
-    "status": CommandSpec({}),
-}
+COMMANDS: dict[str, CommandSpec] = commands(
+    RecordLabels, SkipLabels, CreateDataset, ListDatasets, ShowDataset, ListLabelled, LabelerStatus)
 
 
 DOMAIN = ServiceDomain(STREAM, LabelerState, LABELER.decode, apply, decide, answer, COMMANDS)

@@ -39,6 +39,7 @@ from bus.service import ServiceShell
 from bus.site import Site
 from contracts.floor import LabelConfig, MonocularDepth
 from contracts.gateway import GATEWAY, EpisodeAccepted
+from contracts.labeler import RecordLabels, SkipLabels
 from contracts.labels import DEFAULT_CONFIG, NoDepth, label_recording
 from services.labeler.domain import DOMAIN, FOLLOWS, LabelerState
 
@@ -93,24 +94,24 @@ class LabelerShell(ServiceShell):
         try:
             labels = label_recording(recording, body["sha"], self.cfg, self.monocular, self.stride)
         except NoDepth as e:
-            self._submit("label.skip", {**body, "reason": str(e)})
+            self._submit(SkipLabels(**body, reason=str(e)))
             log.info("skipped episode %s of %s: %s", body["sha"][:12], body["user"], e)
             return
         except Exception as e:  # the recording itself is bad: retrying would fail again and block the rest
             log.exception("cannot label episode %s of %s; skipped", body["sha"][:12], body["user"])
-            self._submit("label.skip", {**body, "reason": f"cannot label it: {type(e).__name__}: {e}"})
+            self._submit(SkipLabels(**body, reason=f"cannot label it: {type(e).__name__}: {e}"))
             return
         blob = labels.to_bytes()
         label_sha = self.blobs.put(blob)  # durable before the event that names it
         floor = labels.mask.reshape(len(labels), -1).mean(axis=1)
-        self._submit("label.record", {
-            **body, "labels": label_sha, "frames": len(labels), "depth": labels.meta["depth"],
-            "floor_fraction": float(floor.mean()), "boundary_mean": float(np.mean(labels.boundary))})
+        self._submit(RecordLabels(
+            **body, labels=label_sha, frames=len(labels), depth=labels.meta["depth"],
+            floor_fraction=float(floor.mean()), boundary_mean=float(np.mean(labels.boundary))))
         log.info("labelled episode %s of %s: %d frames in %.2f s, label blob %s (%d bytes)", body["sha"][:12],
                  body["user"], len(labels), time.perf_counter() - started, label_sha[:12], len(blob))
 
-    def _submit(self, command: str, body: dict[str, Any]) -> Any:
-        return self.submit(command, body, command_id=f"{command}.{body['sha'][:40]}").result(timeout=60)
+    def _submit(self, body: RecordLabels | SkipLabels) -> Any:
+        return self.submit(body, command_id=f"{body.NAME}.{body.sha[:40]}").result(timeout=60)
 
 
 def main(argv: list[str] | None = None) -> int:

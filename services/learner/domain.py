@@ -16,12 +16,20 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, commands, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
-from bus.schema import Field, in_range
 from contracts.event import Fact
-from contracts.learner import CHANGES, LEARNER, EpisodeLearned, RequestOpened, VersionTrained
+from contracts.learner import (
+    LEARNER,
+    EpisodeLearned,
+    Learn,
+    LearnerStatus,
+    RecordOpened,
+    RecordTrained,
+    RequestOpened,
+    VersionTrained,
+)
 from contracts.motors import fleet_ratio
 
 STREAM = LEARNER.name
@@ -79,37 +87,37 @@ def status(s: LearnerState) -> dict[str, Any]:
             "wheel_ratio": fleet_ratio(s.wheel_ratios), "wheel_ratio_episodes": len(s.wheel_ratios)}
 
 
-def _learn(s: LearnerState, c: Command) -> Decision:
-    learned = EpisodeLearned(**c.body)
+def _learn(s: LearnerState, c: Command[Learn]) -> Decision:
+    learned = EpisodeLearned(**c.body.to_body())
     if learned.sha in s.learned:
         return Answer({"duplicate": True, **s.learned[learned.sha].to_body()})
     return [Draft.of(learned)]
 
 
-def _trained(s: LearnerState, c: Command) -> Decision:
-    trained = VersionTrained(**c.body)
+def _trained(s: LearnerState, c: Command[RecordTrained]) -> Decision:
+    trained = VersionTrained(**c.body.to_body())
     if any(v.version == trained.version for v in s.versions):
         raise FleetError("conflict", f"version {trained.version!r} is recorded already")
     return [Draft.of(trained)]
 
 
-def _opened(s: LearnerState, c: Command) -> Decision:
-    opened = RequestOpened(**c.body)
+def _opened(s: LearnerState, c: Command[RecordOpened]) -> Decision:
+    opened = RequestOpened(**c.body.to_body())
     if s.request == opened:
         return Answer(opened.to_body())
     return [Draft.of(opened)]
 
 
-def _status(s: LearnerState, c: Command) -> Decision:
+def _status(s: LearnerState, c: Command[LearnerStatus]) -> Decision:
     return Answer(status(s))
 
 
-_HANDLERS: dict[str, Callable[[LearnerState, Command], Decision]] = {
+_HANDLERS: dict[str, Callable[[LearnerState, Command[Any]], Decision]] = {
     "learn": _learn, "trained": _trained, "opened": _opened, "status": _status,
 }
 
 
-def decide(s: LearnerState, c: Command) -> Decision:
+def decide(s: LearnerState, c: Command[Any]) -> Decision:
     return _HANDLERS[c.name](s, c)
 
 
@@ -117,33 +125,7 @@ def answer(s: LearnerState, f: Fact, ev: Event) -> Any:
     return ev.body
 
 
-def _figures(v: dict) -> str | None:
-    ok = all(isinstance(k, str) and isinstance(x, int | float) and not isinstance(x, bool) for k, x in v.items())
-    return None if ok else "must be {name: number}"
-
-
-def _scale(v: list) -> str | None:
-    ok = len(v) == 2 and all(isinstance(x, int | float) and not isinstance(x, bool) and 0 < x <= 1 for x in v)
-    return None if ok else "must be [left, right], each in (0, 1]"
-
-
-SHA = Field(str, max_len=64, check=lambda v: None if len(v) == 64 else "must be a sha256 (64 hex digits)")
-COUNT = Field(int, check=in_range(0, 10**12))
-NAME = Field(str, max_len=128)
-COMMANDS: dict[str, CommandSpec] = {
-    "learn": CommandSpec({"sha": SHA, "gateway_seq": COUNT, "user": NAME, "robot": NAME, "policy_version": NAME,
-                          "stop_reason": NAME, "steps": COUNT, "transitions": COUNT,
-                          "wheel_ratio": Field(float, required=False, check=lambda v: None if 0 < v < 100 else
-                                               "must be a gain ratio in (0, 100)")}),
-    "trained": CommandSpec({"version": NAME, "parent": Field(str, max_len=128, required=False, default=""),
-                            "episodes": COUNT, "transitions": COUNT, "updates": COUNT,
-                            "figures": Field(dict, check=_figures), "promoted": Field(bool),
-                            "change": Field(str, required=False, default="trained",
-                                            check=lambda v: None if v in CHANGES else f"must be one of {CHANGES}"),
-                            "wheel_scale": Field(list, required=False, default=[1.0, 1.0], check=_scale)}),
-    "opened": CommandSpec({"request_id": NAME, "policy_version": NAME}),
-    "status": CommandSpec({}),
-}
+COMMANDS: dict[str, CommandSpec] = commands(Learn, RecordTrained, RecordOpened, LearnerStatus)
 
 
 DOMAIN = ServiceDomain(STREAM, LearnerState, LEARNER.decode, apply, decide, answer, COMMANDS)

@@ -52,6 +52,7 @@ from bus.service import ServiceShell, new_command_id
 from bus.site import Site
 from contracts import motors as M
 from contracts.gateway import GATEWAY, EpisodeAccepted
+from contracts.learner import Learn, RecordOpened, RecordTrained
 from contracts.policy.observations import ObsSpec
 from contracts.policy.waypoints import config_for
 from contracts.policy.worlds import WorldPlan
@@ -247,10 +248,10 @@ class LearnerShell(ServiceShell):
         tr = self._transitions_of(blob, ep.policy_version)
         ratio = C.recording_ratio(blob)
         n = len(tr) if tr is not None else 0
-        body = {"sha": ep.sha, "gateway_seq": gateway_seq, "user": ep.user, "robot": ep.robot,
-                "policy_version": ep.policy_version, "stop_reason": ep.stop_reason, "steps": ep.steps,
-                "transitions": n, "wheel_ratio": ratio}
-        self._answer(self.submit("learn", body, command_id=f"learn-{ep.sha[:32]}"))
+        learned = Learn(sha=ep.sha, gateway_seq=gateway_seq, user=ep.user, robot=ep.robot,
+                        policy_version=ep.policy_version, stop_reason=ep.stop_reason, steps=ep.steps, transitions=n,
+                        wheel_ratio=ratio)
+        self._answer(self.submit(learned, command_id=f"learn-{ep.sha[:32]}"))
         if tr is not None and n:
             with self.lock:
                 self.buffer.add(tr)
@@ -386,9 +387,9 @@ class LearnerShell(ServiceShell):
         v = persist(lambda: client.call(self.session, keys.command("registry", "publish"), body, bulk=model,
                                         command_id=cid, timeout=30), self.stop, "publishing a version")
         scale = C.scale_of(model)
-        self._answer(self.submit("trained", {"version": v["version"], "parent": parent, "episodes": episodes,
-                                "transitions": steps, "updates": self.updates, "figures": body["figures"],
-                                "promoted": promote, "change": change, "wheel_scale": list(scale)}))
+        self._answer(self.submit(RecordTrained(version=v["version"], parent=parent, episodes=episodes,
+                                               transitions=steps, updates=self.updates, figures=body["figures"],
+                                               promoted=promote, change=change, wheel_scale=list(scale))))
         self.scales[v["version"]] = scale
         return str(v["version"])
 
@@ -413,7 +414,7 @@ class LearnerShell(ServiceShell):
                         f"cancelling {old['request_id']}")
             except FleetError as e:
                 log.info("previous request %s: %s", request.request_id, e)
-        self._answer(self.submit("opened", {"request_id": rid, "policy_version": version}))
+        self._answer(self.submit(RecordOpened(request_id=rid, policy_version=version)))
 
     def close(self) -> None:
         self.stop.set()

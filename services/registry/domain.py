@@ -6,11 +6,21 @@ from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, dispatch
+from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, commands, dispatch
 from bus.envelope import Event
 from bus.errors import FleetError
-from bus.schema import Field, in_range, one_of
-from contracts.registry import KINDS, REGISTRY, VersionPromoted, VersionPublished, VersionRolledBack
+from contracts.registry import (
+    REGISTRY,
+    ListVersions,
+    LiveVersions,
+    PromoteVersion,
+    PublishVersion,
+    RollBack,
+    ShowVersion,
+    VersionPromoted,
+    VersionPublished,
+    VersionRolledBack,
+)
 
 STREAM = REGISTRY.name
 MAX_MODEL_BYTES = 64 << 20
@@ -76,26 +86,26 @@ def _version(s: RegistryState, name: str) -> Version:
     return v
 
 
-def _publish(s: RegistryState, c: Command) -> Decision:
+def _publish(s: RegistryState, c: Command[PublishVersion]) -> Decision:
     b = c.body
-    if b["parent"] and b["parent"] not in s.versions:
-        raise FleetError("invalid", "the parent version is unknown", {"parent": f"no version {b['parent']!r}"})
-    version = f"{b['kind']}-v{s.count(b['kind']) + 1}"
-    published = Draft.of(VersionPublished(version, b["kind"], b["sha"], b["size"], b["spec"], b["parent"],
-                                          b["episodes"], b["steps"], b["figures"], b["note"]))
-    promoted = Draft.of(VersionPromoted(version, b["kind"]))
-    return [published, promoted] if b["promote"] else [published]
+    if b.parent and b.parent not in s.versions:
+        raise FleetError("invalid", "the parent version is unknown", {"parent": f"no version {b.parent!r}"})
+    version = f"{b.kind}-v{s.count(b.kind) + 1}"
+    published = Draft.of(VersionPublished(version, b.kind, b.sha, b.size, b.spec, b.parent, b.episodes, b.steps,
+                                          b.figures, b.note))
+    promoted = Draft.of(VersionPromoted(version, b.kind))
+    return [published, promoted] if b.promote else [published]
 
 
-def _promote(s: RegistryState, c: Command) -> Decision:
-    v = _version(s, c.body["version"])
+def _promote(s: RegistryState, c: Command[PromoteVersion]) -> Decision:
+    v = _version(s, c.body.version)
     if s.live.get(v.kind) == v.version:
         return Answer(describe(s, v))
     return [Draft.of(VersionPromoted(v.version, v.kind))]
 
 
-def _rollback(s: RegistryState, c: Command) -> Decision:
-    kind = c.body["kind"]
+def _rollback(s: RegistryState, c: Command[RollBack]) -> Decision:
+    kind = c.body.kind
     history = s.promotions.get(kind, [])
     if len(history) < 2:
         raise FleetError("nothing_to_roll_back", f"{kind} has had {len(history)} live version(s); "
@@ -103,57 +113,30 @@ def _rollback(s: RegistryState, c: Command) -> Decision:
     return [Draft.of(VersionRolledBack(kind, history[-2], previous=history[-1]))]
 
 
-def _list(s: RegistryState, c: Command) -> Decision:
-    return Answer([describe(s, v) for v in s.versions.values() if c.body["kind"] in ("", v.kind)])
+def _list(s: RegistryState, c: Command[ListVersions]) -> Decision:
+    return Answer([describe(s, v) for v in s.versions.values() if c.body.kind in ("", v.kind)])
 
 
-def _show(s: RegistryState, c: Command) -> Decision:
-    return Answer(describe(s, _version(s, c.body["version"])))
+def _show(s: RegistryState, c: Command[ShowVersion]) -> Decision:
+    return Answer(describe(s, _version(s, c.body.version)))
 
 
-def _live(s: RegistryState, c: Command) -> Decision:
+def _live(s: RegistryState, c: Command[LiveVersions]) -> Decision:
     return Answer({k: describe(s, s.versions[v]) for k, v in s.live.items()})
 
 
-_HANDLERS: dict[str, Callable[[RegistryState, Command], Decision]] = {
+_HANDLERS: dict[str, Callable[[RegistryState, Command[Any]], Decision]] = {
     "publish": _publish, "promote": _promote, "rollback": _rollback, "list": _list, "show": _show, "live": _live,
 }
 
 
-def decide(s: RegistryState, c: Command) -> Decision:
+def decide(s: RegistryState, c: Command[Any]) -> Decision:
     return _HANDLERS[c.name](s, c)
 
 
-def _figures(v: dict) -> str | None:
-    bad = [k for k, x in v.items() if not isinstance(k, str) or isinstance(x, bool) or not isinstance(x, int | float)]
-    return f"not name -> number: {bad[:5]}" if bad else None
-
-
-def _spec(v: dict) -> str | None:
-    for part in ("inputs", "outputs"):
-        if not isinstance(v.get(part), dict) or not v[part]:
-            return f"needs {part}: {{name: {{shape, dtype}}}}"
-    return None
-
-
-KIND = Field(str, check=one_of(*KINDS))
-COMMANDS: dict[str, CommandSpec] = {
-    # The shell's prepare step stores the model and puts its sha and size in the body.
-    "publish": CommandSpec({
-        "kind": KIND, "model": Field(bytes), "spec": Field(dict, check=_spec),
-        "parent": Field(str, required=False, default="", max_len=64),
-        "episodes": Field(int, required=False, default=0, check=in_range(0, 10**9)),
-        "steps": Field(int, required=False, default=0, check=in_range(0, 10**12)),
-        "figures": Field(dict, required=False, default={}, check=_figures),
-        "note": Field(str, required=False, default="", max_len=2000),
-        "promote": Field(bool, required=False, default=False),
-    }, max_bytes=MAX_MODEL_BYTES, bulk_field="model"),
-    "promote": CommandSpec({"version": Field(str, max_len=64)}),
-    "rollback": CommandSpec({"kind": KIND}),
-    "list": CommandSpec({"kind": Field(str, required=False, default="", check=lambda v: one_of("", *KINDS)(v))}),
-    "show": CommandSpec({"version": Field(str, max_len=64)}),
-    "live": CommandSpec({}),
-}
+COMMANDS: dict[str, CommandSpec] = commands(
+    CommandSpec(PublishVersion, max_bytes=MAX_MODEL_BYTES, bulk_field="model"), PromoteVersion, RollBack,
+    ListVersions, ShowVersion, LiveVersions)
 
 
 DOMAIN = ServiceDomain(STREAM, RegistryState, REGISTRY.decode, apply, decide, answer, COMMANDS)

@@ -22,7 +22,7 @@ from bus.journal import Journal
 from bus.runner import service_main
 from bus.service import ServiceShell, reply_error, reply_ok
 from bus.site import Site
-from contracts.registry import LIVE_FACTS, REGISTRY
+from contracts.registry import LIVE_FACTS, REGISTRY, PublishVersion
 from services.registry.domain import DOMAIN, RegistryState, describe
 
 NAME = "registry"
@@ -62,12 +62,11 @@ class RegistryShell(ServiceShell):
         self.serve(keys.public("model", "*"), "model", self.serve_model)
         self.serve_blobs(self.blobs)
 
-    def prepare_publish(self, cmd: Command) -> Command:
-        body = dict(cmd.body)
-        model: bytes = body.pop("model")
-        check_model(model, body["spec"])
+    def prepare_publish(self, cmd: Command[PublishVersion]) -> Command[PublishVersion]:
+        model = cmd.body.model
+        check_model(model, cmd.body.spec)
         sha = self.blobs.put(model, sha256(model))
-        return replace(cmd, body={**body, "sha": sha, "size": len(model)})
+        return replace(cmd, body=replace(cmd.body, model=b"", sha=sha, size=len(model)))
 
     def serve_live(self, q: zenoh.Query, s: RegistryState) -> None:
         kind = str(q.key_expr).rsplit("/", 1)[-1]

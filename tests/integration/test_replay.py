@@ -38,7 +38,8 @@ def test_offline_rebuild_equals_live_state_and_record_replay(site: LocalSite, tm
     g = DOMAIN
     for query in ("status", "stats", "request.list", "episodes", "user.list"):
         body = {"status": ""} if query == "request.list" else {}
-        offline = g.decide(folded.state, Command(query, "q", body, None, 0)).result
+        typed = g.service_commands[query].body.parse(body, query)
+        offline = g.decide(folded.state, Command(query, "q", typed, None, 0)).result
         assert offline == site.gateway(query, body), query
 
     events = list(read_events(journal))

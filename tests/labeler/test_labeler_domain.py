@@ -16,7 +16,8 @@ def sha(i: int) -> str:
 
 def run(events: list[Event], name: str, body: dict, now: int = 1):
     f = fold(D, events)
-    decision = D.decide(f.state, Command(name, f"c{len(events)}", body, None, now))
+    typed = D.service_commands[name].body.parse(body, name)
+    decision = D.decide(f.state, Command(name, f"c{len(events)}", typed, None, now))
     if isinstance(decision, Answer):
         return decision.result, events
     new = [Event("labeler", f.seq + i + 1, d.type, now, "labeler", f"c{len(events)}", d.body)

@@ -13,7 +13,7 @@ SHA = "a" * 64
 
 
 def cmd(name: str, body: dict) -> Command:
-    return Command(name, "c1", body, None, 0)
+    return Command(name, "c1", DOMAIN.service_commands[name].body.parse(body, name), None, 0)
 
 
 def learned(sha: str = SHA, seq: int = 7, transitions: int = 50) -> dict:

@@ -1,11 +1,11 @@
 """The gateway's pure core: decide and apply without a bus, a disk or a clock."""
 
 import copy
-from dataclasses import asdict
+from dataclasses import replace
 
 import pytest
 
-from bus.domain import Answer, Command, Folded, causation, fold
+from bus.domain import Answer, Command, CommandSpec, Folded, Tick, causation, fold
 from bus.envelope import Event
 from bus.errors import FleetError
 from bus.recording import inspect
@@ -26,13 +26,17 @@ class Harness:
 
     def run(self, name, body, user=None, now=0, command_id=None):
         self.n += 1
-        cmd = Command(name, command_id or f"c{self.n}", body, user, now)
-        if cmd.name == "upload":
+        spec = (G.user_commands if user else G.service_commands).get(name, CommandSpec(Tick))
+        if name in ("user.add", "user.password"):  # given as the shell's prepare step leaves it
+            typed = spec.body(password="", **body)
+        else:
+            typed = spec.body.parse(body, f"{name} body")
+        if name == "upload":
             rec = body["recording"]
             insp = inspect(rec)
-            cmd = Command("upload", cmd.command_id, {"claim_id": body["claim_id"], "sha": f"{hash(rec) & 0xffff:064x}",
-                                                     "size": len(rec), "meta": asdict(insp.meta),
-                                                     "rejection": insp.rejection}, user, now)
+            typed = replace(typed, recording=b"", sha=f"{hash(rec) & 0xffff:064x}", size=len(rec), meta=insp.meta,
+                            rejection=insp.rejection or "")
+        cmd = Command(name, command_id or f"c{self.n}", typed, user, now)
         if causation(cmd) in self.f.answers:
             return self.f.answers[causation(cmd)]
         before = copy.deepcopy(self.f.state)

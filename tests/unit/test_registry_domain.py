@@ -11,7 +11,10 @@ SPEC = {"inputs": {"obs": {}}, "outputs": {"wheels": {}}}
 
 def run(f: Folded, name: str, body: dict, n=[0]):  # noqa: B006 - a counter for command ids
     n[0] += 1
-    d = R.decide(f.state, Command(name, f"c{n[0]}", body, None, n[0]))
+    spec = R.service_commands[name]
+    # publish as the shell's prepare step leaves it: the model stored, its sha and size in the body
+    typed = spec.body(model=b"", **body) if name == "publish" else spec.body.parse(body, name)
+    d = R.decide(f.state, Command(name, f"c{n[0]}", typed, None, n[0]))
     if isinstance(d, Answer):
         return d.result
     for draft in d:
