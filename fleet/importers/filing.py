@@ -21,8 +21,10 @@ import zenoh
 
 from bus import client
 from bus.errors import FleetError
+from bus.schema import CommandBody
 from bus.session import BusConfig, bus_key
 from bus.site import Site
+from contracts.gateway import CancelRequest, ClaimRequest, CreateRequest, ListRequests, MyStats, ReleaseClaim
 
 log = logging.getLogger(__name__)
 
@@ -63,11 +65,11 @@ class RequestFiling:
     def check_login(self) -> None:
         """The worker's session is let in and the gateway answers them (a wrong password fails here,
         before any request exists)."""
-        client.as_user(self.worker, self.user, "stats", timeout=5.0, retry_s=10.0)
+        self._worker(MyStats())
 
     def open(self, task: str, episodes: int) -> str:
-        req = self.gateway("request.create", {"policy": "teleop", "task": task, "users": [self.user],
-                                              "episodes": episodes, "lease_s": LEASE_S})
+        req = self._admin(CreateRequest(policy="teleop", task=task, users=[self.user], episodes=episodes,
+                                        lease_s=LEASE_S))
         self.request_id = str(req["request_id"])
         return self.request_id
 
@@ -76,7 +78,7 @@ class RequestFiling:
         ValueError or OSError for a recording it cannot build), uploads it. A recording that cannot be
         built or that the gateway will not take is reported (Filed with the reason) and its claim
         released; anything else (Ctrl-C, the site gone) releases it and is raised."""
-        claim = self._worker("claim", {"request_id": self.request_id, "robot": self.robot})
+        claim = self._worker(ClaimRequest(request_id=self.request_id, robot=self.robot))
         claim_id = str(claim["claim_id"])
         try:
             try:
@@ -102,16 +104,19 @@ class RequestFiling:
         returns its status."""
         if not self.request_id:
             return ""
-        mine = [r for r in self.gateway("request.list", {}) if r["request_id"] == self.request_id]
+        mine = [r for r in self._admin(ListRequests()) if r["request_id"] == self.request_id]
         if mine and mine[0]["status"] == "open":
-            return str(self.gateway("request.cancel", {"request_id": self.request_id})["status"])
+            return str(self._admin(CancelRequest(request_id=self.request_id))["status"])
         return str(mine[0]["status"]) if mine else ""
 
-    def _worker(self, command: str, body: dict[str, Any]) -> Any:
-        return client.as_user(self.worker, self.user, command, body, timeout=5.0, retry_s=10.0)
+    def _admin(self, body: CommandBody) -> Any:
+        return self.gateway(body.NAME, body.to_body())
+
+    def _worker(self, body: CommandBody) -> Any:
+        return client.as_user(self.worker, self.user, body.NAME, body.to_body(), timeout=5.0, retry_s=10.0)
 
     def _release(self, claim_id: str) -> None:
         try:
-            self._worker("release", {"claim_id": claim_id})
+            self._worker(ReleaseClaim(claim_id=claim_id))
         except FleetError as e:  # its lease runs out on its own, and the request is cancelled at the end
             log.info("release of %s: %s", claim_id, e)

@@ -29,8 +29,10 @@ import zenoh
 from bus import client, keys
 from bus.blobs import sha256
 from bus.errors import FleetError
+from bus.schema import CommandBody
 from bus.session import BusConfig, close_session, open_session
 from bus.watchdog import Watchdog
+from contracts.gateway import ClaimRequest, MyStats, ReleaseClaim
 
 log = logging.getLogger(__name__)
 
@@ -116,8 +118,8 @@ class RobotLink:
     def wait_ready(self, timeout: float) -> bool:
         return self.bus.wait_ready(timeout)
 
-    def _call(self, command: str, body: dict[str, Any] | None = None, timeout: float = 5.0) -> Any:
-        return self.bus.call(command, body, timeout)
+    def _call(self, body: CommandBody, timeout: float = 5.0) -> Any:
+        return self.bus.call(body.NAME, body.to_body(), timeout)
 
     def requests(self) -> list[dict[str, Any]]:
         self._seen = self.bus.news
@@ -131,20 +133,20 @@ class RobotLink:
 
     def network_ok(self) -> bool:
         try:
-            self._call("stats", timeout=2.0)
+            self._call(MyStats(), timeout=2.0)
             return True
         except FleetError:
             return False
 
     def claim(self, request_id: str) -> dict[str, Any]:
-        answer = self._call("claim", {"request_id": request_id, "robot": self.robot})
+        answer = self._call(ClaimRequest(request_id=request_id, robot=self.robot))
         self.bus.hold(answer["claim_id"])
         return answer
 
     def release(self, claim_id: str) -> None:
         self.bus.unhold(claim_id)
         try:
-            self._call("release", {"claim_id": claim_id})
+            self._call(ReleaseClaim(claim_id=claim_id))
         except FleetError as e:
             log.info("release of %s: %s (the lease runs out on its own)", claim_id, e)
 

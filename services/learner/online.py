@@ -51,7 +51,7 @@ from bus.runner import exit_process, service_main
 from bus.service import ServiceShell, new_command_id
 from bus.site import Site
 from contracts import motors as M
-from contracts.gateway import GATEWAY, EpisodeAccepted
+from contracts.gateway import GATEWAY, CancelRequest, CreateRequest, EpisodeAccepted
 from contracts.learner import Learn, RecordOpened, RecordTrained
 from contracts.policy.observations import ObsSpec
 from contracts.policy.waypoints import config_for
@@ -399,19 +399,19 @@ class LearnerShell(ServiceShell):
         request = self.state.request
         if request and request.request_id == rid:
             return
-        create = {"request_id": rid, "policy": version, "task": "drive to the goal", "users": ["*"],
-                  "episodes": self.cfg.request_episodes, "expires_s": 30 * 24 * 3600.0}
+        create = CreateRequest(request_id=rid, policy=version, task="drive to the goal", users=["*"],
+                               episodes=self.cfg.request_episodes, expires_s=30 * 24 * 3600.0)
         try:  # the request id is the version's: asked again, it answers `exists`
-            persist(lambda: client.gateway(self.session, "request.create", create), self.stop, f"opening {rid}")
+            persist(lambda: client.gateway(self.session, create.NAME, create.to_body()), self.stop, f"opening {rid}")
         except FleetError as e:
             if e.code != "exists":
                 raise
         if request:
             # drained: robots driving the old version still upload what they started
-            old = {"request_id": request.request_id, "drain": True}
+            old = CancelRequest(request_id=request.request_id, drain=True)
             try:
-                persist(lambda: client.gateway(self.session, "request.cancel", old), self.stop,
-                        f"cancelling {old['request_id']}")
+                persist(lambda: client.gateway(self.session, old.NAME, old.to_body()), self.stop,
+                        f"cancelling {old.request_id}")
             except FleetError as e:
                 log.info("previous request %s: %s", request.request_id, e)
         self._answer(self.submit(RecordOpened(request_id=rid, policy_version=version)))
