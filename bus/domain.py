@@ -21,8 +21,6 @@ from bus.envelope import Event
 from bus.schema import CommandBody, Schema
 
 S = TypeVar("S")
-
-
 B = TypeVar("B", bound=CommandBody)
 
 
@@ -77,7 +75,7 @@ class CommandSpec:
     body: type[CommandBody]  # the command's contract: its NAME, its fields and their checks
     max_bytes: int = 1 << 16
     # Bulk bytes (an upload) travel as the query payload itself, the {command_id, body} envelope as
-    # its attachment, and reach decide as body[bulk_field]: no msgpack copy of many megabytes.
+    # its attachment, and reach prepare as that field of the typed body: no msgpack copy of many megabytes.
     bulk_field: str | None = None
     # I/O a command needs before decide (e.g. storing an upload's blob); returns the command to decide.
     # Adds the body's prepared fields (dataclasses.replace), which the wire never carries.
