@@ -6,7 +6,8 @@ A refactor that should change no figure is held to this: each benchmark runs wit
 revision's tree (a git worktree in a temporary folder) and in this one, alternately, `--rounds`
 times each, so that the machine's load falls on both alike. Every number the benchmarks print
 in their last line (their JSON) is shown as the median over rounds, base beside this tree, with
-their ratio; the JSON (the same table, and each run's figures) is written to `--out`.
+their ratio; that table is the JSON written to `--out` and printed last, each run's own figures in
+`<out>.runs.json`.
 """
 
 from __future__ import annotations
@@ -88,6 +89,7 @@ def main() -> int:
                        check=True, capture_output=True)
         try:
             result: dict[str, Any] = {"base": args.base, "rounds": args.rounds, "benches": {}}
+            every_run: dict[str, Any] = {}
             for name in benches:
                 runs: dict[str, list[dict[str, Any]]] = {"base": [], "this": []}
                 for i in range(args.rounds):
@@ -95,13 +97,16 @@ def main() -> int:
                         print(f"compare: {name} round {i + 1}/{args.rounds} in {side}", file=sys.stderr)
                         runs[side].append(run_bench(tree, name, args.timeout))
                 rows = table(runs)
-                result["benches"][name] = {"table": rows, "runs": runs}
+                result["benches"][name] = {r["figure"]: [r["base"], r["this"], r["ratio"]] for r in rows}
+                every_run[name] = runs
                 print(f"\n{name}: median of {args.rounds} runs each ({args.base} | this tree | this / base)")
                 for r in rows:
                     ratio = "" if r["ratio"] is None else f"{r['ratio']:.2f}"
                     print(f"  {r['figure']:<60} {r['base']:>14.6g} {r['this']:>14.6g} {ratio:>6}")
         finally:
             subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(base)], capture_output=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".runs.json").write_text(json.dumps(every_run, indent=2))
     return emit(result, args.out)
 
 
