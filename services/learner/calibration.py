@@ -10,7 +10,8 @@ than one step; the wheel's gain is the sum of the weights, and the episode gives
 gains left / right (the rpm per unit of command, which differs between bodies, cancels). The fleet's
 ratio is the median over episodes (robust to the episodes that bumped or stalled). The deployed policy
 multiplies the stronger wheel's command by it: `wheel_scale`, one Mul at the end of the ONNX graph
-(`calibrated`), so that a robot still needs nothing but the file, and any model, the shipped one
+(`calibrated`), so that a robot needs nothing more beside the file than before (the scale is inside the
+graph; its contract, contracts.policy.model_contract, says so), and any model, the shipped one
 included, can be recalibrated without retraining.
 """
 
@@ -21,6 +22,7 @@ import io
 import numpy as np
 
 from bus.recording import messages
+from contracts.policy.model_contract import CONTRACT, PolicyContract
 
 MIN_PAIRS = 20  # command/speed pairs of one episode, away from the dead band, for it to say anything
 MIN_COMMAND = 0.1  # |command| below this is too close to a motor's dead band to measure its gain
@@ -110,9 +112,15 @@ def calibrated(model: bytes, scale: tuple[float, float]) -> bytes:
             node.output[:] = ["wheels_uncalibrated" if o == "wheels" else o for o in node.output]
         g.initializer.append(value)
         g.node.append(helper.make_node("Mul", ["wheels_uncalibrated", SCALE], ["wheels"], name="calibration"))
-    meta = [p for p in m.metadata_props if p.key != SCALE]
+    meta = {p.key: p.value for p in m.metadata_props if p.key != SCALE}
+    if CONTRACT in meta:
+        # the contract's words about the output (`outputs`, `inside`, the doc string) name the scale too
+        contract = PolicyContract.read(meta).with_scale(scale)
+        meta = {**meta, **{k: v for k, v in contract.metadata().items() if k != SCALE}}
+        m.doc_string = contract.doc()
     del m.metadata_props[:]
-    m.metadata_props.extend(meta)
+    for k, v in meta.items():
+        m.metadata_props.add(key=k, value=v)
     m.metadata_props.add(key=SCALE, value=f"{scale[0]:.6g},{scale[1]:.6g}")
     onnx.checker.check_model(m)
     buf = io.BytesIO()

@@ -1,5 +1,9 @@
-"""Export: one ONNX model per policy, the unicycle model inside the graph, deterministic, so a
-robot needs nothing but the file.
+"""Export: one ONNX model per policy, the unicycle model inside the graph, deterministic. The file
+carries its whole contract (contracts.policy.model_contract.PolicyContract: metadata and doc string),
+and a robot runs it with what that contract `requires` beside it: the tracked pose toward the goal,
+the history of HISTORY frames, the features (the perception backbone's boundary, or depth rays),
+and, for a policy trained toward waypoints (obs_toward), the waypoint guide with the config in its
+metadata `waypoints`. robots/app/policy.py reads the contract and refuses a model it cannot serve.
 
   input   obs     [N, obs_dim] float32, the stacked observation of contracts.policy.observations:
                   HISTORY frames oldest first, a frame = [goal distance m (clipped to 5),
@@ -14,10 +18,13 @@ robot needs nothing but the file.
 The model's metadata (onnx metadata_props) says which observation it expects: obs_kind
 (boundary | rays), obs_features, history, angle_index, obs_toward (goal | waypoints: whether its
 goal features point at the goal or at the robot's own waypoints, as it was trained and as every
-driver then runs it; contracts.policy.observations), plus the policy's name and version.
-`OnnxPolicy` runs a file with onnxruntime, as the robots and `fleet eval` do.
+driver then runs it; contracts.policy.observations), plus the policy's name and version (never
+empty: an export given none is named by its weights, bus.onnx_export.weights_id), and the contract's
+keys (contract, inputs, outputs, requires, inside, camera, columns, waypoints).
+`OnnxPolicy` runs a file with onnxruntime, as `fleet eval` does.
 
-    python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained
+    python -m services.learner.export --checkpoint RUN/best.pt --out services/learner/pretrained/policy.onnx
+    python -m services.learner.export --restamp services/learner/pretrained/policy.onnx   # the contract only
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import torch
 from torch import Tensor, nn
 
 from bus import onnx_export
+from contracts.policy.model_contract import PolicyContract
 from contracts.policy.observations import ObsSpec
 from contracts.policy.waypoints import config_for
 from services.learner import evaluate as E
@@ -85,9 +93,20 @@ def spec_of(checkpoint: dict) -> ObsSpec:
 
 def export_onnx(actor: Actor, spec: ObsSpec, out: Path, name: str = "ours", version: str = "",
                 reverse_to_turn: bool = False) -> Path:
-    meta = {"policy": name, "version": version, **spec.metadata(), "reverse_to_turn": str(reverse_to_turn).lower()}
-    return onnx_export.export(DeployedPolicy(actor, spec, reverse_to_turn), torch.zeros(1, spec.dim), out, ["obs"],
-                              ["wheels"], meta, __doc__.split("\n\n")[1])
+    """The deployed policy at `out`, its contract in its metadata and doc string (`version` "": named by
+    its weights, so that every file has one)."""
+    deployed = DeployedPolicy(actor, spec, reverse_to_turn)
+    contract = PolicyContract.of(spec, name, version or f"{name}-{onnx_export.weights_id(deployed)}", reverse_to_turn)
+    return onnx_export.export(deployed, torch.zeros(1, spec.dim), out, ["obs"], ["wheels"], contract.metadata(),
+                              contract.doc())
+
+
+def restamp(path: Path) -> Path:
+    """A policy file already exported, its metadata and doc string rewritten with its whole contract
+    (what it had: name, version, observation, output stage, wheel scale), the graph untouched."""
+    old = PolicyContract.read(onnx_export.metadata_of(path))
+    contract = PolicyContract.of(old.spec, old.name, old.version, old.reverse_to_turn, old.wheel_scale)
+    return onnx_export.restamp(path, contract.metadata(), contract.doc())
 
 
 class OnnxPolicy:
@@ -205,10 +224,17 @@ def _run_record(ckpt: dict, checkpoint: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m services.learner.export", description="checkpoint -> ONNX")
-    p.add_argument("--checkpoint", type=Path, required=True)
-    p.add_argument("--out", type=Path, required=True, help="the .onnx file")
+    p.add_argument("--checkpoint", type=Path)
+    p.add_argument("--out", type=Path, help="the .onnx file")
     p.add_argument("--name", default="ours")
+    p.add_argument("--restamp", type=Path, metavar="ONNX",
+                   help="rewrite this exported policy's contract (metadata, doc string) in place, weights untouched")
     args = p.parse_args(argv)
+    if args.restamp is not None:
+        print(json.dumps({"restamped": str(restamp(args.restamp))}))
+        return 0
+    if args.checkpoint is None or args.out is None:
+        p.error("give --checkpoint and --out (or --restamp ONNX)")
     actor, spec, cfg = actor_of(torch.load(args.checkpoint, weights_only=False))
     print(json.dumps({"onnx": str(export_onnx(actor, spec, args.out, args.name, reverse_to_turn=cfg.reverse_to_turn))}))
     return 0

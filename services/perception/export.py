@@ -1,19 +1,27 @@
 """The backbone's ONNX contract for robots (what `<version>.backbone.onnx` computes):
 
-  input   image     [N, 90, 160, 3] float32, RGB in [0, 1] (the camera's uint8 frame / 255), rows top
-                    to bottom, as the phone camera and sim.render give it
-  output  boundary  [N, 32] float32, the policy's features: uppermost floor row / 90 of 32 evenly
+  input   image     [N, 90, 160, 3] float32, NHWC, RGB in [0, 1] (the camera's uint8 frame / 255), rows top
+                    to bottom, as the phone camera and sim.render give it. Not 0..255, not BGR (OpenCV's
+                    decode order): either gives a wrong boundary without an error (0..255: ~15-18 px off)
+  output  boundary  [N, 32] float32 in [0, 1], the policy's features: uppermost floor row / 90 of 32 evenly
                     spaced columns (round(linspace(0, 159, 32)), SimConfig.boundary_columns); 1 = no
                     floor in that column. The first output, which robots/app/policy.py feeds the policy.
-  output  floor     [N, 90, 160] float32, floor probability per pixel (for the app's overlay, labels)
+  output  floor     [N, 90, 160] float32 in [0, 1], floor probability per pixel (for the app's overlay, labels)
 
 The U-Net's down-scaling to 32 x 64 and its up-scaling back are inside the graph, and so is the
-boundary extraction, so a robot needs nothing but the file. metadata_props: backbone, version,
-input_hw (32x64), image_hw (90x160), columns.
+boundary extraction; beside it a robot runs only the camera's conversion to that input. The file
+carries this contract itself (contracts.policy.model_contract.BackboneContract: metadata_props backbone,
+version, contract, inputs, outputs, requires, inside, image_hw, input_hw, columns; and the doc
+string), which robots/app/policy.py reads and refuses a backbone it cannot feed.
+
+    python -m services.perception.export --restamp services/perception/pretrained/backbone.onnx --version V
 """
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -21,19 +29,13 @@ import torch
 from torch import Tensor, nn
 
 from bus import onnx_export
+from contracts.policy.model_contract import BackboneContract
 from services.perception.dataset import HEIGHT, WIDTH
 from services.perception.unet import INPUT_HW, UNet
 
 COLUMNS = 32
 #: The policy's columns, as sim.env.ProceduralSimEnv computes them.
 COLUMN_INDEX = np.round(np.linspace(0, WIDTH - 1, COLUMNS)).astype(np.int64)
-SPEC = {
-    "inputs": {"image": {"shape": ["N", HEIGHT, WIDTH, 3], "dtype": "float32", "doc": "RGB in [0, 1]"}},
-    "outputs": {
-        "boundary": {"shape": ["N", COLUMNS], "dtype": "float32", "doc": "uppermost floor row / 90, 32 columns"},
-        "floor": {"shape": ["N", HEIGHT, WIDTH], "dtype": "float32", "doc": "floor probability"},
-    },
-}
 
 
 class DeployedBackbone(nn.Module):
@@ -54,11 +56,34 @@ class DeployedBackbone(nn.Module):
         return row / HEIGHT, prob
 
 
+def contract_of(name: str, version: str) -> BackboneContract:
+    """The contract of this module's backbones."""
+    return BackboneContract(name, version, (HEIGHT, WIDTH), tuple(int(c) for c in COLUMN_INDEX), INPUT_HW)
+
+
+#: The inputs and outputs a published perception version declares to the registry: the contract's.
+SPEC = {part: {k: t.to_json() for k, t in tensors.items()}
+        for part, tensors in zip(("inputs", "outputs"), contract_of("unet", "").tensors(), strict=True)}
+
+
 def export_onnx(unet: UNet, out: Path, version: str = "", name: str = "unet") -> Path:
-    meta = {"backbone": name, "version": version, "input_hw": f"{INPUT_HW[0]}x{INPUT_HW[1]}",
-            "image_hw": f"{HEIGHT}x{WIDTH}", "columns": ",".join(str(int(c)) for c in COLUMN_INDEX)}
-    return onnx_export.export(DeployedBackbone(unet.eval()), torch.zeros(1, HEIGHT, WIDTH, 3), out, ["image"],
-                              ["boundary", "floor"], meta, __doc__.split("\n\n")[0])
+    """The deployed backbone at `out`, its contract in its metadata and doc string (`version` "": named by
+    its weights, so that every file has one)."""
+    deployed = DeployedBackbone(unet.eval())
+    contract = contract_of(name, version or f"{name}-{onnx_export.weights_id(deployed)}")
+    return onnx_export.export(deployed, torch.zeros(1, HEIGHT, WIDTH, 3), out, ["image"], ["boundary", "floor"],
+                              contract.metadata(), contract.doc())
+
+
+def restamp(path: Path, version: str = "") -> Path:
+    """A backbone file already exported, its metadata and doc string rewritten with its whole contract
+    (its name kept, its version `version` or the one it had), the graph untouched."""
+    meta = onnx_export.metadata_of(path)
+    version = version or meta.get("version", "")
+    if not version:
+        raise ValueError(f"{path} has no version: give one")
+    contract = contract_of(meta.get("backbone", "unet"), version)
+    return onnx_export.restamp(path, contract.metadata(), contract.doc())
 
 
 class OnnxBackbone:
@@ -78,3 +103,17 @@ class OnnxBackbone:
         image = np.asarray(rgb, np.float32) / np.float32(255)
         boundary, floor = self.session.run(["boundary", "floor"], {"image": image})
         return boundary, floor
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m services.perception.export",
+                                description="rewrite an exported backbone's contract (metadata, doc string) in place")
+    p.add_argument("--restamp", type=Path, required=True, metavar="ONNX")
+    p.add_argument("--version", default="", help="its version (default: the one it has)")
+    args = p.parse_args(argv)
+    print(json.dumps({"restamped": str(restamp(args.restamp, args.version))}))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

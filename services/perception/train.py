@@ -83,10 +83,12 @@ def main(argv: list[str] | None = None) -> int:
         model, info = train(train_set, val_set, cfg, emit)
         train_s = time.perf_counter() - t1
     torch.save(model.state_dict(), a.out / "best.pt")
-    onnx_path = export_onnx(model, a.out / "backbone.onnx", name=f"unet-b{a.base}")
+    # the version says what made it, as the learner's shipped policies' do (ours-pretrain-seed1-step100000)
+    version = f"unet-b{a.base}-train-envs{a.envs}-seed{a.seed}-epoch{info['best_epoch']}"
+    onnx_path = export_onnx(model, a.out / "backbone.onnx", version=version, name=f"unet-b{a.base}")
     test = evaluate(model, test_set)
     meta = {
-        "command": "python -m services.perception.train " + " ".join(argv),
+        "command": "python -m services.perception.train " + " ".join(argv), "version": version,
         "seed": a.seed, "config": asdict(cfg),
         "data": {"envs": a.envs, "frames_per_world": fpw, "labels": a.labels, "depth_noise": noise,
                  "train_frames": len(train_set), "val_worlds": a.val_worlds, "val_frames": len(val_set),
