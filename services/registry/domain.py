@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 from bus.domain import Answer, Command, CommandSpec, Decision, Draft, ServiceDomain, commands, dispatch
@@ -26,19 +26,11 @@ STREAM = REGISTRY.name
 MAX_MODEL_BYTES = 64 << 20
 
 
-@dataclass
-class Version:
-    version: str  # "<kind>-v<n>"
-    kind: str
-    sha: str  # the ONNX model's blob
-    size: int
-    spec: dict[str, Any]  # inputs and outputs: {name: {shape, dtype, doc}}
-    parent: str  # the version it was trained from ("" for none)
-    episodes: int  # fleet episodes it was trained on
-    steps: int  # environment steps it was trained on
-    figures: dict[str, float]  # its evaluation figures (success_rate, spl, ...)
-    note: str
-    created_ns: int
+@dataclass(frozen=True, slots=True)
+class Version(VersionPublished):
+    """A published version as the registry keeps it: the fact, and when it was published."""
+
+    created_ns: int = 0
 
 
 @dataclass
@@ -52,8 +44,7 @@ class RegistryState:
 
 
 def _published(s: RegistryState, f: VersionPublished, ev: Event) -> None:
-    s.versions[f.version] = Version(f.version, f.kind, f.sha, f.size, f.spec, f.parent, f.episodes, f.steps,
-                                    f.figures, f.note, ev.time_ns)
+    s.versions[f.version] = Version(**{x.name: getattr(f, x.name) for x in fields(f)}, created_ns=ev.time_ns)
 
 
 def _promoted(s: RegistryState, f: VersionPromoted, ev: Event) -> None:
