@@ -111,6 +111,18 @@ def _dump(tensors: dict[str, TensorContract]) -> str:
     return json.dumps({k: v.to_json() for k, v in tensors.items()}, separators=(",", ":"))
 
 
+def _check_format(meta: dict[str, str], fmt: str) -> str:
+    """A file's contract is `fmt` (or none: a file from before contracts), and it requires nothing this
+    code does not know; raises ValueError saying which. Returns `fmt`."""
+    got = meta.get(CONTRACT, "")
+    if got not in ("", fmt):
+        raise ValueError(f"its contract is {got!r}; this code reads {fmt!r}")
+    for r in json.loads(meta.get("requires", "[]")):
+        if r not in REQUIREMENTS:
+            raise ValueError(f"it requires {r!r} beside it, which this code does not know")
+    return fmt
+
+
 def _doc(title: str, version: str, inputs: dict[str, TensorContract], outputs: dict[str, TensorContract],
          requires: tuple[str, ...], inside: tuple[str, ...], extra: list[str]) -> str:
     lines = [f"{title} ({version}); contract format in metadata `contract`.", ""]
@@ -206,12 +218,7 @@ class PolicyContract:
         """A policy's contract from its metadata; raises ValueError where it cannot be read. A file from
         before `contract` gets the defaults it was made with (the guide's default config, the sim's camera)."""
         spec = ObsSpec.from_metadata(meta)
-        fmt = meta.get(CONTRACT, "")
-        if fmt not in ("", POLICY_FORMAT):
-            raise ValueError(f"its contract is {fmt!r}; this code reads {POLICY_FORMAT!r}")
-        for r in json.loads(meta.get("requires", "[]")):
-            if r not in REQUIREMENTS:
-                raise ValueError(f"it requires {r!r} beside it, which this code does not know")
+        fmt = _check_format(meta, POLICY_FORMAT)
         scale = tuple(float(x) for x in meta.get("wheel_scale", "1,1").split(","))
         waypoints = None
         if "waypoints" in meta:
@@ -226,7 +233,7 @@ class PolicyContract:
         columns = tuple(int(c) for c in meta["columns"].split(",")) if meta.get("columns") else (
             tuple(int(c) for c in camera.spaced_columns(spec.features)) if spec.kind == "boundary" else ())
         return cls(meta.get("policy", ""), meta.get("version", ""), spec, meta.get("reverse_to_turn") == "true",
-                   (scale[0], scale[1]), waypoints, columns, camera, fmt or POLICY_FORMAT)
+                   (scale[0], scale[1]), waypoints, columns, camera, fmt)
 
     def with_scale(self, scale: tuple[float, float]) -> PolicyContract:
         return PolicyContract(self.name, self.version, self.spec, self.reverse_to_turn, scale, self.waypoints,
@@ -287,12 +294,7 @@ class BackboneContract:
     @classmethod
     def read(cls, meta: dict[str, str]) -> BackboneContract:
         """A backbone's contract from its metadata; raises ValueError where it cannot be read."""
-        fmt = meta.get(CONTRACT, "")
-        if fmt not in ("", BACKBONE_FORMAT):
-            raise ValueError(f"its contract is {fmt!r}; this code reads {BACKBONE_FORMAT!r}")
-        for r in json.loads(meta.get("requires", "[]")):
-            if r not in REQUIREMENTS:
-                raise ValueError(f"it requires {r!r} beside it, which this code does not know")
+        fmt = _check_format(meta, BACKBONE_FORMAT)
 
         def hw(key: str) -> tuple[int, int] | None:
             if not meta.get(key):
@@ -303,7 +305,7 @@ class BackboneContract:
         image = _tensors(meta, "inputs").get("image") if "inputs" in meta else None
         columns = tuple(int(c) for c in meta["columns"].split(",")) if meta.get("columns") else ()
         return cls(meta.get("backbone", ""), meta.get("version", ""), hw("image_hw") or (0, 0), columns,
-                   hw("input_hw"), image, fmt or BACKBONE_FORMAT)
+                   hw("input_hw"), image, fmt)
 
     @property
     def described(self) -> bool:

@@ -65,19 +65,20 @@ def positive_int(text: str) -> int:
 
 def existing_file(text: str) -> Path:
     """An argparse type: a file that is there (refused at once, not after the work before reading it)."""
-    path = Path(text)
-    if not path.is_file():
-        what = "a folder, not a file" if path.is_dir() else "no such file"
-        raise argparse.ArgumentTypeError(f"{text}: {what}; give the path of an existing file")
-    return path
+    return _existing(text, folder=False)
 
 
 def existing_dir(text: str) -> Path:
     """An argparse type: a folder that is there."""
+    return _existing(text, folder=True)
+
+
+def _existing(text: str, folder: bool) -> Path:
     path = Path(text)
-    if not path.is_dir():
-        what = "a file, not a folder" if path.exists() else "no such folder"
-        raise argparse.ArgumentTypeError(f"{text}: {what}; give the path of an existing folder")
+    if not (path.is_dir() if folder else path.is_file()):
+        kind, other = ("folder", "file") if folder else ("file", "folder")
+        what = f"a {other}, not a {kind}" if path.exists() else f"no such {kind}"
+        raise argparse.ArgumentTypeError(f"{text}: {what}; give the path of an existing {kind}")
     return path
 
 
