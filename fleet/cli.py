@@ -18,29 +18,9 @@ import sys
 from bus.errors import FleetError
 from bus.schema import SCHEMA_MESSAGE
 
-COMMAND_MODULES = [
-    "fleet.commands.up",
-    "fleet.commands.status",
-    "fleet.commands.users",
-    "fleet.commands.requests",
-    "fleet.commands.stats",
-    "fleet.commands.policy",
-    "fleet.commands.replay",
-    "fleet.commands.export",
-    "fleet.commands.service",
-    "fleet.commands.certs",
-    "fleet.commands.demo",
-    "sim.cli",
-    "fleet.commands.learner",
-    "fleet.commands.report",
-    "fleet.commands.imports",
-    "fleet.keyspace",
-]
-
-
-#: The module of each command, so that `fleet CMD` imports only CMD's (`fleet users` need not load
-#: mujoco, torch's neighbours or the exporters' codecs); a name missing here loads every module, so
-#: that a command added to COMMAND_MODULES alone still works (tests/cli checks the two agree).
+#: The module that registers each command, so that `fleet CMD` imports only CMD's (`fleet users` need not
+#: load mujoco, torch's neighbours or the exporters' codecs); a name not here (a typo) loads every module,
+#: so that argparse lists the commands there are (tests/cli checks each module registers its names).
 MODULE_OF = {
     "up": "fleet.commands.up", "status": "fleet.commands.status", "users": "fleet.commands.users",
     "requests": "fleet.commands.requests", "stats": "fleet.commands.stats", "policy": "fleet.commands.policy",
@@ -49,6 +29,7 @@ MODULE_OF = {
     "sim": "sim.cli", "eval": "fleet.commands.learner", "learner": "fleet.commands.learner",
     "report": "fleet.commands.report", "import": "fleet.commands.imports", "docs": "fleet.keyspace",
 }
+COMMAND_MODULES = list(dict.fromkeys(MODULE_OF.values()))  # in the order `fleet --help` lists them
 
 
 def build_parser(modules: list[str] | None = None) -> argparse.ArgumentParser:
